@@ -1,0 +1,89 @@
+"""Extended information filter, paper eq. (7)-(14).
+
+The estimate is carried as the information vector ``y = P^-1 x`` and the
+information matrix ``Y = P^-1``. Each UAV contributes
+``I_i = H_i^T R_i^-1 H_i`` (eq. 9) and ``i_i`` (eq. 10); fusion is their sum
+(eq. 12-13), which is what makes the information form natural for teams.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from estimation.innovations import linearize_measurements
+from estimation.linalg import spd_inverse, spd_solve, symmetrize
+from estimation.sensors import SensorModel
+from estimation.target_model import TargetModel
+
+
+@dataclass(frozen=True)
+class InformationEstimate:
+    """Target estimate in information form: ``y`` (4,), ``Y`` (4, 4)."""
+
+    y: np.ndarray
+    Y: np.ndarray
+
+    @classmethod
+    def from_moments(cls, mean: np.ndarray, covariance: np.ndarray) -> "InformationEstimate":
+        Y = spd_inverse(np.asarray(covariance, dtype=float))
+        return cls(y=Y @ np.asarray(mean, dtype=float), Y=Y)
+
+    @property
+    def mean(self) -> np.ndarray:
+        """State estimate x = Y^-1 y, eq. (11)/(14), shape (4,)."""
+        return spd_solve(self.Y, self.y)
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """Covariance P = Y^-1, shape (4, 4)."""
+        return spd_inverse(self.Y)
+
+
+class ExtendedInformationFilter:
+    """EIF for the NCV target observed by ``n`` UAVs.
+
+    Parameters
+    ----------
+    model : the target motion model (F, Q of eq. 4-5).
+    sensors : one :class:`SensorModel` per UAV.
+    gate_probability : chi-square innovation gate per UAV measurement
+        (default 0.9999, i.e. a 2-D innovation is rejected beyond
+        Mahalanobis distance^2 = 18.4); ``None`` disables gating.
+    """
+
+    def __init__(self, model: TargetModel, sensors: Sequence[SensorModel],
+                 gate_probability: float | None = 0.9999):
+        self.model = model
+        self.sensors = tuple(sensors)
+        self.gate_probability = gate_probability
+        self._F = model.F
+        self._Q = model.Q
+
+    def predict(self, est: InformationEstimate) -> InformationEstimate:
+        """Time update, eq. (7)-(8)."""
+        x = est.mean
+        P_pred = symmetrize(self._F @ spd_inverse(est.Y) @ self._F.T + self._Q)
+        Y_pred = spd_inverse(P_pred)                           # eq. (7)
+        return InformationEstimate(y=Y_pred @ (self._F @ x), Y=Y_pred)   # eq. (8)
+
+    def update(self, est: InformationEstimate, measurements: np.ndarray,
+               uav_positions: np.ndarray) -> tuple[InformationEstimate, np.ndarray]:
+        """Measurement update, eq. (9)-(14).
+
+        measurements : (n, 2) ``[range, bearing]`` with NaN where absent.
+        uav_positions : (n, 2) UAV positions (m).
+        Returns the posterior and the (n,) :class:`MeasurementStatus` codes.
+        """
+        x_pred = est.mean                                      # eq. (11)
+        accepted, status = linearize_measurements(
+            self.sensors, measurements, uav_positions, x_pred,
+            spd_inverse(est.Y), self.gate_probability)
+        Y = est.Y.copy()
+        y = est.y.copy()
+        for m in accepted:
+            HtRinv = m.H.T @ np.linalg.inv(m.R)
+            Y += HtRinv @ m.H                                  # eq. (9), (12)
+            y += HtRinv @ (m.innovation + m.H @ x_pred)        # eq. (10), (13)
+        return InformationEstimate(y=y, Y=symmetrize(Y)), status

@@ -1,0 +1,173 @@
+"""Range / bearing sensor models, paper eq. (6), with their Jacobians.
+
+A UAV at ``(ux, uy)`` observes a target at ``(tx, ty)`` (m). With
+``dx = tx - ux``, ``dy = ty - uy`` and ``r = hypot(dx, dy)``:
+
+* range    ``r`` (m)
+* bearing  ``atan2(dy, dx)`` (rad, in (-pi, pi], measured from +x toward +y)
+
+Three sensor kinds are supported: ``"range_bearing"`` (the paper's),
+``"range"`` and ``"bearing"``. The measurement vector keeps that order.
+
+Every formula is written once on scalar components (see
+:mod:`estimation.mathns`) and serves both numpy and CasADi callers.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from estimation.mathns import components, namespace, wrap_angle
+
+SENSOR_KINDS = ("range_bearing", "range", "bearing")
+
+
+def _geometry(tx, ty, ux, uy):
+    ns = namespace(tx, ty, ux, uy)
+    dx = tx - ux
+    dy = ty - uy
+    r2 = dx * dx + dy * dy
+    return ns, dx, dy, r2, ns.sqrt(r2)
+
+
+@dataclass(frozen=True)
+class SensorModel:
+    """One UAV's sensor.
+
+    Parameters
+    ----------
+    kind : one of ``SENSOR_KINDS``.
+    sigma_range : range noise standard deviation (m); used if the kind measures range.
+    sigma_bearing : bearing noise standard deviation (rad); used if the kind measures bearing.
+    min_range : below this range (m) no measurement is taken or predicted
+        (the geometry is singular at r = 0).
+    """
+
+    kind: str = "range_bearing"
+    sigma_range: float = 20.0
+    sigma_bearing: float = np.deg2rad(0.3)
+    min_range: float = 1.0
+
+    def __post_init__(self):
+        if self.kind not in SENSOR_KINDS:
+            raise ValueError(f"sensor kind {self.kind!r} is unknown; allowed: {', '.join(SENSOR_KINDS)}")
+        for name in ("sigma_range", "sigma_bearing"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"sensor {name} = {v!r}: must be a finite number > 0")
+        if not (np.isfinite(self.min_range) and self.min_range >= 0):
+            raise ValueError(f"sensor min_range = {self.min_range!r}: must be a finite number >= 0")
+
+    # ------------------------------------------------------------------ layout
+    @property
+    def has_range(self) -> bool:
+        return self.kind in ("range_bearing", "range")
+
+    @property
+    def has_bearing(self) -> bool:
+        return self.kind in ("range_bearing", "bearing")
+
+    @property
+    def dim(self) -> int:
+        """Length of one measurement vector."""
+        return int(self.has_range) + int(self.has_bearing)
+
+    @property
+    def columns(self) -> tuple[int, ...]:
+        """Which of the columns ``(range, bearing)`` this sensor fills."""
+        return tuple(i for i, on in ((0, self.has_range), (1, self.has_bearing)) if on)
+
+    @property
+    def R(self) -> np.ndarray:
+        """Measurement noise covariance R, eq. (6), shape (dim, dim)."""
+        var = []
+        if self.has_range:
+            var.append(self.sigma_range**2)
+        if self.has_bearing:
+            var.append(self.sigma_bearing**2)
+        return np.diag(var)
+
+    # ------------------------------------------------------------ generic core
+    def predict_components(self, tx, ty, ux, uy) -> list:
+        """Noise-free measurement h, eq. (6), as a list of components."""
+        ns, dx, dy, _, r = _geometry(tx, ty, ux, uy)
+        out = []
+        if self.has_range:
+            out.append(r)
+        if self.has_bearing:
+            out.append(ns.atan2(dy, dx))
+        return out
+
+    def jacobian_rows(self, tx, ty, ux, uy) -> list[list]:
+        """Rows of dh/d(tx, ty): list of ``dim`` rows of 2 components.
+
+        The Jacobian with respect to the UAV position is the negative.
+        """
+        _, dx, dy, r2, r = _geometry(tx, ty, ux, uy)
+        rows = []
+        if self.has_range:
+            rows.append([dx / r, dy / r])
+        if self.has_bearing:
+            rows.append([-dy / r2, dx / r2])
+        return rows
+
+    def position_information(self, tx, ty, ux, uy) -> tuple:
+        """Position block ``(Ixx, Ixy, Iyy)`` of ``H^T R^-1 H``, eq. (9).
+
+        The contribution lives entirely in the position sub-space of the
+        target state; these three numbers are its 2x2 symmetric block.
+        """
+        _, dx, dy, r2, _ = _geometry(tx, ty, ux, uy)
+        ixx = ixy = iyy = 0.0
+        if self.has_range:
+            a = 1.0 / (self.sigma_range**2 * r2)
+            ixx, ixy, iyy = ixx + a * dx * dx, ixy + a * dx * dy, iyy + a * dy * dy
+        if self.has_bearing:
+            b = 1.0 / (self.sigma_bearing**2 * r2 * r2)
+            ixx, ixy, iyy = ixx + b * dy * dy, ixy - b * dx * dy, iyy + b * dx * dx
+        return ixx, ixy, iyy
+
+    # ----------------------------------------------------------- numpy helpers
+    def measure(self, target_pos, uav_pos) -> np.ndarray:
+        """h(target, uav): target_pos, uav_pos shape (..., 2) -> (..., dim)."""
+        tx, ty = components(target_pos, 2)
+        ux, uy = components(uav_pos, 2)
+        return namespace(tx, ux).stack(self.predict_components(tx, ty, ux, uy))
+
+    def jacobian_target(self, target_state, uav_pos) -> np.ndarray:
+        """H = dh/d(target state [x, vx, y, vy]), shape (..., dim, 4)."""
+        tx, _, ty, _ = components(target_state, 4)
+        ux, uy = components(uav_pos, 2)
+        rows = self.jacobian_rows(tx, ty, ux, uy)
+        zero = 0.0 * tx
+        return namespace(tx, ux).matrix([[a, zero, b, zero] for a, b in rows])
+
+    def jacobian_uav(self, target_pos, uav_pos) -> np.ndarray:
+        """dh/d(UAV position [x, y]), shape (..., dim, 2)."""
+        tx, ty = components(target_pos, 2)
+        ux, uy = components(uav_pos, 2)
+        rows = self.jacobian_rows(tx, ty, ux, uy)
+        return namespace(tx, ux).matrix([[-a, -b] for a, b in rows])
+
+    def information(self, target_pos, uav_pos) -> np.ndarray:
+        """H^T R^-1 H embedded in the 4x4 target state space, shape (..., 4, 4)."""
+        tx, ty = components(target_pos, 2)
+        ux, uy = components(uav_pos, 2)
+        ixx, ixy, iyy = self.position_information(tx, ty, ux, uy)
+        z = 0.0 * tx
+        return namespace(tx, ux).matrix([[ixx, z, ixy, z], [z, z, z, z],
+                                         [ixy, z, iyy, z], [z, z, z, z]])
+
+    def residual(self, z, z_pred):
+        """Innovation ``z - z_pred`` with the bearing component wrapped to [-pi, pi)."""
+        d = np.asarray(z, dtype=float) - np.asarray(z_pred, dtype=float)
+        if self.has_bearing:
+            d = d.copy()
+            d[..., -1] = wrap_angle(d[..., -1])
+        return d
+
+    def in_range(self, target_pos, uav_pos) -> np.ndarray:
+        """True where the range is at least ``min_range`` (and the geometry is defined)."""
+        d = np.asarray(target_pos, dtype=float) - np.asarray(uav_pos, dtype=float)
+        return np.hypot(d[..., 0], d[..., 1]) >= max(self.min_range, 1e-9)

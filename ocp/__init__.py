@@ -1,0 +1,1 @@
+"""Optimal-control side: UAV model, the NMPC problem description and its solver backends."""

@@ -1,0 +1,1 @@
+"""Simulation side: plant, scenarios, controller registry, closed loop, results, campaigns, CLI."""

@@ -1,0 +1,178 @@
+"""Closed-loop results: one self-describing directory per run, readable with plain numpy.
+
+A run directory holds
+
+* ``results.npz`` — every deterministic array (see README "Result files");
+  identical bytes for identical seeds and code;
+* ``timing.npz`` — wall-clock arrays (``solve_time``, ``solver_time``),
+  which differ between otherwise identical runs;
+* ``meta.json`` — scenario, controller and its options, seed, package
+  versions, git commit, schema version.
+
+No pickles: arrays are loaded with ``allow_pickle=False``. A run is written
+to a temporary directory and renamed into place, so an interrupted write
+never leaves a directory that looks complete.
+"""
+from __future__ import annotations
+
+import io
+import json
+import os
+import shutil
+import subprocess
+import tempfile
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+SCHEMA_VERSION = 1
+RESULTS_FILE = "results.npz"
+TIMING_FILE = "timing.npz"
+META_FILE = "meta.json"
+TIMING_KEYS = ("solve_time", "solver_time")
+REQUIRED_ARRAYS = ("t", "uav_state", "control", "control_cmd", "target_state", "target_estimate",
+                   "target_covariance", "measurement", "measurement_status", "entropy",
+                   "solver_iterations", "solver_status", "solver_success", "fallback")
+
+
+class ResultsError(ValueError):
+    """A results directory cannot be written or read. ``str(err)`` is one line."""
+
+
+@dataclass
+class RunResult:
+    """Arrays of one closed-loop run and its metadata (see README for names and shapes)."""
+
+    arrays: dict[str, np.ndarray]
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        return self.arrays[key]
+
+    def __contains__(self, key: str) -> bool:
+        return key in self.arrays
+
+    @property
+    def steps(self) -> int:
+        return int(self.arrays["control"].shape[0])
+
+    # ------------------------------------------------------------- saving
+    def save(self, directory: str | Path, force: bool = False) -> Path:
+        """Write the run to ``directory`` atomically.
+
+        Refuses (ResultsError) to replace an existing directory unless ``force``.
+        """
+        out = Path(directory)
+        if out.exists() and not force:
+            raise ResultsError(f"{out}: already exists; pass --force (force=True) to overwrite it")
+        if out.exists() and not out.is_dir():
+            raise ResultsError(f"{out}: exists and is not a directory")
+        parent = out.parent if str(out.parent) else Path(".")
+        try:
+            parent.mkdir(parents=True, exist_ok=True)
+            tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=parent))
+        except OSError as err:
+            raise ResultsError(f"{out}: cannot write here: {err.strerror or err}") from None
+        try:
+            det = {k: v for k, v in self.arrays.items() if k not in TIMING_KEYS}
+            timing = {k: v for k, v in self.arrays.items() if k in TIMING_KEYS}
+            write_npz(tmp / RESULTS_FILE, det)
+            write_npz(tmp / TIMING_FILE, timing)
+            meta = dict(self.meta)
+            meta["schema_version"] = SCHEMA_VERSION
+            (tmp / META_FILE).write_text(json.dumps(meta, indent=2, sort_keys=True, default=_json_default) + "\n")
+            if out.exists():
+                shutil.rmtree(out)
+            os.replace(tmp, out)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        return out
+
+    @classmethod
+    def load(cls, directory: str | Path) -> "RunResult":
+        """Read a run directory; ResultsError with one clear line if it is incomplete or corrupt."""
+        d = Path(directory)
+        if not d.is_dir():
+            raise ResultsError(f"{d}: no such results directory")
+        meta_path = d / META_FILE
+        try:
+            meta = json.loads(meta_path.read_text())
+        except FileNotFoundError:
+            raise ResultsError(f"{d}: {META_FILE} is missing; not a complete run directory") from None
+        except (json.JSONDecodeError, UnicodeDecodeError) as err:
+            raise ResultsError(f"{meta_path}: not valid JSON ({err})") from None
+        version = meta.get("schema_version")
+        if version != SCHEMA_VERSION:
+            raise ResultsError(f"{meta_path}: schema_version {version!r} is not supported "
+                               f"(this version reads {SCHEMA_VERSION})")
+        arrays = read_npz(d / RESULTS_FILE)
+        if (d / TIMING_FILE).exists():
+            arrays.update(read_npz(d / TIMING_FILE))
+        missing = [k for k in REQUIRED_ARRAYS if k not in arrays]
+        if missing:
+            raise ResultsError(f"{d / RESULTS_FILE}: missing arrays {', '.join(missing)}")
+        return cls(arrays=arrays, meta=meta)
+
+
+def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    """Write an uncompressed .npz with fixed zip timestamps (byte-reproducible)."""
+    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_STORED) as zf:
+        for name in sorted(arrays):
+            arr = np.asarray(arrays[name])
+            if arr.dtype == object:
+                raise ResultsError(f"array {name!r} has dtype object; refusing to pickle")
+            buf = io.BytesIO()
+            np.lib.format.write_array(buf, arr, allow_pickle=False)
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            info.external_attr = 0o644 << 16
+            zf.writestr(info, buf.getvalue())
+
+
+def read_npz(path: Path) -> dict[str, np.ndarray]:
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            return {k: data[k] for k in data.files}
+    except FileNotFoundError:
+        raise ResultsError(f"{path}: file is missing") from None
+    except (zipfile.BadZipFile, ValueError, OSError, EOFError) as err:
+        raise ResultsError(f"{path}: cannot be read (truncated or corrupt: {err})") from None
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    raise TypeError(f"cannot store {type(obj).__name__} in meta.json")
+
+
+def environment_info() -> dict[str, Any]:
+    """Package versions and the git commit of the toolkit, if it is a checkout."""
+    import platform
+
+    import casadi
+    import scipy
+
+    info: dict[str, Any] = {"python": platform.python_version(), "numpy": np.__version__,
+                            "scipy": scipy.__version__, "casadi": casadi.__version__}
+    try:
+        from importlib.metadata import version
+        info["uavtrack"] = version("uavtrack")
+    except Exception:
+        info["uavtrack"] = "not installed"
+    info["git_commit"] = _git_commit()
+    return info
+
+
+def _git_commit() -> str | None:
+    here = Path(__file__).resolve().parent
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True,
+                             text=True, timeout=5)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() if out.returncode == 0 else None
