@@ -117,8 +117,13 @@ class SensorModel:
 
         The contribution lives entirely in the position sub-space of the
         target state; these three numbers are its 2x2 symmetric block.
+        For planning, the squared range is floored at ``min_range**2`` so the
+        expression stays finite (and smooth away from the floor) when a
+        predicted UAV position passes over the target.
         """
-        _, dx, dy, r2, _ = _geometry(tx, ty, ux, uy)
+        ns, dx, dy, r2, _ = _geometry(tx, ty, ux, uy)
+        if self.min_range > 0:
+            r2 = ns.fmax(r2, self.min_range**2)
         ixx = ixy = iyy = 0.0
         if self.has_range:
             a = 1.0 / (self.sigma_range**2 * r2)

@@ -1,0 +1,126 @@
+"""Numpy reference evaluation of the NMPC prediction and objective (paper eq. 3, 7, 9, 12, 17-19).
+
+This is the ground truth every backend is tested against: a backend's
+symbolic prediction must reproduce :func:`predict` to 1e-10 and its
+objective must equal :func:`normalized_objective`.
+
+Shapes: n UAVs, N = ``problem.horizon`` stages, S = ``problem.n_samples``
+sample times in the look-ahead. A *plan* is an (N, n, 2) array of commands.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from estimation.linalg import logdet_spd, spd_inverse, symmetrize
+from ocp.problem import TrackingProblem
+from ocp.uav_model import euler_step
+
+_TINY = 1e-300
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """The predicted look-ahead. Index 0 is the current time, 1..S the samples ahead.
+
+    uav_state : (S+1, n, 5); target_mean : (S+1, 4); information : (S+1, 4, 4);
+    stage_cost : (S,) the objective's L(Y_j) for j = 1..S.
+    """
+
+    uav_state: np.ndarray
+    target_mean: np.ndarray
+    information: np.ndarray
+    stage_cost: np.ndarray
+
+
+def expand_plan(problem: TrackingProblem, plan: np.ndarray) -> np.ndarray:
+    """Per-sample commands (S, n, 2) from a stage plan (N, n, 2) (move blocking)."""
+    plan = np.asarray(plan, dtype=float)
+    expected = (problem.horizon, problem.n_uavs, 2)
+    if plan.shape != expected:
+        raise ValueError(f"plan must have shape {expected}, got {plan.shape}")
+    return np.repeat(plan, problem.stage_span, axis=0)
+
+
+def stage_cost(objective: str, Y: np.ndarray) -> float:
+    """L(Y) for one information matrix (4, 4): see :mod:`ocp.problem`."""
+    if objective == "logdet":
+        return -logdet_spd(Y)
+    if objective == "det":
+        return -float(np.linalg.det(Y))                          # eq. (18)
+    if objective == "trace":
+        return float(np.trace(spd_inverse(Y)))
+    raise ValueError(f"unknown objective {objective!r}")
+
+
+def information_gain(problem: TrackingProblem, target_pos: np.ndarray, uav_pos: np.ndarray) -> np.ndarray:
+    """Sum over UAVs of H^T R^-1 H (eq. 9) as a 4x4 matrix; uav_pos (n, 2), target_pos (2,)."""
+    gain = np.zeros((4, 4))
+    for sensor, p in zip(problem.sensors, uav_pos):
+        ixx, ixy, iyy = sensor.position_information(target_pos[0], target_pos[1], p[0], p[1])
+        gain[0, 0] += ixx
+        gain[0, 2] += ixy
+        gain[2, 0] += ixy
+        gain[2, 2] += iyy
+    return gain
+
+
+def predict(problem: TrackingProblem, uav_state: np.ndarray, plan: np.ndarray,
+            target_mean: np.ndarray, target_information: np.ndarray) -> Prediction:
+    """Propagate UAVs, target mean and information matrix over the look-ahead."""
+    commands = expand_plan(problem, plan)
+    S, n = problem.n_samples, problem.n_uavs
+    F, Q = problem.target_model.F, problem.target_model.Q
+    tau_v, tau_w = problem.tau_v, problem.tau_w
+    xs = np.empty((S + 1, n, 5))
+    ms = np.empty((S + 1, 4))
+    Ys = np.empty((S + 1, 4, 4))
+    costs = np.empty(S)
+    xs[0] = uav_state
+    ms[0] = target_mean
+    Ys[0] = symmetrize(np.asarray(target_information, dtype=float))
+    for j in range(1, S + 1):
+        xs[j] = euler_step(xs[j - 1], commands[j - 1], problem.Ts, tau_v, tau_w)   # eq. (3)
+        ms[j] = F @ ms[j - 1]                                                        # eq. (4), noise-free
+        Y_pred = spd_inverse(F @ spd_inverse(Ys[j - 1]) @ F.T + Q)                   # eq. (7)
+        Ys[j] = symmetrize(Y_pred + information_gain(problem, ms[j, [0, 2]], xs[j, :, :2]))  # eq. (12)
+        costs[j - 1] = stage_cost(problem.objective, Ys[j])
+    return Prediction(uav_state=xs, target_mean=ms, information=Ys, stage_cost=costs)
+
+
+def raw_objective(problem: TrackingProblem, uav_state, plan, target_mean, target_information) -> float:
+    """J = sum_j L(Y_j) over the look-ahead (eq. 19 with the chosen L)."""
+    return float(np.sum(predict(problem, uav_state, plan, target_mean, target_information).stage_cost))
+
+
+def smoothing_penalty(problem: TrackingProblem, uav_state: np.ndarray, plan: np.ndarray) -> float:
+    """sum_m sum_i ||W (u_{i,m} - u_{i,m-1})||^2 with u_{i,-1} = current [v, omega], W = 1/range."""
+    plan = np.asarray(plan, dtype=float)
+    prev = np.concatenate([np.asarray(uav_state, dtype=float)[None, :, 3:5], plan[:-1]], axis=0)
+    d = (plan - prev) / problem.control_range
+    return float(np.sum(d * d))
+
+
+@dataclass(frozen=True)
+class Normalization:
+    """Per-solve objective normalization: ``Phi = (J - J_hold) / sigma + rho * smoothing``."""
+
+    J_hold: float
+    sigma: float
+
+
+def normalization(problem: TrackingProblem, uav_state, target_mean, target_information) -> Normalization:
+    """J of the hold plan and the scale sigma = objective_scale * max(|J_hold|, tiny)."""
+    J_hold = raw_objective(problem, uav_state, problem.hold_plan(uav_state), target_mean, target_information)
+    sigma = problem.settings.objective_scale * max(abs(J_hold), _TINY)
+    return Normalization(J_hold=J_hold, sigma=sigma)
+
+
+def normalized_objective(problem: TrackingProblem, uav_state, plan, target_mean, target_information,
+                         norm: Normalization | None = None) -> float:
+    """Phi: the objective every backend minimizes (see :mod:`ocp.problem`)."""
+    if norm is None:
+        norm = normalization(problem, uav_state, target_mean, target_information)
+    J = raw_objective(problem, uav_state, plan, target_mean, target_information)
+    return (J - norm.J_hold) / norm.sigma + problem.settings.smoothing * smoothing_penalty(problem, uav_state, plan)

@@ -1,0 +1,237 @@
+"""The NMPC problem description shared unchanged by every solver backend (paper section 3).
+
+At time k the planner chooses, for every UAV i, the commands
+``u_{i,k}, ..., u_{i,k+N-1}`` (N = ``horizon`` stages of ``stage_span``
+sample times each) that minimize the predicted uncertainty of the fused
+target estimate over the look-ahead (eq. 19-20):
+
+* UAV states follow the Euler model (eq. 3) under each stage's constant command;
+* the target mean is propagated by F (eq. 4) from the current estimate;
+* the information matrix follows the EIF prediction (eq. 7) and gains every
+  UAV's predicted measurement information ``H^T R^-1 H`` at its predicted
+  position (eq. 9, 12), at every sample time of the look-ahead;
+* the stage cost L(Y_j) is summed over all ``horizon * stage_span`` samples.
+
+Objectives (``objective``):
+
+``logdet`` (default)
+    ``L = -log det Y``: the Gaussian entropy of eq. (17) up to constants.
+    Additive over UAVs' information in the right way, scale-free (a factor
+    on Y shifts L by a constant), and numerically tame over the whole
+    mission, while ``det Y`` spans some eight orders of magnitude.
+``det``
+    ``L = -det Y``: the paper's literal eq. (18)-(19).
+``trace``
+    ``L = trace(Y^-1)``: A-optimal design, the summed variances.
+
+Backends minimize the *normalized* objective of :func:`ocp.prediction.normalized_objective`:
+``Phi = (J - J_hold) / sigma + rho * sum ||W (u_m - u_{m-1})||^2`` where
+``J_hold`` is the value of holding the current speed and yaw rate for the whole
+look-ahead, ``sigma = objective_scale * max(|J_hold|, tiny)``, W divides each
+control by its bound range and ``u_{-1}`` is the current ``[v, omega]``. The
+normalization is redone at every solve, so the problem is equally well
+scaled at 113 km and at 1 km; the small smoothing term ``rho`` keeps the
+trailing controls, which cannot influence J (with Ts = tau the speed and
+yaw-rate lags are pure one-step delays), well defined.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from estimation.sensors import SensorModel
+from estimation.target_model import TargetModel
+from ocp.uav_model import UAVParams
+from ocp.validation import ConfigError, as_bool, as_choice, as_float, as_int, check_keys
+
+OBJECTIVES = ("logdet", "det", "trace")
+
+_NMPC_KEYS = ("horizon", "stage_span", "objective", "objective_scale", "smoothing",
+              "min_standoff", "min_separation", "state_bounds", "time_limit", "options")
+
+
+@dataclass(frozen=True)
+class NMPCSettings:
+    """The ``[nmpc]`` scenario table (all optional).
+
+    horizon : number of prediction stages N (paper: Np = 9).
+    stage_span : sample times per stage (1 = the paper). ``> 1`` looks
+        ``horizon * stage_span`` samples ahead with the same number of
+        decision variables (move blocking: the command is held over a stage).
+    objective : one of ``OBJECTIVES``.
+    objective_scale : relative normalization ``sigma / |J_hold|`` (see module doc).
+    smoothing : weight rho of the control-change penalty in normalized units.
+    min_standoff : m; if > 0, every predicted UAV position keeps at least this
+        distance from the predicted target mean (hard constraint). 0 = off.
+    min_separation : m; if > 0, every pair of UAVs keeps at least this distance. 0 = off.
+    state_bounds : if true, the predicted speed and yaw-rate *states* stay within
+        the control bounds of eq. (2) as hard constraints.
+    time_limit : s of wall time per solve; 0 = none.
+    options : per-backend option tables, e.g. ``{"ipopt": {"ipopt.max_iter": 200}}``;
+        each backend checks its own.
+    """
+
+    horizon: int = 9
+    stage_span: int = 1
+    objective: str = "logdet"
+    objective_scale: float = 1e-4
+    smoothing: float = 1e-4
+    min_standoff: float = 0.0
+    min_separation: float = 0.0
+    state_bounds: bool = False
+    time_limit: float = 0.0
+    options: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
+
+    @classmethod
+    def from_table(cls, table: Mapping[str, Any], where: str = "[nmpc]") -> "NMPCSettings":
+        """Validate a ``[nmpc]`` table; ConfigError naming the field on any problem."""
+        check_keys(table, where, optional=_NMPC_KEYS)
+        d = cls()
+        opts = table.get("options", {})
+        if not isinstance(opts, dict) or not all(isinstance(v, dict) for v in opts.values()):
+            raise ConfigError(f"{where} options must be a table of per-backend tables, "
+                              f"e.g. [nmpc.options.ipopt]; got {opts!r}")
+        return cls(
+            horizon=as_int(table.get("horizon", d.horizon), "horizon", where, ge=1, le=200),
+            stage_span=as_int(table.get("stage_span", d.stage_span), "stage_span", where, ge=1, le=100),
+            objective=as_choice(table.get("objective", d.objective), "objective", OBJECTIVES, where),
+            objective_scale=as_float(table.get("objective_scale", d.objective_scale), "objective_scale",
+                                     where, gt=0),
+            smoothing=as_float(table.get("smoothing", d.smoothing), "smoothing", where, ge=0),
+            min_standoff=as_float(table.get("min_standoff", d.min_standoff), "min_standoff", where, ge=0),
+            min_separation=as_float(table.get("min_separation", d.min_separation), "min_separation",
+                                    where, ge=0),
+            state_bounds=as_bool(table.get("state_bounds", d.state_bounds), "state_bounds", where),
+            time_limit=as_float(table.get("time_limit", d.time_limit), "time_limit", where, ge=0),
+            options=MappingProxyType({k: MappingProxyType(dict(v)) for k, v in opts.items()}),
+        )
+
+    def backend_options(self, backend: str) -> dict[str, Any]:
+        """The option table for ``backend`` (a copy; {} if none)."""
+        return dict(self.options.get(backend, {}))
+
+
+@dataclass(frozen=True)
+class TrackingProblem:
+    """Everything a backend needs to build its solver, frozen once built.
+
+    Attributes
+    ----------
+    Ts : sample time (s).
+    uavs : per-UAV performance parameters (n entries).
+    sensors : per-UAV sensor models (n entries).
+    target_model : NCV model with F, Q of eq. (4)-(5) at ``Ts``.
+    settings : the validated :class:`NMPCSettings`.
+    """
+
+    Ts: float
+    uavs: tuple[UAVParams, ...]
+    sensors: tuple[SensorModel, ...]
+    target_model: TargetModel
+    settings: NMPCSettings
+
+    def __post_init__(self):
+        if not (np.isfinite(self.Ts) and self.Ts > 0):
+            raise ConfigError(f"Ts = {self.Ts!r}: must be a finite number > 0")
+        if len(self.uavs) == 0 or len(self.uavs) != len(self.sensors):
+            raise ConfigError(f"need one sensor per UAV and at least one UAV; got {len(self.uavs)} UAVs "
+                              f"and {len(self.sensors)} sensors")
+        if abs(self.target_model.Ts - self.Ts) > 1e-12:
+            raise ConfigError(f"target model Ts = {self.target_model.Ts!r} differs from the problem's Ts = {self.Ts!r}")
+        lo, hi = self.control_lower, self.control_upper
+        if np.any(lo > hi):
+            raise ConfigError(f"control bounds have lower > upper: lower {lo.tolist()}, upper {hi.tolist()}")
+
+    @classmethod
+    def build(cls, Ts: float, uavs: Sequence[UAVParams], sensors: Sequence[SensorModel],
+              target_model: TargetModel, settings: NMPCSettings | None = None) -> "TrackingProblem":
+        return cls(Ts=float(Ts), uavs=tuple(uavs), sensors=tuple(sensors), target_model=target_model,
+                   settings=settings or NMPCSettings())
+
+    # --------------------------------------------------------------- sizes
+    @property
+    def n_uavs(self) -> int:
+        return len(self.uavs)
+
+    @property
+    def horizon(self) -> int:
+        """Number of stages N (= number of distinct commands per UAV in a plan)."""
+        return self.settings.horizon
+
+    @property
+    def stage_span(self) -> int:
+        return self.settings.stage_span
+
+    @property
+    def n_samples(self) -> int:
+        """Sample times in the look-ahead: ``horizon * stage_span``."""
+        return self.settings.horizon * self.settings.stage_span
+
+    @property
+    def lookahead(self) -> float:
+        """Look-ahead time (s)."""
+        return self.n_samples * self.Ts
+
+    @property
+    def objective(self) -> str:
+        return self.settings.objective
+
+    # -------------------------------------------------------------- bounds
+    @property
+    def control_lower(self) -> np.ndarray:
+        """(n, 2) lower command bounds, eq. (2)."""
+        return np.array([u.control_lower for u in self.uavs])
+
+    @property
+    def control_upper(self) -> np.ndarray:
+        """(n, 2) upper command bounds, eq. (2)."""
+        return np.array([u.control_upper for u in self.uavs])
+
+    @property
+    def control_range(self) -> np.ndarray:
+        """(n, 2) ``upper - lower``: the scale W^-1 of the smoothing term."""
+        return self.control_upper - self.control_lower
+
+    @property
+    def tau_v(self) -> np.ndarray:
+        return np.array([u.tau_v for u in self.uavs])
+
+    @property
+    def tau_w(self) -> np.ndarray:
+        return np.array([u.tau_w for u in self.uavs])
+
+    def plan_in_bounds(self, plan: np.ndarray, tol: float = 1e-9) -> bool:
+        """True if a plan (N, n, 2) satisfies eq. (2) to ``tol``."""
+        plan = np.asarray(plan)
+        return bool(np.all(plan >= self.control_lower - tol) and np.all(plan <= self.control_upper + tol))
+
+    def hold_plan(self, uav_state: np.ndarray) -> np.ndarray:
+        """The plan (N, n, 2) that holds each UAV's current speed and yaw rate (clipped to bounds)."""
+        u = np.clip(np.asarray(uav_state)[:, 3:5], self.control_lower, self.control_upper)
+        return np.broadcast_to(u, (self.horizon,) + u.shape).copy()
+
+    def cruise_plan(self) -> np.ndarray:
+        """The plan (N, n, 2) of cruise commands ``[v0, 0]`` (the paper's U0)."""
+        u = np.array([p.cruise_control for p in self.uavs])
+        return np.broadcast_to(u, (self.horizon,) + u.shape).copy()
+
+    def check_instance(self, uav_state: np.ndarray, target_mean: np.ndarray,
+                       target_information: np.ndarray) -> None:
+        """Refuse a planning instance with wrong shapes or non-finite / non-SPD data (ConfigError)."""
+        from estimation.linalg import is_spd
+
+        n = self.n_uavs
+        x = np.asarray(uav_state, dtype=float)
+        if x.shape != (n, 5) or not np.all(np.isfinite(x)):
+            raise ConfigError(f"uav_state must be a finite ({n}, 5) array; got shape {x.shape}"
+                              + ("" if x.shape != (n, 5) else " with non-finite entries"))
+        m = np.asarray(target_mean, dtype=float)
+        if m.shape != (4,) or not np.all(np.isfinite(m)):
+            raise ConfigError(f"target_mean must be a finite (4,) array; got {m!r}")
+        Y = np.asarray(target_information, dtype=float)
+        if Y.shape != (4, 4) or not is_spd(Y):
+            raise ConfigError("target_information must be a symmetric positive-definite (4, 4) matrix; "
+                              f"got {Y.tolist()!r}")
