@@ -1,0 +1,54 @@
+"""Solver backends for the NMPC problem, selected by name.
+
+``make_backend("ipopt", problem, options)`` builds one; unknown names are
+refused with the list of known ones. Backend modules register themselves
+with :func:`register_backend` when imported; the modules listed in
+``_BACKEND_MODULES`` are imported on first use.
+"""
+from __future__ import annotations
+
+import importlib
+from typing import Any, Mapping
+
+from ocp.backends.base import Backend, BackendSolution, PlanningInstance, WarmStart
+from ocp.problem import TrackingProblem
+from ocp.validation import ConfigError
+
+_BACKENDS: dict[str, type[Backend]] = {}
+_BACKEND_MODULES: tuple[str, ...] = ()
+_loaded = False
+
+
+def register_backend(cls: type[Backend]) -> type[Backend]:
+    """Class decorator: make ``cls`` available under ``cls.name``."""
+    _BACKENDS[cls.name] = cls
+    return cls
+
+
+def _load() -> None:
+    global _loaded
+    if not _loaded:
+        _loaded = True
+        for mod in _BACKEND_MODULES:
+            importlib.import_module(mod)
+
+
+def available_backends() -> list[str]:
+    _load()
+    return sorted(_BACKENDS)
+
+
+def backend_class(name: str) -> type[Backend]:
+    _load()
+    if name not in _BACKENDS:
+        raise ConfigError(f"unknown NMPC backend {name!r}; known backends: {', '.join(available_backends())}")
+    return _BACKENDS[name]
+
+
+def make_backend(name: str, problem: TrackingProblem, options: Mapping[str, Any] | None = None) -> Backend:
+    """Construct backend ``name`` for ``problem`` with its ``options`` table."""
+    return backend_class(name)(problem, options)
+
+
+__all__ = ["Backend", "BackendSolution", "PlanningInstance", "WarmStart", "register_backend",
+           "available_backends", "backend_class", "make_backend"]
