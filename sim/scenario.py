@@ -52,6 +52,20 @@ class TargetSpec:
                          self.position[1], self.speed * math.sin(self.heading)])
 
 
+def _equal_fields(a, b) -> bool:
+    """Field-wise equality of two dataclasses of the same type, comparing arrays by value."""
+    if type(a) is not type(b):
+        return NotImplemented
+    for name in a.__dataclass_fields__:
+        x, y = getattr(a, name), getattr(b, name)
+        if isinstance(x, np.ndarray) or isinstance(y, np.ndarray):
+            if not np.array_equal(x, y):
+                return False
+        elif x != y:
+            return False
+    return True
+
+
 @dataclass(frozen=True)
 class FilterSpec:
     """The EIF's prior and gate. P0 (4, 4) in (m, m/s)^2 units."""
@@ -59,6 +73,8 @@ class FilterSpec:
     P0: np.ndarray
     initial_estimate: str          # "sampled": truth + N(0, P0) draw; "truth": the true state
     gate_probability: float | None  # None: no innovation gate
+
+    __eq__ = _equal_fields   # P0 is an array: compare by value
 
 
 @dataclass(frozen=True)
@@ -69,6 +85,8 @@ class UAVSpec:
     params: UAVParams
     sensor: SensorModel
     dropout_probability: float
+
+    __eq__ = _equal_fields   # initial_state is an array: compare by value
 
 
 @dataclass(frozen=True)
@@ -84,7 +102,7 @@ class Scenario:
     uavs: tuple[UAVSpec, ...]
     controller: str
     raw: dict[str, Any] = field(repr=False, compare=False)
-    source: str = ""
+    source: str = field(default="", compare=False)   # provenance only, not content
 
     # -------------------------------------------------------------- derived
     @property
