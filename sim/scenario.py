@@ -24,7 +24,7 @@ from estimation.sensors import SENSOR_KINDS, SensorModel
 from estimation.target_model import TargetModel
 from ocp.uav_model import UAVParams
 from ocp.validation import (ConfigError, as_bool, as_choice, as_float, as_int, as_vector,
-                            check_keys)
+                            check_keys, where_prefix)
 
 _TOP_KEYS = ("name", "description", "Ts", "duration", "seed", "target", "filter", "sensor",
              "fleet", "uav", "controller")
@@ -217,7 +217,7 @@ def _parse_fleet_values(table: dict, base: dict, where: str) -> dict:
     for key in ("v0", "dv_max", "w_max", "tau_v", "tau_w"):
         out[key] = as_float(merged[key], key, where, gt=0)
     if out["dv_max"] >= out["v0"]:
-        raise ConfigError(f"{where}dv_max = {out['dv_max']!r}: must be < v0 = {out['v0']!r} "
+        raise ConfigError(f"{where_prefix(where)}dv_max = {out['dv_max']!r}: must be < v0 = {out['v0']!r} "
                           "(the slowest commanded speed must stay positive)")
     out["dropout_probability"] = as_float(merged["dropout_probability"], "dropout_probability",
                                           where, ge=0, le=1)
