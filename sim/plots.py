@@ -50,9 +50,17 @@ def _new_figure(width: float, height: float) -> Figure:
     return fig
 
 
-def _legend_outside(ax, **kw) -> None:
-    """Legend to the right of the axes, so it never hides data."""
-    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, fontsize="small", **kw)
+def _figure_legend(fig: Figure, axes) -> None:
+    """One legend for the panels of ``fig``, outside on the right, so it hides no data
+    and the stacked panels keep equal widths (entries with the same label are merged)."""
+    handles, labels = [], []
+    for ax in axes:
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            if lab not in labels:
+                handles.append(h)
+                labels.append(lab)
+    if handles:
+        fig.legend(handles, labels, loc="outside right upper", fontsize="small")
 
 
 def _colors(n: int) -> list:
@@ -121,39 +129,20 @@ def _map_scale(*arrays: np.ndarray) -> tuple[float, str]:
 
 
 # ------------------------------------------------------------------ figures
-def trajectories_figure(uav_xy: np.ndarray, target_xy: np.ndarray,
-                        estimate_xy: np.ndarray | None = None, *,
-                        labels: Sequence[str] | None = None, title: str = "Trajectories") -> Figure:
-    """UAV tracks, true target track and (optionally) the estimated target track.
+def _extent(*arrays) -> float:
+    pts = np.concatenate([np.asarray(a, dtype=float).reshape(-1, 2) for a in arrays if a is not None])
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    return float(np.max(np.ptp(pts, axis=0))) if len(pts) else 0.0
 
-    Parameters
-    ----------
-    uav_xy : (K, n, 2) UAV positions (m).
-    target_xy : (K, 2) true target positions (m).
-    estimate_xy : (K, 2) estimated target positions (m), or None.
-    labels : n legend labels (default "UAV 1".."UAV n").
 
-    Circles mark the start of each track, squares its end. Equal aspect.
-    """
-    uav_xy = np.asarray(uav_xy, dtype=float)
-    target_xy = np.asarray(target_xy, dtype=float)
-    n = uav_xy.shape[1]
-    labels = list(labels) if labels is not None else uav_labels(n)
-    scale, unit = _map_scale(uav_xy.reshape(-1, 2), target_xy, estimate_xy)
-    fig = _new_figure(7.0, 6.0)
-    ax = fig.add_subplot()
-    for i, color in enumerate(_colors(n)):
-        p = uav_xy[:, i, :] * scale
-        ax.plot(p[:, 0], p[:, 1], color=color, lw=1.4, label=labels[i])
-        ax.plot(*p[0], "o", color=color, ms=6)
-        ax.plot(*p[-1], "s", color=color, ms=5)
-    tp = target_xy * scale
-    ax.plot(tp[:, 0], tp[:, 1], color="black", lw=2.0, label="target (true)")
-    ax.plot(*tp[0], "o", color="black", ms=6)
-    ax.plot(*tp[-1], "s", color="black", ms=5)
-    if estimate_xy is not None:
-        ep = np.asarray(estimate_xy, dtype=float) * scale
-        ax.plot(ep[:, 0], ep[:, 1], color="red", lw=1.0, ls="--", label="target (estimate)")
+def _draw_track(ax, xy, scale, color, label, lw, ls="-"):
+    p = xy * scale
+    ax.plot(p[:, 0], p[:, 1], color=color, lw=lw, ls=ls, label=label)
+    ax.plot(*p[0], "o", color=color, ms=6)
+    ax.plot(*p[-1], "s", color=color, ms=5)
+
+
+def _finish_map(ax, unit, title):
     ax.plot([], [], "o", color="gray", label="start")
     ax.plot([], [], "s", color="gray", label="end")
     ax.set_aspect("equal", adjustable="datalim")
@@ -162,6 +151,51 @@ def trajectories_figure(uav_xy: np.ndarray, target_xy: np.ndarray,
     ax.set_title(title)
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best", fontsize="small")
+
+
+def trajectories_figure(uav_xy: np.ndarray, target_xy: np.ndarray,
+                        estimate_xy: np.ndarray | None = None, *,
+                        labels: Sequence[str] | None = None, title: str = "Trajectories",
+                        zoom: bool | None = None) -> Figure:
+    """UAV tracks, true target track and (optionally) the estimated target track.
+
+    Parameters
+    ----------
+    uav_xy : (K, n, 2) UAV positions (m).
+    target_xy : (K, 2) true target positions (m).
+    estimate_xy : (K, 2) estimated target positions (m), or None.
+    labels : n legend labels (default "UAV 1".."UAV n").
+    zoom : add a second panel with the target track alone, where truth and
+        estimate can be told apart. None: only if the target's track is
+        small (< 20 %) against the whole map.
+
+    Circles mark the start of each track, squares its end. Equal aspect.
+    """
+    uav_xy = np.asarray(uav_xy, dtype=float)
+    target_xy = np.asarray(target_xy, dtype=float)
+    estimate_xy = None if estimate_xy is None else np.asarray(estimate_xy, dtype=float)
+    n = uav_xy.shape[1]
+    labels = list(labels) if labels is not None else uav_labels(n)
+    scale, unit = _map_scale(uav_xy.reshape(-1, 2), target_xy, estimate_xy)
+    if zoom is None:
+        zoom = _extent(target_xy, estimate_xy) < 0.2 * _extent(uav_xy.reshape(-1, 2), target_xy)
+    fig = _new_figure(12.5 if zoom else 7.0, 6.0)
+    axes = fig.subplots(1, 2, width_ratios=[1.4, 1.0]) if zoom else [fig.add_subplot()]
+    ax = axes[0]
+    for i, color in enumerate(_colors(n)):
+        _draw_track(ax, uav_xy[:, i, :], scale, color, labels[i], 1.4)
+    _draw_track(ax, target_xy, scale, "black", "target (true)", 2.0)
+    if estimate_xy is not None:
+        ep = estimate_xy * scale
+        ax.plot(ep[:, 0], ep[:, 1], color="red", lw=1.0, ls="--", label="target (estimate)")
+    _finish_map(ax, unit, title)
+    if zoom:
+        ax = axes[1]
+        zscale, zunit = _map_scale(target_xy, estimate_xy)
+        _draw_track(ax, target_xy, zscale, "black", "target (true)", 1.6)
+        if estimate_xy is not None:
+            _draw_track(ax, estimate_xy, zscale, "red", "target (estimate)", 0.8)
+        _finish_map(ax, zunit, "Target track (zoom)")
     return fig
 
 
@@ -192,18 +226,18 @@ def los_angles_figure(t: np.ndarray, uav_xy: np.ndarray, target_xy: np.ndarray, 
     ax.set_ylabel("bearing from target (deg)")
     ax.set_title("Line-of-sight angles seen from the target")
     ax.grid(True, alpha=0.3)
-    _legend_outside(ax)
     if n > 1:
         sep = np.rad2deg(separation_angles(uav_xy, target_xy))
         ax = axes[1]
         for i in range(1, n):
-            ax.plot(t, sep[:, i - 1], color=colors[i], label=f"{labels[i]} - {labels[0]}")
+            ax.plot(t, sep[:, i - 1], color=colors[i])   # colour = UAV i, as above
         ax.set_ylabel(f"angle to {labels[0]} at target (deg)")
+        ax.set_title(f"Angle at the target between each UAV and {labels[0]}", fontsize="medium")
         top = float(np.nanmax(sep)) if np.any(np.isfinite(sep)) else 180.0
         ax.set_ylim(0, min(180.0, max(10.0, 1.1 * top)))
         ax.grid(True, alpha=0.3)
-        _legend_outside(ax)
     axes[-1].set_xlabel("time (s)")
+    _figure_legend(fig, axes[:1])
     return fig
 
 
@@ -272,14 +306,14 @@ def speed_yaw_rate_figure(t: np.ndarray, uav_state: np.ndarray, control: np.ndar
         ttl = f"{name} against the bounds of eq. (2)"
         if clipped is not None and np.any(clipped[:, j] > 0):
             if n <= 3:
-                ttl += " - command clipped: " + ", ".join(
-                    f"{labels[i]} {int(clipped[i, j])}" for i in range(n) if clipped[i, j]) + f" of {K} steps"
+                ttl += "\ncommand clipped at " + ", ".join(
+                    f"{labels[i]}: {int(clipped[i, j])}" for i in range(n)) + f" of {K} steps"
             else:
-                ttl += f" - command clipped at {int(np.sum(clipped[:, j]))} of {n * K} UAV-steps"
+                ttl += f"\ncommand clipped at {int(np.sum(clipped[:, j]))} of {n * K} UAV-steps"
         ax.set_title(ttl, fontsize="medium")
         ax.grid(True, alpha=0.3)
-        _legend_outside(ax)
     axes[-1].set_xlabel("time (s)")
+    _figure_legend(fig, axes)
     return fig
 
 
@@ -324,15 +358,13 @@ def error_entropy_figure(t: np.ndarray, position_errors, entropies, *,
     ax_e.set_ylabel(error_label)
     ax_e.set_title("Target position error")
     ax_e.grid(True, which="both", alpha=0.3)
-    _legend_outside(ax_e)
     for c, (label, h) in zip(colors, ents.items()):
         ax_h.plot(t, h, color=c, lw=1.2, label=label)
     ax_h.set_ylabel("entropy (nats)")
     ax_h.set_title("Entropy of the target estimate, eq. (17)")
     ax_h.grid(True, alpha=0.3)
-    if len(ents) > 1:
-        _legend_outside(ax_h)
     ax_h.set_xlabel("time (s)")
+    _figure_legend(fig, [ax_e, ax_h] if len(ents) > 1 else [ax_e])
     return fig
 
 
@@ -344,6 +376,7 @@ def save_figure(fig: Figure, path: str | Path) -> Path:
     try:
         with os.fdopen(fd, "wb") as fh:
             fig.savefig(fh, format="png", dpi=_DPI)
+        os.chmod(tmp, 0o644)   # mkstemp makes it private (0600)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

@@ -74,6 +74,7 @@ class RunResult:
         try:
             parent.mkdir(parents=True, exist_ok=True)
             tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=parent))
+            tmp.chmod(0o755)   # mkdtemp makes it private (0700); a run directory is for sharing
         except OSError as err:
             raise ResultsError(f"{out}: cannot write here: {err.strerror or err}") from None
         try:

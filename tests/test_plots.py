@@ -42,6 +42,7 @@ def test_plot_run_writes_the_four_figures_as_valid_pngs(run_dir):
     for p in paths:
         assert p.parent == run_dir
         _assert_valid_png(p)
+        assert p.stat().st_mode & 0o044 == 0o044, "figures are readable by others"
     assert not [p for p in run_dir.iterdir() if p.name.startswith(".")], "no temporary files left"
 
 
@@ -120,7 +121,7 @@ def test_error_entropy_figure_overlays_labelled_curves():
                                {"IE-NMPC": np.linspace(9, 8, 50), "LVFG": np.linspace(9, 8.5, 50)},
                                error_label="position RMSE (m)")
     ax_e, ax_h = fig.axes
-    assert [tx.get_text() for tx in ax_e.get_legend().get_texts()] == ["IE-NMPC", "LVFG"]
+    assert [tx.get_text() for tx in fig.legends[0].get_texts()] == ["IE-NMPC", "LVFG"]
     assert ax_e.get_ylabel() == "position RMSE (m)" and ax_h.get_ylabel() == "entropy (nats)"
     assert ax_h.get_xlabel() == "time (s)"
     np.testing.assert_array_equal(ax_e.lines[1].get_ydata(), np.full(50, 16.6))

@@ -91,3 +91,8 @@ def test_results_file_loads_with_plain_numpy_without_pickle(result, tmp_path):
     with np.load(out / RESULTS_FILE, allow_pickle=False) as data:
         assert "solve_time" not in data.files      # wall-clock times live in timing.npz
         np.testing.assert_array_equal(data["target_state"], result["target_state"])
+
+
+def test_run_directory_is_readable_by_others(result, tmp_path):
+    out = result.save(tmp_path / "run")
+    assert out.stat().st_mode & 0o777 == 0o755
