@@ -40,6 +40,10 @@ def write_toml(path: Path, raw: dict) -> Path:
     return path
 
 
+DELETE = object()
+"""Marker for :func:`modified`: remove the key instead of setting it."""
+
+
 def modified(raw: dict, path: tuple, value) -> dict:
     """Copy of ``raw`` with ``raw[path[0]][path[1]]... = value``; value ``DELETE`` removes the key."""
     out = copy.deepcopy(raw)
@@ -51,9 +55,6 @@ def modified(raw: dict, path: tuple, value) -> dict:
     else:
         node[path[-1]] = value
     return out
-
-
-DELETE = object()
 
 
 class ScriptedController:

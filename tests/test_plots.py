@@ -8,7 +8,6 @@ import pytest
 from matplotlib.image import imread
 
 from sim.cli import main
-from sim.controllers import build_controller
 from sim.plots import (FIGURE_NAMES, continuous_bearings_deg, error_entropy_figure,
                        line_of_sight_bearings, los_angles_figure, plot_run, separation_angles,
                        speed_yaw_rate_figure, trajectories_figure)
