@@ -317,3 +317,53 @@ def test_closed_loop_is_bit_reproducible_for_a_seed():
     b = run_closed_loop(sc, build_controller(sc), seed=2, duration=20.0, progress=False)
     for key in ("uav_state", "control_cmd", "target_estimate"):
         np.testing.assert_array_equal(a[key], b[key])
+
+
+# ------------------------------------------------------- comparison script
+def _compare_module():
+    import importlib.util
+    path = Path(__file__).resolve().parents[1] / "examples" / "compare_lvfg.py"
+    spec = importlib.util.spec_from_file_location("compare_lvfg", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_compare_script_writes_figures_and_summary_for_paired_seeds(tmp_path, capsys):
+    import json
+    mod = _compare_module()
+    out = tmp_path / "cmp"
+    assert mod.main(["--controllers", "cruise,lvfg", "--seeds", "0-1", "--duration", "10",
+                     "--out", str(out)]) == 0
+    for name in mod.FIGURES + ("summary.json",):
+        assert (out / name).stat().st_size > 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["seeds"] == [0, 1] and set(summary["controllers"]) == {"cruise", "lvfg"}
+    assert summary["controllers"]["lvfg"]["describe"]["name"] == "lvfg"
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]     # no temp dir left
+
+
+def test_compare_script_refuses_unknown_controller_and_existing_output(tmp_path, capsys):
+    mod = _compare_module()
+    assert mod.main(["--controllers", "cruise,nosuch", "--out", str(tmp_path / "a")]) == 2
+    err = capsys.readouterr().err
+    assert "'nosuch'" in err and "lvfg" in err and err.count("\n") == 1
+    assert not (tmp_path / "a").exists()
+    keep = tmp_path / "b"
+    keep.mkdir()
+    (keep / "mine.txt").write_text("precious")
+    assert mod.main(["--controllers", "lvfg", "--seeds", "0", "--duration", "5", "--out", str(keep)]) == 2
+    assert "already exists" in capsys.readouterr().err
+    assert (keep / "mine.txt").read_text() == "precious"
+
+
+@pytest.mark.parametrize("text, seeds", [("0-3", [0, 1, 2, 3]), ("5,1,1", [1, 5]), ("0-1,7", [0, 1, 7])])
+def test_compare_script_seed_lists(text, seeds):
+    assert _compare_module().parse_seeds(text) == seeds
+
+
+@pytest.mark.parametrize("text", ["", "a", "3-1", "-2"])
+def test_compare_script_refuses_bad_seed_lists(text):
+    mod = _compare_module()
+    with pytest.raises(mod.UserError):
+        mod.parse_seeds(text)
