@@ -226,7 +226,8 @@ def execute_run(scenario_dict: dict[str, Any], controller: str, seed: int, durat
     Takes and returns plain data only: builds the scenario and the
     controller inside the worker, and returns the run's ``(arrays, meta)``
     (numpy arrays and a JSON-able dict) for the client to save. Deterministic
-    apart from the timing arrays and ``meta["campaign"]["wall_time_s"]``.
+    apart from the timing arrays and ``meta["campaign"]`` (``wall_time_s``: the
+    run's wall time in the worker; ``worker``: the worker's address).
     """
     from sim.controllers import build_controller
     from sim.runner import run_closed_loop
@@ -237,7 +238,17 @@ def execute_run(scenario_dict: dict[str, Any], controller: str, seed: int, durat
     result = run_closed_loop(scenario, ctrl, seed=seed, duration=duration, progress=False,
                              extra_meta={"campaign": {"config_hash": config_hash}})
     result.meta["campaign"]["wall_time_s"] = time.perf_counter() - t0
+    result.meta["campaign"]["worker"] = _worker_address()
     return result.arrays, result.meta
+
+
+def _worker_address() -> str | None:
+    """Address of the Dask worker running this task (None outside a worker)."""
+    try:
+        from distributed import get_worker
+        return str(get_worker().address)
+    except (ImportError, ValueError):
+        return None
 
 
 # ------------------------------------------------------- checking results
