@@ -32,6 +32,7 @@ import shutil
 import sys
 import tempfile
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator
@@ -489,7 +490,10 @@ def _quiet_dask_logs(verbose: bool) -> Iterator[None]:
 @contextlib.contextmanager
 def dask_client(workers: int | None = None, scheduler: str | None = None, *,
                 connect_timeout: float = 10.0, verbose: bool = False) -> Iterator[Any]:
-    """A ``distributed.Client``: on ``scheduler`` (address) if given, else on a new LocalCluster.
+    """A ``distributed.Client``: on ``scheduler`` if given, else on a new LocalCluster.
+
+    ``scheduler`` is an address (``tcp://host:8786``) or the path of a
+    scheduler file (``dask scheduler --scheduler-file PATH``).
 
     The local cluster has ``workers`` processes (default: the number of
     cores) of one thread each, with single-threaded BLAS/OpenMP, and
@@ -507,9 +511,10 @@ def dask_client(workers: int | None = None, scheduler: str | None = None, *,
                 "distributed.scheduler.allowed-failures": ALLOWED_FAILURES}
     with _quiet_dask_logs(verbose), dask.config.set(settings):
         if scheduler is not None:
+            target = {"scheduler_file": scheduler} if Path(scheduler).is_file() else {"address": scheduler}
             try:
-                client = Client(scheduler, timeout=connect_timeout, set_as_default=False)
-            except (OSError, TimeoutError, ValueError) as err:
+                client = Client(**target, timeout=connect_timeout, set_as_default=False)
+            except (OSError, TimeoutError, ValueError, KeyError) as err:
                 reason = str(err).splitlines()[0] if str(err) else type(err).__name__
                 raise CampaignError(f"cannot reach the Dask scheduler at {scheduler!r} within "
                                     f"{connect_timeout:g} s ({reason})") from None
@@ -525,9 +530,13 @@ def dask_client(workers: int | None = None, scheduler: str | None = None, *,
                 client.close()
             return
         n = (os.cpu_count() or 1) if workers is None else workers
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                               dashboard_address=None,
-                               silence_logs=logging.INFO if verbose else logging.ERROR)
+        with warnings.catch_warnings():
+            # Without a dashboard the scheduler still serves HTTP, on a random port
+            # when 8787 is taken (another cluster); that is not the user's concern.
+            warnings.filterwarnings("ignore", message=r"Port \d+ is already in use", category=UserWarning)
+            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                   dashboard_address=None,
+                                   silence_logs=logging.INFO if verbose else logging.ERROR)
         try:
             client = Client(cluster, set_as_default=False)
             try:
@@ -548,8 +557,8 @@ def run_campaign(plan: CampaignPlan, directory: str | Path, *, workers: int | No
     plan : from :func:`plan_campaign`.
     directory : the campaign directory (created if needed).
     workers : processes of the local cluster (default: number of cores).
-    scheduler : address of an existing Dask scheduler (``tcp://host:8786``)
-        instead of a local cluster.
+    scheduler : address of an existing Dask scheduler (``tcp://host:8786``),
+        or the path of its scheduler file, instead of a local cluster.
     client : an existing ``distributed.Client`` to use instead of either.
     connect_timeout : s to wait for the scheduler and its first worker.
     progress : progress bar over completed runs (None: if stderr is a terminal).

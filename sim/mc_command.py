@@ -22,7 +22,8 @@ def add_parser(subparsers) -> None:
     where.add_argument("--workers", type=int, metavar="W",
                        help="worker processes of the local Dask cluster (default: number of cores)")
     where.add_argument("--scheduler", metavar="ADDRESS",
-                       help="run on an existing Dask scheduler instead, e.g. tcp://host:8786")
+                       help="run on an existing Dask scheduler instead: its address (tcp://host:8786) "
+                            "or its scheduler file (dask scheduler --scheduler-file PATH)")
     p.add_argument("--connect-timeout", type=float, default=10.0, metavar="S",
                    help="s to wait for the scheduler and a first worker (default: 10)")
     p.add_argument("--out", required=True, metavar="DIR", help="campaign directory (created, or resumed)")

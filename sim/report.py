@@ -197,8 +197,9 @@ def aggregate_campaign(directory: str | Path) -> CampaignReport:
 def strip_timing(summary: dict[str, Any]) -> dict[str, Any]:
     """A copy of ``summary`` without its wall-clock (``timing``) entries."""
     out = json.loads(json.dumps(summary))
-    for entry in out.get("controllers", {}).values():
-        entry.pop("timing", None)
+    for campaign in out.get("campaigns", [out]):
+        for entry in campaign.get("controllers", {}).values():
+            entry.pop("timing", None)
     return out
 
 
@@ -215,38 +216,78 @@ def _atomic_write_bytes(path: Path, data: bytes) -> None:
         raise
 
 
-def timeseries_csv(report: CampaignReport) -> str:
-    """Long-format CSV: ``controller,t_s,position_rmse_m,entropy_mean_nats`` per step."""
+def timeseries_csv(report: CampaignReport, campaign: str | None = None) -> str:
+    """Long-format CSV, one row per controller and step.
+
+    Columns ``controller,t_s,position_rmse_m,entropy_mean_nats``, preceded by
+    ``campaign`` when ``campaign`` (a label) is given.
+    """
+    return _csv([(campaign, report)], with_campaign=campaign is not None)
+
+
+def _csv(reports: list[tuple[str | None, CampaignReport]], with_campaign: bool) -> str:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["controller", "t_s", "position_rmse_m", "entropy_mean_nats"])
-    for name, rmse in report.position_rmse.items():
-        ent = report.entropy_mean[name]
-        for tk, rk, hk in zip(report.t, rmse, ent):
-            w.writerow([name, repr(float(tk)), repr(float(rk)), repr(float(hk))])
+    w.writerow((["campaign"] if with_campaign else []) + ["controller", "t_s", "position_rmse_m",
+                                                          "entropy_mean_nats"])
+    for label, report in reports:
+        for name, rmse in report.position_rmse.items():
+            ent = report.entropy_mean[name]
+            for tk, rk, hk in zip(report.t, rmse, ent):
+                w.writerow(([label] if with_campaign else []) + [name, repr(float(tk)), repr(float(rk)),
+                                                                  repr(float(hk))])
     return buf.getvalue()
 
 
-def _figure(report: CampaignReport, series: dict[str, np.ndarray], ylabel: str, title: str) -> bytes:
+def _figure(curves: list[tuple[str, np.ndarray, np.ndarray]], ylabel: str, title: str) -> bytes:
+    """A PNG of ``(label, t (K+1,) s, y (K+1,))`` curves against time."""
     import matplotlib
     matplotlib.use("Agg")
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=(6.4, 4.0), dpi=120)
     ax = fig.add_subplot()
-    for name, y in series.items():
-        runs = report.summary["controllers"][name]["runs"]
-        ax.plot(report.t, y, lw=1.4, label=f"{name} ({runs} runs)")
+    for label, t, y in curves:
+        ax.plot(t, y, lw=1.4, label=label)
     ax.set_xlabel("Time (s)")
     ax.set_ylabel(ylabel)
     ax.set_title(title)
     ax.grid(True, alpha=0.3)
-    if series:
+    if curves:
         ax.legend()
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png", metadata={"Software": None})
     return buf.getvalue()
+
+
+def _curves(reports: list[tuple[str | None, CampaignReport]], attr: str) -> list[tuple[str, np.ndarray, np.ndarray]]:
+    out = []
+    for label, report in reports:
+        for name, y in getattr(report, attr).items():
+            runs = report.summary["controllers"][name]["runs"]
+            out.append((f"{label}: {name} ({runs} runs)" if label else f"{name} ({runs} runs)", report.t, y))
+    return out
+
+
+def _write_files(dest: Path, summary: dict[str, Any], csv_text: str,
+                 reports: list[tuple[str | None, CampaignReport]], title: str) -> list[Path]:
+    try:
+        dest.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise ResultsError(f"{dest}: cannot write the report here ({err.strerror or err})") from None
+    files = {SUMMARY_FILE: (json.dumps(summary, indent=2, sort_keys=True) + "\n").encode(),
+             TIMESERIES_FILE: csv_text.encode()}
+    if any(r.t is not None for _, r in reports):
+        files[RMSE_FIGURE] = _figure(_curves(reports, "position_rmse"), "Position RMSE (m)",
+                                     f"{title}: target position RMSE")
+        files[ENTROPY_FIGURE] = _figure(_curves(reports, "entropy_mean"), "Entropy (nats)",
+                                        f"{title}: mean information entropy")
+    written = []
+    for fname, data in files.items():
+        _atomic_write_bytes(dest / fname, data)
+        written.append(dest / fname)
+    return written
 
 
 def write_report(directory: str | Path, out: str | Path | None = None) -> tuple[CampaignReport, list[Path]]:
@@ -259,22 +300,35 @@ def write_report(directory: str | Path, out: str | Path | None = None) -> tuple[
     """
     report = aggregate_campaign(directory)
     dest = Path(out) if out is not None else Path(directory) / "report"
-    try:
-        dest.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise ResultsError(f"{dest}: cannot write the report here ({err.strerror or err})") from None
-    name = report.summary["scenario_name"]
-    files = {
-        SUMMARY_FILE: (json.dumps(report.summary, indent=2, sort_keys=True) + "\n").encode(),
-        TIMESERIES_FILE: timeseries_csv(report).encode(),
-    }
-    if report.t is not None:
-        files[RMSE_FIGURE] = _figure(report, report.position_rmse, "Position RMSE (m)",
-                                     f"{name}: target position RMSE")
-        files[ENTROPY_FIGURE] = _figure(report, report.entropy_mean, "Entropy (nats)",
-                                        f"{name}: mean information entropy")
-    written = []
-    for fname, data in files.items():
-        _atomic_write_bytes(dest / fname, data)
-        written.append(dest / fname)
+    written = _write_files(dest, report.summary, timeseries_csv(report), [(None, report)],
+                           report.summary["scenario_name"])
     return report, written
+
+
+def campaign_labels(summaries: list[dict[str, Any]], directories: list[Path]) -> list[str]:
+    """A distinct label per campaign: its scenario name, else its directory name, else a number."""
+    names = [s["scenario_name"] for s in summaries]
+    if len(set(names)) == len(names):
+        return names
+    dirs = [d.resolve().name for d in directories]
+    if len(set(dirs)) == len(dirs):
+        return dirs
+    return [f"campaign {i + 1}" for i in range(len(directories))]
+
+
+def write_comparison(directories: list[str | Path], out: str | Path) -> tuple[dict[str, Any], list[Path]]:
+    """One report over several campaigns, e.g. 2 to 5 UAVs as in the paper's Figure 7.
+
+    Writes to ``out`` a ``summary.json`` listing each campaign's summary
+    (with its ``label``), a ``timeseries.csv`` with a leading ``campaign``
+    column, and figures with one curve per campaign and controller.
+    Returns that summary and the paths written.
+    """
+    dirs = [Path(d) for d in directories]
+    reports = [aggregate_campaign(d) for d in dirs]
+    labels = campaign_labels([r.summary for r in reports], dirs)
+    pairs = list(zip(labels, reports))
+    summary = {"report_schema_version": REPORT_SCHEMA_VERSION,
+               "campaigns": [{"label": lab, **r.summary} for lab, r in pairs]}
+    written = _write_files(Path(out), summary, _csv(pairs, with_campaign=True), pairs, "comparison")
+    return summary, written

@@ -8,9 +8,11 @@ def add_parser(subparsers) -> None:
     p = subparsers.add_parser(
         "report", help="aggregate a campaign: RMSE and entropy over time, geometry, solve times",
         description="Read the runs of a campaign directory (from 'uavtrack mc') one at a time and write "
-                    "summary.json, timeseries.csv and the RMSE/entropy figures.")
-    p.add_argument("directory", help="campaign directory written by 'uavtrack mc'")
-    p.add_argument("--out", metavar="DIR", help="where to write the report (default: DIRECTORY/report)")
+                    "summary.json, timeseries.csv and the RMSE/entropy figures. With several campaign "
+                    "directories (e.g. 2, 3, 4 and 5 UAVs), one report compares them all.")
+    p.add_argument("directories", nargs="+", metavar="DIR", help="campaign directory written by 'uavtrack mc'")
+    p.add_argument("--out", metavar="OUT",
+                   help="where to write the report (default: DIR/report; required with several DIRs)")
     p.set_defaults(func=run)
 
 
@@ -18,17 +20,9 @@ def _fmt(x) -> str:
     return "-" if x is None else f"{x:.2f}"
 
 
-def run(args: argparse.Namespace) -> int:
-    from sim.campaign import CampaignError
-    from sim.cli import UserError
-    from sim.report import write_report
-
-    try:
-        report, written = write_report(args.directory, args.out)
-    except CampaignError as err:
-        raise UserError(str(err)) from None
-    s = report.summary
-    print(f"{s['scenario_name']}: {len(s['seeds'])} seeds, {s['duration_s']:g} s, {s['n_uavs']} UAVs")
+def _print_summary(s: dict) -> None:
+    label = f" [{s['label']}]" if 'label' in s else ""
+    print(f"{s['scenario_name']}{label}: {len(s['seeds'])} seeds, {s['duration_s']:g} s, {s['n_uavs']} UAVs")
     for name, c in s["controllers"].items():
         if not c["runs"]:
             print(f"  {name}: no complete run")
@@ -45,7 +39,28 @@ def run(args: argparse.Namespace) -> int:
               f"max {_fmt(ct['max'])} ms, mean {_fmt(ct['mean'])} ms per step")
         print(f"    solver          {sv['failures']} failures, {sv['fallbacks']} fallbacks "
               f"({sv['runs_with_failures']} runs with failures)")
-    missing = sum(c["runs_missing"] for c in s["controllers"].values())
+
+
+def run(args: argparse.Namespace) -> int:
+    from sim.campaign import CampaignError
+    from sim.cli import UserError
+    from sim.report import write_comparison, write_report
+
+    if len(args.directories) > 1 and not args.out:
+        raise UserError("several campaign directories: give --out for the comparison report")
+    try:
+        if len(args.directories) == 1:
+            report, written = write_report(args.directories[0], args.out)
+            summaries = [report.summary]
+        else:
+            summary, written = write_comparison(args.directories, args.out)
+            summaries = summary["campaigns"]
+    except CampaignError as err:
+        raise UserError(str(err)) from None
+    missing = 0
+    for s in summaries:
+        _print_summary(s)
+        missing += sum(c["runs_missing"] for c in s["controllers"].values())
     if missing:
         print(f"warning: {missing} run(s) of the campaign are missing or incomplete and were left out; "
               f"rerun the 'uavtrack mc' command to complete them")

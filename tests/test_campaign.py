@@ -29,7 +29,7 @@ from sim.campaign import (CAMPAIGN_FILE, RUNS_DIR, CampaignError, config_hash, d
 from sim.cli import main as cli_main
 from sim.controllers import build_controller
 from sim.report import (SUMMARY_FILE, TIMESERIES_FILE, aggregate_campaign, line_of_sight_angles,
-                        strip_timing, write_report)
+                        strip_timing, write_comparison, write_report)
 from sim.results import RESULTS_FILE, RunResult
 from sim.runner import run_closed_loop
 from sim.scenario import load_scenario
@@ -177,6 +177,13 @@ def test_campaign_survives_a_worker_killed_mid_task(plan, tmp_path):
         stdout, stderr = campaign.communicate(timeout=120)
         assert campaign.returncode == 0, stderr
         assert len(observer.nthreads()) == 1
+        # The same cluster reached through its scheduler file grows the campaign by one seed.
+        grow = subprocess.run(
+            [sys.executable, "-m", "sim", "mc", str(SCENARIO), "--runs", str(RUNS + 1), "--duration", "600",
+             "--scheduler", str(sched_file), "--quiet", "--out", str(out)],
+            cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=120)
+        assert grow.returncode == 0, grow.stderr
+        assert f"{RUNS} of {RUNS + 1} runs already complete; ran 1 " in grow.stdout
     finally:
         if observer is not None:
             observer.close()
@@ -185,7 +192,7 @@ def test_campaign_survives_a_worker_killed_mid_task(plan, tmp_path):
                 p.kill()
             p.wait(timeout=30)
     plan600 = plan_campaign(plan.scenario, RUNS, ["cruise"], 600.0)
-    assert len(_complete_run_dirs(out)) == RUNS
+    assert len(_complete_run_dirs(out)) == RUNS + 1
     for task in plan600.tasks():
         load_verified_run(out / task.relative_dir, task, plan600.steps)
     assert f"0 of {RUNS} runs already complete; ran {RUNS} " in stdout
@@ -306,6 +313,24 @@ def test_report_files_are_written_and_deterministic(reference_campaign, tmp_path
     assert len(lines) == 1 + int(DURATION / 0.5) + 1
     for png in ("position_rmse.png", "entropy.png"):
         assert (tmp_path / "a" / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_comparison_report_lists_each_campaign_as_its_own_report(reference_campaign, tmp_path, capsys):
+    other = tmp_path / "other"
+    shutil.copytree(reference_campaign, other)
+    shutil.rmtree(other / RUNS_DIR / "cruise" / "seed_0000")
+    assert cli_main(["report", str(reference_campaign), str(other)]) == 2
+    assert "give --out" in capsys.readouterr().err
+    assert cli_main(["report", str(reference_campaign), str(other), "--out", str(tmp_path / "cmp")]) == 0
+    summary = json.loads((tmp_path / "cmp" / SUMMARY_FILE).read_text())
+    assert [c["label"] for c in summary["campaigns"]] == ["campaign", "other"]   # same scenario: dir names
+    for campaign, d in zip(summary["campaigns"], (reference_campaign, other)):
+        alone = aggregate_campaign(d).summary
+        assert strip_timing({k: v for k, v in campaign.items() if k != "label"}) == strip_timing(alone)
+    rows = (tmp_path / "cmp" / TIMESERIES_FILE).read_text().splitlines()
+    assert rows[0] == "campaign,controller,t_s,position_rmse_m,entropy_mean_nats"
+    assert len(rows) == 1 + 2 * (int(DURATION / 0.5) + 1)
+    assert rows[1].startswith("campaign,cruise,0.0,") and rows[-1].startswith(f"other,cruise,{DURATION},")
 
 
 def test_report_leaves_out_missing_runs_and_counts_them(reference_campaign, tmp_path):
