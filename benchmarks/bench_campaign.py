@@ -9,7 +9,9 @@ Measures, side by side in one invocation,
   a child process, and the peak resident memory of that client process
   (scheduler included: a LocalCluster's scheduler lives in the client),
 * the ratio of the campaign's wall time to the ideal
-  ``runs * serial / workers``.
+  ``runs * serial / workers``, and to the time the workers spent inside the
+  runs (``sum of in-worker run times / workers``): the latter isolates
+  Dask's own overhead from CPU contention on a shared machine.
 
 Usage::
 
@@ -61,7 +63,8 @@ def campaign_child(args: argparse.Namespace) -> None:
     assert not outcome.failed and len(outcome.executed) == args.runs
     worker_times = [s.wall_time for s in outcome.executed]
     print(json.dumps({"wall_s": wall, "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
-                      "worker_run_s_mean": statistics.fmean(worker_times), "workers": outcome.workers}))
+                      "worker_run_s_mean": statistics.fmean(worker_times), "worker_run_s_sum": sum(worker_times),
+                      "workers": outcome.workers}))
 
 
 def main() -> None:
@@ -97,6 +100,9 @@ def main() -> None:
     print(f"campaign        {args.runs} runs on {child['workers']} workers: {child['wall_s']:.1f} s wall "
           f"(mean run in a worker {child['worker_run_s_mean']:.2f} s)")
     print(f"ideal           runs x serial / workers = {ideal:.1f} s; campaign / ideal = {child['wall_s'] / ideal:.2f}")
+    busy = child["worker_run_s_sum"] / child["workers"]
+    print(f"dask overhead   campaign / (sum of run times in the workers / workers) = {child['wall_s'] / busy:.3f} "
+          f"({child['wall_s'] - busy:.1f} s: cluster start, scheduling, gathering, writing)")
     print(f"client peak RSS {child['peak_rss_mib']:.0f} MiB (LocalCluster scheduler included)")
     print(f"load average    {' '.join(f'{x:.1f}' for x in os.getloadavg())} (machine shared: noisy)")
 
