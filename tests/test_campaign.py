@@ -23,13 +23,13 @@ import pytest
 
 from estimation.metrics import position_rmse
 from ocp.validation import ConfigError
-from sim.campaign import (CAMPAIGN_FILE, RUNS_DIR, CampaignError, config_hash, dask_client,
+from sim.campaign import (RUNS_DIR, CampaignError, config_hash, dask_client,
                           load_verified_run, merge_manifest, plan_campaign, read_manifest,
                           run_campaign)
 from sim.cli import main as cli_main
 from sim.controllers import build_controller
 from sim.report import (SUMMARY_FILE, TIMESERIES_FILE, aggregate_campaign, line_of_sight_angles,
-                        strip_timing, write_comparison, write_report)
+                        strip_timing, write_report)
 from sim.results import RESULTS_FILE, RunResult
 from sim.runner import run_closed_loop
 from sim.scenario import load_scenario
