@@ -409,17 +409,23 @@ def _directory_lock(directory: Path) -> Iterator[None]:
         fh.close()
 
 
-def _prepare_directory(plan: CampaignPlan, directory: Path) -> dict[str, Any]:
-    """Create or check the campaign directory and write its (merged) manifest."""
+def _check_usable(directory: Path) -> None:
+    """Refuse a path that is a file, or a non-empty directory that is not a campaign."""
     if directory.exists() and not directory.is_dir():
         raise CampaignError(f"{directory}: exists and is not a directory")
+    if directory.is_dir() and not (directory / CAMPAIGN_FILE).exists() \
+            and any(p.name != LOCK_FILE for p in directory.iterdir()):
+        raise CampaignError(f"{directory}: exists, is not empty and holds no {CAMPAIGN_FILE}; "
+                            "choose a new or empty --out")
+
+
+def _prepare_directory(plan: CampaignPlan, directory: Path) -> dict[str, Any]:
+    """Check the campaign directory and write its (merged) manifest."""
+    _check_usable(directory)
     manifest_path = directory / CAMPAIGN_FILE
     if manifest_path.exists():
         manifest = merge_manifest(read_manifest(directory), plan, directory)
     else:
-        if directory.exists() and any(p.name != LOCK_FILE for p in directory.iterdir()):
-            raise CampaignError(f"{directory}: exists, is not empty and holds no {CAMPAIGN_FILE}; "
-                                "choose a new or empty --out")
         manifest = plan.manifest()
     _write_json_atomic(manifest_path, manifest)
     # Temporary directories of runs that were being written when a campaign was killed.
@@ -573,6 +579,7 @@ def run_campaign(plan: CampaignPlan, directory: str | Path, *, workers: int | No
     if scheduler is not None and (workers is not None or client is not None):
         raise CampaignError("give either a scheduler address or a number of workers, not both")
     out = Path(directory)
+    _check_usable(out)   # before the lock file is made: a foreign directory gets nothing added
     created = not out.exists()
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -635,7 +642,6 @@ def _execute(plan: CampaignPlan, out: Path, todo: list[RunTask], client: Any,
         bar.close()
         for fut in futures:
             fut.release()
-
 
 
 def _failure_text(fut: Any) -> str:

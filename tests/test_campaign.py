@@ -23,7 +23,7 @@ import pytest
 
 from estimation.metrics import position_rmse
 from ocp.validation import ConfigError
-from sim.campaign import (RUNS_DIR, CampaignError, config_hash, dask_client,
+from sim.campaign import (RUNS_DIR, CampaignError, _directory_lock, config_hash, dask_client,
                           load_verified_run, merge_manifest, plan_campaign, read_manifest,
                           run_campaign)
 from sim.cli import main as cli_main
@@ -245,6 +245,12 @@ def test_changed_scenario_or_duration_in_existing_directory_is_refused(reference
     assert grown["seeds"] == [0, 1, 2, 3, 5, 6]
 
 
+def test_second_campaign_on_a_locked_directory_is_refused(reference_campaign, plan):
+    with _directory_lock(reference_campaign):
+        with pytest.raises(CampaignError, match="another campaign is writing to this directory"):
+            run_campaign(plan, reference_campaign, workers=1)
+
+
 def test_bad_campaign_requests_give_one_line_and_exit_2(tmp_path, capsys):
     with socket.socket() as s:      # a port on which nothing listens
         s.bind(("127.0.0.1", 0))
@@ -269,7 +275,7 @@ def test_bad_campaign_requests_give_one_line_and_exit_2(tmp_path, capsys):
     assert "scenario file not found" in capsys.readouterr().err
     assert cli_main(["mc", str(SCENARIO), "--runs", "2", "--out", str(tmp_path / "junk")]) == 2
     assert "holds no campaign.json" in capsys.readouterr().err
-    assert (tmp_path / "junk" / "notes.txt").read_text() == "mine"
+    assert sorted(p.name for p in (tmp_path / "junk").iterdir()) == ["notes.txt"]   # nothing added
     assert cli_main(["report", str(tmp_path / "junk")]) == 2
     assert "not a campaign directory" in capsys.readouterr().err
     with pytest.raises(ConfigError, match="runs = 0"):
