@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 
@@ -69,8 +70,9 @@ def run(args: argparse.Namespace) -> int:
               f"in {outcome.wall_time:.1f} s on {where} ({outcome.workers} workers)")
     if outcome.failed:
         for task, message in outcome.failed:
-            print(f"  FAILED {task.relative_dir}: {message}")
-        print(f"uavtrack: error: {len(outcome.failed)} run(s) failed; run the same command again to retry them")
+            print(f"  FAILED {task.relative_dir}: {message}", file=sys.stderr)
+        print(f"uavtrack: error: {len(outcome.failed)} run(s) failed; run the same command again to retry them",
+              file=sys.stderr)
         return 1
     print(f"results in {out}; aggregate with: uavtrack report {out}")
     return 0

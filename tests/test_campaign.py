@@ -245,6 +245,53 @@ def test_changed_scenario_or_duration_in_existing_directory_is_refused(reference
     assert grown["seeds"] == [0, 1, 2, 3, 5, 6]
 
 
+class _ExplodingController:
+    """Raises at its third step (a solver that blows up), to test failure handling."""
+
+    name = "exploding"
+
+    def reset(self):
+        self._k = 0
+
+    def compute(self, t, uav_state, target_mean, target_information):
+        self._k += 1
+        if self._k == 3:
+            raise RuntimeError("solver blew up")
+        from ocp.controller import ControlStats
+        return np.array([[100.0, 0.0]] * len(uav_state)), ControlStats()
+
+    def describe(self):
+        return {"name": self.name}
+
+
+def test_a_run_that_raises_is_reported_and_the_others_are_saved(scenario, tmp_path):
+    from distributed import Client, LocalCluster
+
+    from sim import controllers
+
+    controllers.register_controller("exploding", lambda s: _ExplodingController())
+    try:
+        plan = plan_campaign(scenario, 3, ["exploding", "cruise"], 5.0)
+        # Threads, not processes: the workers must see the controller registered here.
+        with LocalCluster(n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None) as cluster, \
+                Client(cluster, set_as_default=False) as client:
+            first = run_campaign(plan, tmp_path / "c", client=client, progress=False)
+            assert sorted((t.controller, t.seed) for t, _ in first.failed) == [("exploding", s) for s in range(3)]
+            assert all(msg == "RuntimeError: solver blew up" for _, msg in first.failed)
+            assert sorted((r.controller, r.seed) for r in first.executed) == [("cruise", s) for s in range(3)]
+            assert [p.parent.name for p in _complete_run_dirs(tmp_path / "c")] == ["cruise"] * 3
+            again = run_campaign(plan, tmp_path / "c", client=client, progress=False)
+            assert sorted((t.controller, t.seed) for t in again.skipped) == [("cruise", s) for s in range(3)]
+            assert len(again.failed) == 3 and not again.executed
+    finally:
+        controllers._CONTROLLERS.pop("exploding")
+    assert cli_main(["report", str(tmp_path / "c")]) == 0   # the report says which runs are missing
+    summary = json.loads((tmp_path / "c" / "report" / SUMMARY_FILE).read_text())
+    assert summary["controllers"]["exploding"]["runs"] == 0
+    assert summary["controllers"]["exploding"]["seeds_missing"] == [0, 1, 2]
+    assert summary["controllers"]["cruise"]["runs"] == 3
+
+
 def test_second_campaign_on_a_locked_directory_is_refused(reference_campaign, plan):
     with _directory_lock(reference_campaign):
         with pytest.raises(CampaignError, match="another campaign is writing to this directory"):
