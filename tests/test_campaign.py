@@ -264,6 +264,7 @@ class _ExplodingController:
         return {"name": self.name}
 
 
+@pytest.mark.filterwarnings(r"ignore:Port \d+ is already in use")
 def test_a_run_that_raises_is_reported_and_the_others_are_saved(scenario, tmp_path):
     from distributed import Client, LocalCluster
 
