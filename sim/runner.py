@@ -135,7 +135,9 @@ def run_closed_loop(scenario: Scenario, controller: Controller, *, seed: int | N
         arr[f"stat_{key}"] = values
     st = arr["measurement_status"]
     meta = {
-        "scenario": scenario.to_dict(),
+        # the scenario as flown: a duration override is written into it, so that
+        # meta["scenario"] alone reproduces the run
+        "scenario": {**scenario.to_dict(), "duration": K * Ts},
         "scenario_name": scenario.name,
         "scenario_source": scenario.source,
         "controller": controller.describe(),
