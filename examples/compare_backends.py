@@ -1,0 +1,285 @@
+"""Compare NMPC solver backends on identical planning instances and identical closed loops.
+
+Instance part: the estimates of a cruise closed loop at several times are
+solved by every backend from the same initial guess (the cruise plan U0);
+for each solve we record the wall time, iterations, the objective Phi of the
+applied (clipped) plan, and the raw plan's bound violation. A bound-constrained
+L-BFGS-B solution (``--reference``) gives the best objective found, so each
+backend's result is also reported as the fraction of the achievable
+improvement ``(Phi_hold - Phi) / (Phi_hold - Phi_ref)`` it recovers
+(``Phi_hold = 0``).
+
+Closed-loop part (needs ``ocp.mpc.NMPCController``): every backend flies the
+scenario for ``--duration`` s on ``--runs`` seeds; we record the position RMSE
+over the runs, the entropy and the per-step bound violation of the raw plans.
+
+Backends are given as ``name`` or ``name:key=value;key=value`` (options), e.g.
+``--backends ipopt,gradient,gradient:gradient=paper,gradient:scaling=literal``.
+
+Figures (PNG) and ``summary.json`` go to ``--out`` (refused if it exists,
+unless ``--force``; written to a temporary directory and renamed)::
+
+    python examples/compare_backends.py --backends ipopt,gradient --out results/compare
+    python examples/compare_backends.py --backends gradient,gradient:direction=scaled --no-closed-loop
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from ocp.backends import PlanningInstance, WarmStart, make_backend   # noqa: E402
+from ocp.prediction import normalized_objective                      # noqa: E402
+from ocp.problem import NMPCSettings, TrackingProblem                # noqa: E402
+from ocp.validation import ConfigError                               # noqa: E402
+from sim.controllers import build_controller                         # noqa: E402
+from sim.runner import run_closed_loop                               # noqa: E402
+from sim.scenario import load_scenario                               # noqa: E402
+
+
+def parse_backend_spec(spec: str) -> tuple[str, str, dict]:
+    """``name[:k=v;k=v]`` -> (label, name, options); values parsed as JSON where possible."""
+    name, _, rest = spec.partition(":")
+    if not name:
+        raise ConfigError(f"--backends entry {spec!r}: expected name or name:key=value;key=value")
+    opts = {}
+    for item in filter(None, rest.split(";")):
+        if "=" not in item:
+            raise ConfigError(f"--backends entry {spec!r}: option {item!r} is not key=value")
+        k, v = item.split("=", 1)
+        try:
+            opts[k] = json.loads(v)
+        except json.JSONDecodeError:
+            opts[k] = v
+    return spec, name, opts
+
+
+def problem_for(scenario) -> TrackingProblem:
+    return TrackingProblem.build(scenario.Ts, scenario.uav_params, scenario.sensors, scenario.target_model,
+                                 NMPCSettings.from_table(scenario.section("nmpc")))
+
+
+def reference_solution(problem: TrackingProblem, inst: PlanningInstance) -> float:
+    """Phi at the bound-constrained L-BFGS-B optimum from U0 (gradient: exact costates)."""
+    from scipy.optimize import minimize
+
+    from ocp.backends.gradient import GradientBackend, _Evaluator
+
+    ev = _Evaluator(GradientBackend(problem, {"penalty": 0.0}), inst)
+    shape = (problem.horizon, problem.n_uavs, 2)
+
+    def fg(z):
+        u = z.reshape(shape)
+        c, fwd = ev.cost(u)
+        return c, ev.gradient(u, fwd).ravel()
+
+    lo = np.broadcast_to(problem.control_lower, shape).ravel()
+    hi = np.broadcast_to(problem.control_upper, shape).ravel()
+    r = minimize(fg, problem.cruise_plan().ravel(), jac=True, method="L-BFGS-B", bounds=list(zip(lo, hi)),
+                 options={"ftol": 1e-15, "gtol": 1e-12, "maxiter": 3000})
+    return normalized_objective(problem, inst.uav_state, r.x.reshape(shape), inst.target_mean,
+                                inst.target_information)
+
+
+def instance_comparison(scenario, problem, specs, times, repeat, reference):
+    res = run_closed_loop(scenario, build_controller(scenario, "cruise"), duration=max(times) + scenario.Ts)
+    insts = []
+    for t in times:
+        k = int(round(t / scenario.Ts))
+        insts.append(PlanningInstance(res["uav_state"][k], res["target_estimate"][k], res["target_information"][k]))
+    ref = [reference_solution(problem, inst) for inst in insts] if reference else None
+    rows = {}
+    for label, name, opts in specs:
+        backend = make_backend(name, problem, {**problem.settings.backend_options(name), **opts})
+        r = {"time_ms": [], "iterations": [], "phi": [], "bound_violation": [], "status": []}
+        for inst in insts:
+            best = math.inf
+            for _ in range(repeat):
+                t0 = time.perf_counter()
+                sol = backend.solve(inst, WarmStart(problem.cruise_plan()))
+                best = min(best, time.perf_counter() - t0)
+            clipped = np.clip(sol.plan, problem.control_lower, problem.control_upper)
+            r["time_ms"].append(best * 1e3)
+            r["iterations"].append(int(sol.iterations))
+            r["phi"].append(normalized_objective(problem, inst.uav_state, clipped, inst.target_mean,
+                                                 inst.target_information))
+            lo, hi = problem.control_lower, problem.control_upper
+            half = (hi - lo) / 2
+            r["bound_violation"].append(float(max(0.0, np.max(np.maximum((lo - sol.plan) / half,
+                                                                         (sol.plan - hi) / half)))))
+            r["status"].append(sol.status)
+        if ref is not None:
+            r["recovered_fraction"] = [p / q for p, q in zip(r["phi"], ref)]
+        rows[label] = r
+    return {"times": list(times), "reference_phi": ref, "backends": rows}
+
+
+def nmpc_controller_class():
+    try:
+        from ocp.mpc import NMPCController
+    except ImportError:
+        raise ConfigError("the closed-loop comparison needs ocp.mpc.NMPCController, which is not in "
+                          "this checkout; run with --no-closed-loop") from None
+    return NMPCController
+
+
+def closed_loop_comparison(scenario, problem, specs, duration, runs, seed):
+    from estimation.metrics import position_error
+
+    NMPCController = nmpc_controller_class()
+
+    out = {}
+    for label, name, opts in specs:
+        err2, ent, viol, step_ms = [], [], [], []
+        for r in range(runs):
+            backend = make_backend(name, problem, {**problem.settings.backend_options(name), **opts})
+            res = run_closed_loop(scenario, NMPCController(problem, backend), seed=seed + r, duration=duration)
+            err2.append(position_error(res["target_state"], res["target_estimate"]) ** 2)
+            ent.append(res["entropy"])
+            viol.append(res["stat_bound_violation"] if "stat_bound_violation" in res
+                        else np.zeros(res.steps))
+            step_ms.append(res["solve_time"] * 1e3)
+        out[label] = {"t": res["t"].tolist(), "rmse": np.sqrt(np.mean(err2, axis=0)).tolist(),
+                      "entropy": np.mean(ent, axis=0).tolist(),
+                      "bound_violation_max": np.nanmax(viol, axis=0).tolist(),
+                      "step_ms_median": float(np.median(step_ms))}
+    return out
+
+
+def plot(summary: dict, out: Path) -> list[str]:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    files = []
+    inst = summary["instances"]
+    frac = inst["reference_phi"] is not None
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    for i, (label, r) in enumerate(inst["backends"].items()):
+        y = r["recovered_fraction"] if frac else r["phi"]
+        color = f"C{i % 10}"
+        ax.scatter(r["time_ms"], y, s=18, alpha=0.5, color=color)
+        ax.scatter([np.median(r["time_ms"])], [np.mean(y)], s=90, marker="D", label=label, color=color,
+                   edgecolor="k")
+    ax.set_xscale("log")
+    ax.set_xlabel("wall time per solve (ms, log)")
+    ax.set_ylabel("fraction of achievable improvement recovered" if frac else "objective Phi (clipped plan)")
+    ax.set_title("Objective vs time per solve\n(dots: instances; diamonds: median time, mean value)", fontsize=10)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "pareto.png", dpi=120)
+    plt.close(fig)
+    files.append("pareto.png")
+
+    cl = summary.get("closed_loop")
+    fig, axes = plt.subplots(1, 2 if cl else 1, figsize=(11 if cl else 6.4, 4.0), squeeze=False)
+    ax = axes[0, 0]
+    labels = list(inst["backends"])
+    for i, label in enumerate(labels):
+        v = np.maximum(inst["backends"][label]["bound_violation"], 1e-16)
+        ax.scatter(np.full(v.size, i), v, s=20)
+    ax.set_yscale("log")
+    ax.set_xticks(range(len(labels)), labels, rotation=20, fontsize=8)
+    ax.set_ylabel("raw-plan bound violation (max S of eq. 20; 1e-16 = none)")
+    ax.set_title("Instances")
+    if cl:
+        ax = axes[0, 1]
+        for label, r in cl.items():
+            ax.plot(r["t"][:-1], np.maximum(r["bound_violation_max"], 1e-16), label=label)
+        ax.set_yscale("log")
+        ax.set_xlabel("t (s)")
+        ax.set_title("Closed loop: max over runs")
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "violations.png", dpi=120)
+    plt.close(fig)
+    files.append("violations.png")
+
+    if cl:
+        fig, axes = plt.subplots(1, 2, figsize=(11, 4.0))
+        for label, r in cl.items():
+            axes[0].plot(r["t"], r["rmse"], label=label)
+            axes[1].plot(r["t"], r["entropy"], label=label)
+        axes[0].set_ylabel("position RMSE (m)")
+        axes[0].set_yscale("log")
+        axes[1].set_ylabel("entropy (nats, eq. 17)")
+        for a in axes:
+            a.set_xlabel("t (s)")
+            a.grid(True, alpha=0.3)
+            a.legend(fontsize=8)
+        fig.tight_layout()
+        fig.savefig(out / "closed_loop.png", dpi=120)
+        plt.close(fig)
+        files.append("closed_loop.png")
+    return files
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description="Compare NMPC backends on identical instances and closed loops.")
+    ap.add_argument("--scenario", default=str(Path(__file__).with_name("two_uavs.toml")))
+    ap.add_argument("--backends", default="ipopt,gradient")
+    ap.add_argument("--times", default="0,50,100,200,300,400", help="instance times (s) in a cruise loop")
+    ap.add_argument("--repeat", type=int, default=3, help="solves per instance (fastest counts)")
+    ap.add_argument("--no-reference", dest="reference", action="store_false",
+                    help="skip the L-BFGS-B reference objective")
+    ap.add_argument("--duration", type=float, default=200.0, help="closed-loop duration (s)")
+    ap.add_argument("--runs", type=int, default=1, help="closed-loop seeds per backend")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--no-closed-loop", dest="closed_loop", action="store_false")
+    ap.add_argument("--out", default="results/compare_backends")
+    ap.add_argument("--force", action="store_true", help="replace an existing --out directory")
+    args = ap.parse_args(argv)
+    out = Path(args.out)
+    try:
+        specs = [parse_backend_spec(s) for s in args.backends.split(",") if s]
+        times = [float(t) for t in args.times.split(",")]
+        if args.repeat < 1 or args.runs < 1:
+            raise ConfigError("--repeat and --runs must be >= 1")
+        if out.exists() and not args.force:
+            raise ConfigError(f"--out {out}: exists; pass --force to replace it")
+        scenario = load_scenario(args.scenario)
+        problem = problem_for(scenario)
+        if args.closed_loop:
+            nmpc_controller_class()
+        for _, name, opts in specs:                      # refuse bad names/options before any work
+            make_backend(name, problem, {**problem.settings.backend_options(name), **opts})
+        summary = {"scenario": scenario.name, "backends": [s[0] for s in specs],
+                   "instances": instance_comparison(scenario, problem, specs, times, args.repeat, args.reference)}
+        if args.closed_loop:
+            summary["closed_loop"] = closed_loop_comparison(scenario, problem, specs, args.duration,
+                                                            args.runs, args.seed)
+    except (ConfigError, ValueError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=".compare_", dir=out.parent))
+    try:
+        files = plot(summary, tmp)
+        (tmp / "summary.json").write_text(json.dumps(summary, indent=1))
+        if out.exists():
+            shutil.rmtree(out)
+        tmp.rename(out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    for label, r in summary["instances"]["backends"].items():
+        fr = r.get("recovered_fraction")
+        print(f"{label:40s} median {np.median(r['time_ms']):7.1f} ms  iterations {np.mean(r['iterations']):6.1f}  "
+              f"max violation {max(r['bound_violation']):.2e}"
+              + (f"  recovered {min(fr):.3f}-{max(fr):.3f}" if fr else ""))
+    print(f"wrote {', '.join(files)} and summary.json to {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
