@@ -190,15 +190,15 @@ def plot(summary: dict, out: Path) -> list[str]:
         ax.scatter(np.full(v.size, i), v, s=20)
     ax.set_yscale("log")
     ax.set_xticks(range(len(labels)), labels, rotation=20, fontsize=8)
-    ax.set_ylabel("raw-plan bound violation (max S of eq. 20; 1e-16 = none)")
-    ax.set_title("Instances")
+    ax.set_ylabel("raw-plan bound violation, max S (eq. 20)")
+    ax.set_title("Instances (none = plotted at 1e-16)", fontsize=10)
     if cl:
         ax = axes[0, 1]
         for label, r in cl.items():
             ax.plot(r["t"][:-1], np.maximum(r["bound_violation_max"], 1e-16), label=label)
         ax.set_yscale("log")
         ax.set_xlabel("t (s)")
-        ax.set_title("Closed loop: max over runs")
+        ax.set_title("Closed loop: max over runs (none = 1e-16)", fontsize=10)
         ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(out / "violations.png", dpi=120)

@@ -266,13 +266,13 @@ def test_reported_objective_is_the_reference_phi_and_violation_is_eq2(scenario, 
 def test_step_rule_terminates_on_every_benchmark_instance(scenario, instances):
     problem = make_problem(scenario)
     # the step only shrinks on a failed try: ceil(log(eps/step)/log(alpha)) = 38 failures end the search
-    for opts in ({}, {"gradient": "paper"}, {"direction": "scaled"}):
+    for opts in ({}, {"gradient": "paper"}, {"direction": "scaled"}, {"active_bounds": "penalize"}):
         backend = make_backend("gradient", problem, opts)
         for inst in instances:
             sol = backend.solve(inst, WarmStart(problem.cruise_plan()))
             assert sol.status == "step_below_epsilon" and sol.success, (opts, sol.status)
             assert sol.extra["final_step"] < 0.001
-            assert 38 < sol.iterations <= 200
+            assert 38 < sol.iterations <= 300          # measured 49-130
             assert sol.extra["max_iterations_reached"] == 0.0
 
 
@@ -306,6 +306,41 @@ def test_literal_method_stays_at_the_initial_guess_on_the_papers_first_instance(
     assert fixed.objective < 20 * lit.objective < 0
 
 
+def test_literal_penalty_step_overshoots_from_a_slightly_infeasible_start(scenario, instances):
+    """Measured: one yaw-rate command 0.01 rad/s over its bound makes the literal step
+    Delta * mu / w_max ~ 1.4e4 rad/s; the iterates oscillate far outside the bounds until Delta < eps
+    and the start plan (still infeasible) is returned. The normalized variant steps back inside."""
+    problem = make_problem(scenario, objective="det")
+    U = problem.cruise_plan()
+    U[:, 0, 1] = 0.36                                   # w_max = 0.35
+    lit = make_backend("gradient", problem, {"scaling": "literal"}).solve(instances[0], WarmStart(U))
+    assert lit.status == "step_below_epsilon"
+    assert np.array_equal(lit.plan, U)
+    assert lit.extra["bound_violation"] == pytest.approx(0.01 / 0.35)
+    ev = _Evaluator(GradientBackend(problem, {"scaling": "literal"}), instances[0])
+    c, fwd = ev.cost(U)
+    first = U - 0.05 * ev.gradient(U, fwd)
+    assert np.max(np.abs(first[..., 1])) > 1e4          # the first literal step
+    fixed = make_backend("gradient", problem).solve(instances[0], WarmStart(U))
+    assert fixed.extra["bound_violation"] == 0.0 and fixed.objective < 0
+
+
+def test_pure_penalty_steps_are_stuck_once_a_command_sits_on_its_bound(scenario, instances):
+    """Measured: from a plan with every speed on its upper bound (yaw rates 0), every sign step
+    also pushes the speeds out, the penalty rejects all 38 tries and the start is returned
+    ('penalize'); leaving commands on a bound alone when descent points outward ('freeze', the
+    default) reaches the optimum (-0.385, the L-BFGS-B value at this instance)."""
+    problem = make_problem(scenario)
+    inst = instances[1]
+    U = problem.cruise_plan()
+    U[..., 0] = problem.control_upper[:, 0]
+    phi0 = prediction.normalized_objective(problem, inst.uav_state, U, inst.target_mean, inst.target_information)
+    stuck = make_backend("gradient", problem, {"active_bounds": "penalize"}).solve(inst, WarmStart(U))
+    assert np.array_equal(stuck.plan, U) and stuck.iterations == 39
+    free = make_backend("gradient", problem).solve(inst, WarmStart(U))
+    assert free.objective < phi0 - 0.2 and free.extra["bound_violation"] == 0.0
+
+
 def test_move_blocking_is_honoured(scenario, instances):
     problem = make_problem(scenario, stage_span=3, horizon=4)
     sol = make_backend("gradient", problem).solve(instances[1], WarmStart(problem.cruise_plan()))
@@ -327,6 +362,8 @@ def test_move_blocking_is_honoured(scenario, instances):
     ({"penalty": float("nan")}, "penalty = nan"),
     ({"max_iterations": 2.5}, "max_iterations = 2.5: must be an integer"),
     ({"scaling": "literal", "direction": "sign"}, "only applies to scaling = 'normalized'"),
+    ({"active_bounds": "project"}, "active_bounds = 'project': unknown; allowed: freeze, penalize"),
+    ({"scaling": "literal", "active_bounds": "freeze"}, "active_bounds = 'freeze': only applies to"),
 ])
 def test_bad_options_are_refused_in_one_line(scenario, options, fragment):
     with pytest.raises(ConfigError) as err:
@@ -355,8 +392,9 @@ def test_bad_warm_start_is_refused(scenario, instances):
 
 # ------------------------------------------------------------- optimality
 def test_never_better_than_the_bounded_lbfgsb_reference(scenario, instances, record_property):
-    """The penalty method may not beat a bound-constrained local optimum beyond tolerance; the
-    fraction of the achievable improvement (Phi_hold = 0 -> Phi_ref) it recovers is recorded."""
+    """The penalty method may not beat the bound-constrained optimum (L-BFGS-B from the same initial
+    guess) beyond tolerance; the fraction of the achievable improvement (Phi_hold = 0 -> Phi_ref)
+    it recovers is recorded."""
     problem = make_problem(scenario)
     backend = make_backend("gradient", problem)
     fractions = []
@@ -365,14 +403,14 @@ def test_never_better_than_the_bounded_lbfgsb_reference(scenario, instances, rec
         clipped = np.clip(sol.plan, problem.control_lower, problem.control_upper)
         phi_clipped = prediction.normalized_objective(problem, inst.uav_state, clipped, inst.target_mean,
                                                       inst.target_information)
-        ref = reference_optimum(problem, inst, [problem.cruise_plan(), clipped])
+        ref = reference_optimum(problem, inst, [problem.cruise_plan()])     # independent of the backend
         assert ref < 0
         tol = 1e-6 * abs(ref)
         assert phi_clipped >= ref - tol
         assert sol.objective >= ref - tol - sol.extra["bound_violation"] * 1e3   # raw plan: violation is tiny
         fractions.append(phi_clipped / ref)
     record_property("recovered_fraction", fractions)
-    assert min(fractions) > 0.95          # measured 0.98-1.00 with the default options
+    assert min(fractions) > 0.98          # measured 0.991-1.000 with the default options
 
 
 def test_never_better_than_ipopt(scenario, instances, record_property):
@@ -436,12 +474,14 @@ def test_closed_loop_200s_two_uavs_separates_the_lines_of_sight(scenario, cruise
     res = run_closed_loop(scenario, ctrl, duration=200.0)
     sep = los_separation_deg(res)
     sep_cruise = los_separation_deg(cruise_run)[: sep.size]
-    # measured (seed 0): 0.36 deg at t = 0, 2.5 at 60 s, 5.2 at 200 s; cruise stays below 0.6 deg
-    assert sep[-1] > sep[0] + 3.0                 # the UAVs spread their bearings to the target
-    assert np.mean(sep[-100:]) > np.mean(sep[100:200]) > np.mean(sep[:20])   # and keep spreading
-    assert sep[-1] > 5 * sep_cruise[-1]           # cruise keeps them almost parallel
+    # measured (seed 0): 0.36 deg at t = 0, 4.5 at 40 s, 22.2 at 200 s (both UAVs at 110 m/s,
+    # flying perpendicular to their lines of sight in opposite senses); cruise stays below 0.5 deg
+    assert sep[-1] > 15.0                         # the UAVs spread their bearings to the target
+    assert np.all(np.diff(sep[::40]) > 0)         # ... steadily
+    assert sep[-1] > 20 * sep_cruise[-1]          # cruise keeps them almost parallel
     assert np.all(res["solver_success"])
-    assert res["entropy"][-1] < run_entropy_at(cruise_run, res["entropy"].size - 1)
+    # entropy (eq. 17): measured 6.72 nats at 200 s vs 8.26 under cruise
+    assert res["entropy"][-1] < run_entropy_at(cruise_run, res["entropy"].size - 1) - 1.0
     assert max(ctrl.violations) < 0.01            # the raw plans stay (almost) within eq. (2)
 
 

@@ -59,13 +59,15 @@ from ocp.problem import TrackingProblem
 from ocp.validation import ConfigError, as_choice, as_float, as_int
 
 SCALINGS = ("normalized", "literal")
-_BATCH = 4            # step sizes evaluated per vectorized forward pass (normalized scaling)
+_BATCH = 8            # step sizes evaluated per vectorized forward pass (normalized scaling)
 DIRECTIONS = ("sign", "scaled")
+ACTIVE_BOUNDS = ("freeze", "penalize")
 
 DEFAULT_OPTIONS: dict[str, Any] = {
     "gradient": "exact",
     "scaling": "normalized",
     "direction": "sign",
+    "active_bounds": "freeze",
     "step": 0.05,
     "alpha": 0.9,
     "epsilon": 0.001,
@@ -82,15 +84,17 @@ def parse_options(options: Mapping[str, Any]) -> dict[str, Any]:
         "gradient": as_choice(o["gradient"], "gradient", GRADIENT_MODES, w),
         "scaling": as_choice(o["scaling"], "scaling", SCALINGS, w),
         "direction": as_choice(o["direction"], "direction", DIRECTIONS, w),
+        "active_bounds": as_choice(o["active_bounds"], "active_bounds", ACTIVE_BOUNDS, w),
         "step": as_float(o["step"], "step", w, gt=0),
         "alpha": as_float(o["alpha"], "alpha", w, gt=0, lt=1),
         "epsilon": as_float(o["epsilon"], "epsilon", w, gt=0),
         "penalty": as_float(o["penalty"], "penalty", w, ge=0),
         "max_iterations": as_int(o["max_iterations"], "max_iterations", w, ge=1, le=10_000_000),
     }
-    if out["scaling"] == "literal" and "direction" in options:
-        raise ConfigError(f"{w} direction = {o['direction']!r}: only applies to scaling = 'normalized' "
-                          "(the literal method steps along the raw gradient)")
+    for key in ("direction", "active_bounds"):
+        if out["scaling"] == "literal" and key in options:
+            raise ConfigError(f"{w} {key} = {o[key]!r}: only applies to scaling = 'normalized' "
+                              "(the literal method steps along the raw gradient)")
     if out["epsilon"] >= out["step"]:
         raise ConfigError(f"{w} epsilon = {o['epsilon']!r}: must be smaller than step = {o['step']!r} "
                           "(the iteration stops once the step falls below epsilon)")
@@ -315,6 +319,12 @@ class GradientBackend(Backend):
         its largest component moves by ``Delta`` times its range).
         """
         gz = ev.range * ev.gradient(plan, fwd)
+        if self.settings["active_bounds"] == "freeze":
+            # a command sitting on a bound whose descent direction points outward is left alone
+            tol = 1e-12 * ev.range
+            blocked = (((plan >= ev.center + ev.half - tol) & (gz < 0))
+                       | ((plan <= ev.center - ev.half + tol) & (gz > 0)))
+            gz = np.where(blocked, 0.0, gz)
         m = float(np.max(np.abs(gz)))
         if not (m > 0 and math.isfinite(m)):
             return None
