@@ -175,10 +175,13 @@ class _Evaluator:
         except (FloatingPointError, np.linalg.LinAlgError):
             return np.array([self.cost(p)[0] for p in plans]), None
         J = np.asarray(fwd.J, dtype=float)
-        out = np.empty(len(plans))
-        for b, plan in enumerate(plans):
-            c = J[b] if self.literal else self.phi(float(J[b]), plan)
-            out[b] = c + self.penalty(plan)
+        if not self.literal:
+            prev = np.concatenate([np.broadcast_to(self.uav_state[None, None, :, 3:5], (len(plans), 1) + self.uav_state[:, 3:5].shape),
+                                   plans[:, :-1]], axis=1)
+            d = (plans - prev) / self.range
+            J = (J - self.norm.J_hold) / self.norm.sigma + self.rho * np.sum(d * d, axis=(1, 2, 3))
+        S = (np.abs(plans - self.center) - self.half) / self.half
+        out = J + self.mu * np.sum(np.maximum(S, 0.0), axis=(1, 2, 3))
         return np.where(np.isfinite(out), out, np.inf), fwd
 
     def gradient(self, plan, fwd):
@@ -272,9 +275,10 @@ class GradientBackend(Backend):
 
         Sequentially: try ``best - Delta * d``; on success move there and
         recompute the direction d, otherwise ``Delta <- alpha * Delta``. The
-        tries along one direction are evaluated in batches of ``_BATCH``
-        step sizes (one vectorized forward pass); the first improving one is
-        taken, so the result and the evaluation count equal the sequential rule's.
+        tries along one direction after a failure are evaluated in batches of
+        ``_BATCH`` step sizes (one vectorized forward pass); the first improving
+        one is taken, so the result and the evaluation count are the
+        sequential rule's (up to round-off in comparing nearly equal costs).
         """
         s = self.settings
         delta, eps, alpha, cap = s["step"], s["epsilon"], s["alpha"], s["max_iterations"]
@@ -284,6 +288,7 @@ class GradientBackend(Backend):
         if fwd is None:
             return best, best_cost, delta, n_eval, "undefined_cost"
         direction = self._direction(ev, best, fwd)
+        batch = 1                     # after a success the first try usually succeeds: try it alone
         while delta >= eps:
             if direction is None:
                 return best, best_cost, delta, n_eval, "zero_gradient"
@@ -292,7 +297,7 @@ class GradientBackend(Backend):
             if self._out_of_time(t0):
                 return best, best_cost, delta, n_eval, "time_limit"
             # the step sizes the sequential rule would try next (all >= eps, within the cap)
-            steps = delta * alpha ** np.arange(_BATCH)
+            steps = delta * alpha ** np.arange(batch)
             steps = steps[: max(1, min(int(np.sum(steps >= eps)), cap - n_eval))]
             cands = best[None] - steps[:, None, None, None] * direction[None]     # eq. (35), range units
             costs, fwd_batch = ev.costs(cands)
@@ -304,9 +309,11 @@ class GradientBackend(Backend):
                 best, best_cost = cands[a], float(costs[a])
                 fwd = fwd_batch.select(a) if fwd_batch is not None else ev.cost(best)[1]
                 direction = self._direction(ev, best, fwd)
+                batch = 1
             else:
                 n_eval += steps.size
                 delta = float(steps[-1]) * alpha
+                batch = _BATCH
         return best, best_cost, delta, n_eval, "step_below_epsilon"
 
     def _direction(self, ev: _Evaluator, plan: np.ndarray, fwd) -> np.ndarray | None:
