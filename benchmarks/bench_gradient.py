@@ -11,13 +11,13 @@ Usage (from the repository root)::
     python benchmarks/bench_gradient.py                       # 2-5 UAVs, default options
     python benchmarks/bench_gradient.py --uavs 2 --reference --options scaling=literal,max_iterations=300
 
-Timings are wall-clock on a shared machine: compare rows of one run, not runs.
+Wall-clock times on a shared machine depend on the load; the process CPU time
+(``cpu`` columns) much less so. Compare rows of one run, not runs.
 """
 from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import sys
 import time
@@ -113,7 +113,8 @@ def main(argv=None) -> int:
     print(f"paper Table 4: {PAPER_TABLE4}")
     print(f"options: {options or '(defaults)'}; instances at t = {times} s; {args.repeat} solves each; "
           f"{os.cpu_count()} CPUs")
-    print(f"{'UAVs':>4} {'min ms':>8} {'median ms':>10} {'max ms':>8} {'evals':>6} {'statuses':>24}"
+    print(f"{'UAVs':>4} {'min ms':>8} {'median ms':>10} {'max ms':>8} {'cpu min':>8} {'cpu med':>8} "
+          f"{'evals':>6} {'statuses':>24}"
           + (f" {'recovered':>10}" if args.reference else ""))
     for n in sizes:
         scenario = load_scenario(root / "examples" / f"{SCENARIOS[n]}.toml")
@@ -124,14 +125,13 @@ def main(argv=None) -> int:
             print(f"error: {err}", file=sys.stderr)
             return 2
         insts = cruise_instances(scenario, times)
-        per_solve, evals, statuses, fracs = [], [], {}, []
+        per_solve, per_cpu, evals, statuses, fracs = [], [], [], {}, []
         for inst in insts:
-            best = math.inf
             for _ in range(args.repeat):
-                t0 = time.perf_counter()
+                c0, t0 = time.process_time(), time.perf_counter()
                 sol = backend.solve(inst, WarmStart(problem.cruise_plan()))
-                best = min(best, time.perf_counter() - t0)
                 per_solve.append(time.perf_counter() - t0)
+                per_cpu.append(time.process_time() - c0)
             evals.append(sol.iterations)
             statuses[sol.status] = statuses.get(sol.status, 0) + 1
             if args.reference:
@@ -141,13 +141,16 @@ def main(argv=None) -> int:
                                            inst.target_information)
                 fracs.append(phi / reference_phi(problem, inst))
         ms = np.array(per_solve) * 1e3
+        cpu = np.array(per_cpu) * 1e3
         row = {"uavs": n, "min_ms": float(ms.min()), "median_ms": float(np.median(ms)), "max_ms": float(ms.max()),
+               "cpu_min_ms": float(cpu.min()), "cpu_median_ms": float(np.median(cpu)),
                "mean_evaluations": float(np.mean(evals)), "statuses": statuses, "options": options}
         if fracs:
             row["recovered_fraction"] = [float(f) for f in fracs]
         rows.append(row)
         st = ",".join(f"{k}:{v}" for k, v in statuses.items())
-        print(f"{n:>4} {ms.min():8.1f} {np.median(ms):10.1f} {ms.max():8.1f} {np.mean(evals):6.1f} {st:>24}"
+        print(f"{n:>4} {ms.min():8.1f} {np.median(ms):10.1f} {ms.max():8.1f} {cpu.min():8.1f} "
+              f"{np.median(cpu):8.1f} {np.mean(evals):6.1f} {st:>24}"
               + (f" {min(fracs):.3f}-{max(fracs):.3f}" if fracs else ""))
     if args.json:
         tmp = Path(args.json).with_suffix(".tmp")

@@ -54,13 +54,15 @@ class InstanceContext:
     """Plan-independent data of one planning instance.
 
     uav_state : (n, 5); target_pos : (S, 2) predicted target positions at samples 1..S (m);
-    Y0 : (4, 4) current information; P0 : (4, 4) its inverse.
+    Y0 : (4, 4) current information; P0 : (4, 4) its inverse;
+    Y1_pred : (4, 4) the predicted information at sample 1, eq. (7) (independent of the plan).
     """
 
     uav_state: np.ndarray
     target_pos: np.ndarray
     Y0: np.ndarray
     P0: np.ndarray
+    Y1_pred: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -112,8 +114,10 @@ class CostateModel:
             m = self.F @ m
             means[j] = m
         Y0 = symmetrize(np.asarray(target_information, dtype=float))
+        P0 = symmetrize(np.linalg.inv(Y0))
+        Y1 = symmetrize(np.linalg.inv(self.F @ P0 @ self.F.T + self.Q))
         return InstanceContext(uav_state=np.asarray(uav_state, dtype=float),
-                               target_pos=means[:, [0, 2]], Y0=Y0, P0=symmetrize(np.linalg.inv(Y0)))
+                               target_pos=means[:, [0, 2]], Y0=Y0, P0=P0, Y1_pred=Y1)
 
     # ------------------------------------------------------------ forward
     def expand(self, plan: np.ndarray) -> np.ndarray:
@@ -134,20 +138,26 @@ class CostateModel:
         for j in range(S):
             xs[..., j + 1, :, :] = euler_step(xs[..., j, :, :], u[..., j, :, :], p.Ts, self.tau_v, self.tau_w)
         gain = self._gain(ctx, xs[..., 1:, :, :2])                # (..., S, 3)
-        F, Q = self.F, self.Q
+        G = np.zeros(batch + (S, 4, 4))                            # embedded in the target state space
+        G[..., 0, 0] = gain[..., 0]
+        G[..., 0, 2] = G[..., 2, 0] = gain[..., 1]
+        G[..., 2, 2] = gain[..., 2]
+        F, FT, Q = self.F, self.F.T, self.Q
         Y = np.empty(batch + (S, 4, 4))
         Yp = np.empty(batch + (S, 4, 4))
         P = np.empty(batch + (S + 1, 4, 4))
         P[..., 0, :, :] = ctx.P0
+        Ypj = ctx.Y1_pred                                          # plan-independent first prediction
         for j in range(S):
-            Yp[..., j, :, :] = symmetrize(np.linalg.inv(F @ P[..., j, :, :] @ F.T + Q))   # eq. (7)
-            Yj = Yp[..., j, :, :].copy()
-            Yj[..., 0, 0] += gain[..., j, 0]                                               # eq. (12)
-            Yj[..., 0, 2] += gain[..., j, 1]
-            Yj[..., 2, 0] += gain[..., j, 1]
-            Yj[..., 2, 2] += gain[..., j, 2]
+            if j > 0:
+                Ypj = np.linalg.inv(F @ Pj @ FT + Q)                   # eq. (7)
+                Ypj = 0.5 * (Ypj + np.swapaxes(Ypj, -1, -2))
+            Yp[..., j, :, :] = Ypj
+            Yj = Ypj + G[..., j, :, :]                                 # eq. (12)
             Y[..., j, :, :] = Yj
-            P[..., j + 1, :, :] = symmetrize(np.linalg.inv(Yj))
+            Pj = np.linalg.inv(Yj)
+            Pj = 0.5 * (Pj + np.swapaxes(Pj, -1, -2))
+            P[..., j + 1, :, :] = Pj
         L, dL = self._stage(Y, P[..., 1:, :, :])
         return ForwardPass(uav_state=xs, information=Y, predicted=Yp, covariance=P,
                            stage_cost=L, stage_derivative=dL, J=L.sum(axis=-1))
