@@ -171,6 +171,9 @@ def plot(summary: dict, out: Path) -> list[str]:
         ax.scatter([np.median(r["time_ms"])], [np.mean(y)], s=90, marker="D", label=label, color=color,
                    edgecolor="k")
     ax.set_xscale("log")
+    from matplotlib.ticker import FormatStrFormatter, NullFormatter
+    ax.xaxis.set_major_formatter(FormatStrFormatter("%g"))
+    ax.xaxis.set_minor_formatter(NullFormatter())
     ax.set_xlabel("wall time per solve (ms, log)")
     ax.set_ylabel("fraction of achievable improvement recovered" if frac else "objective Phi (clipped plan)")
     ax.set_title("Objective vs time per solve\n(dots: instances; diamonds: median time, mean value)", fontsize=10)

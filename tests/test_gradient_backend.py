@@ -276,6 +276,27 @@ def test_step_rule_terminates_on_every_benchmark_instance(scenario, instances):
             assert sol.extra["max_iterations_reached"] == 0.0
 
 
+def test_batched_tries_give_the_sequential_step_rule(scenario, instances, monkeypatch):
+    """Evaluating eight step sizes per forward pass must not change the iteration's outcome."""
+    import ocp.backends.gradient as gradient_module
+
+    problem = make_problem(scenario)
+    backend = make_backend("gradient", problem)
+    batched = [backend.solve(inst, WarmStart(problem.cruise_plan())) for inst in instances[:3]]
+    monkeypatch.setattr(gradient_module, "_BATCH", 1)
+    sequential = [backend.solve(inst, WarmStart(problem.cruise_plan())) for inst in instances[:3]]
+    for b, s in zip(batched, sequential):
+        assert b.iterations == s.iterations
+        assert np.allclose(b.plan, s.plan, rtol=0, atol=1e-9)
+        assert b.objective == pytest.approx(s.objective, rel=1e-12, abs=1e-12)
+
+
+def test_time_limit_is_honoured(scenario, instances):
+    problem = make_problem(scenario, time_limit=1e-9)
+    sol = make_backend("gradient", problem).solve(instances[1], WarmStart(problem.cruise_plan()))
+    assert sol.status == "time_limit" and not sol.success and sol.iterations == 1
+
+
 def test_max_iterations_cap_is_reported(scenario, instances):
     problem = make_problem(scenario)
     sol = make_backend("gradient", problem, {"max_iterations": 10}).solve(instances[1], WarmStart(problem.cruise_plan()))
