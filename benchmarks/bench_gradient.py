@@ -57,9 +57,9 @@ def reference_phi(problem, inst) -> float:
     """Phi at a bound-constrained L-BFGS-B optimum from the cruise plan (exact costate gradient)."""
     from scipy.optimize import minimize
 
-    from ocp.backends.gradient import GradientBackend, _Evaluator
+    from ocp.backends.gradient import GradientBackend, PenalizedCost
 
-    ev = _Evaluator(GradientBackend(problem, {"penalty": 0.0}), inst)
+    ev = PenalizedCost(GradientBackend(problem, {"penalty": 0.0}), inst)
     shape = (problem.horizon, problem.n_uavs, 2)
 
     def fg(z):

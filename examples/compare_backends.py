@@ -72,9 +72,9 @@ def reference_solution(problem: TrackingProblem, inst: PlanningInstance) -> floa
     """Phi at the bound-constrained L-BFGS-B optimum from U0 (gradient: exact costates)."""
     from scipy.optimize import minimize
 
-    from ocp.backends.gradient import GradientBackend, _Evaluator
+    from ocp.backends.gradient import GradientBackend, PenalizedCost
 
-    ev = _Evaluator(GradientBackend(problem, {"penalty": 0.0}), inst)
+    ev = PenalizedCost(GradientBackend(problem, {"penalty": 0.0}), inst)
     shape = (problem.horizon, problem.n_uavs, 2)
 
     def fg(z):

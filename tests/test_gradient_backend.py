@@ -12,7 +12,7 @@ from scipy.optimize import minimize
 from estimation.sensors import SensorModel
 from ocp import prediction
 from ocp.backends import PlanningInstance, WarmStart, available_backends, make_backend
-from ocp.backends.gradient import GradientBackend, _Evaluator, bound_violation
+from ocp.backends.gradient import GradientBackend, PenalizedCost, bound_violation
 from ocp.controller import ControlStats
 from ocp.costate import CostateModel
 from ocp.information_gradient import position_information_gradient
@@ -119,7 +119,7 @@ def reference_optimum(problem, inst, starts) -> float:
     The search uses the vectorized prediction and the exact costate gradient (both checked against
     the reference prediction and CasADi AD above); the value returned is re-evaluated with the
     reference :func:`ocp.prediction.normalized_objective`."""
-    ev = _Evaluator(GradientBackend(problem, {"penalty": 0.0}), inst)
+    ev = PenalizedCost(GradientBackend(problem, {"penalty": 0.0}), inst)
     shape = (problem.horizon, problem.n_uavs, 2)
 
     def fg(z):
@@ -232,7 +232,7 @@ def test_penalized_cost_gradient_matches_central_differences(scenario, scaling):
     """The full cost the iteration minimizes (objective + smoothing + penalty of eq. 21)."""
     problem = make_problem(scenario)
     inst, plan = random_instance(problem, np.random.default_rng(6))
-    ev = _Evaluator(GradientBackend(problem, {"scaling": scaling}), inst)
+    ev = PenalizedCost(GradientBackend(problem, {"scaling": scaling}), inst)
     S = bound_violation(problem, plan)
     assert np.any(S > 0) and np.any(S < 0)                   # both penalty branches exercised
     assert np.min(np.abs(S)) > 1e-3                          # away from the kink
@@ -338,7 +338,7 @@ def test_literal_penalty_step_overshoots_from_a_slightly_infeasible_start(scenar
     assert lit.status == "step_below_epsilon"
     assert np.array_equal(lit.plan, U)
     assert lit.extra["bound_violation"] == pytest.approx(0.01 / 0.35)
-    ev = _Evaluator(GradientBackend(problem, {"scaling": "literal"}), instances[0])
+    ev = PenalizedCost(GradientBackend(problem, {"scaling": "literal"}), instances[0])
     c, fwd = ev.cost(U)
     first = U - 0.05 * ev.gradient(U, fwd)
     assert np.max(np.abs(first[..., 1])) > 1e4          # the first literal step

@@ -20,16 +20,19 @@ Options (``[nmpc.options.gradient]``):
     units, each iteration steps from the current iterate.
     ``normalized``: the documented fix: the cost is the problem's
     normalized objective Phi plus the penalty; the step is taken in units of
-    each command's bound range along the gradient scaled to unit max-norm
-    (so ``Delta`` is the largest change of any command as a fraction of its
-    range), and a failed step is retried from the best plan with the
-    shrunk ``Delta`` (backtracking). See ``docs/gradient.md`` for why and for
-    measurements.
+    each command's bound range (``direction``, ``active_bounds``), and a
+    failed step is retried from the best plan with the shrunk ``Delta``
+    (backtracking). See ``docs/gradient.md`` for why and for measurements.
 ``direction`` : ``"sign"`` (default) | ``"scaled"`` (normalized scaling only)
     ``sign``: every command moves by ``Delta`` times its bound range against
     the sign of its gradient (steepest descent in the max-norm of the
     range-scaled commands); ``scaled``: the range-scaled gradient divided by
     its largest component, so only the steepest command moves a full ``Delta``.
+``active_bounds`` : ``"freeze"`` (default) | ``"penalize"`` (normalized scaling only)
+    ``freeze``: a command sitting exactly on a bound whose descent direction
+    points outward is left out of the step; ``penalize``: the pure penalty
+    method, which cannot move any command once one such command exists
+    (every try then leaves the bounds and is rejected).
 ``step`` (0.05), ``alpha`` (0.9), ``epsilon`` (0.001), ``penalty`` (mu = 1e5):
     Table 3 of the paper.
 ``max_iterations`` (2000): safety cap on cost evaluations; when it binds the
@@ -59,9 +62,9 @@ from ocp.problem import TrackingProblem
 from ocp.validation import ConfigError, as_choice, as_float, as_int
 
 SCALINGS = ("normalized", "literal")
-_BATCH = 8            # step sizes evaluated per vectorized forward pass (normalized scaling)
 DIRECTIONS = ("sign", "scaled")
 ACTIVE_BOUNDS = ("freeze", "penalize")
+_BATCH = 8            # step sizes tried per vectorized forward pass after a failure (normalized scaling)
 
 DEFAULT_OPTIONS: dict[str, Any] = {
     "gradient": "exact",
@@ -108,8 +111,13 @@ def bound_violation(problem: TrackingProblem, plan: np.ndarray) -> np.ndarray:
     return (np.abs(plan - center) - half) / half
 
 
-class _Evaluator:
-    """The cost minimized by the iteration and its gradient, for one planning instance."""
+class PenalizedCost:
+    """The cost the iteration minimizes, and its gradient, for one planning instance.
+
+    ``cost(plan)`` / ``costs(plans)`` / ``gradient(plan, fwd)``; with ``penalty = 0`` and normalized
+    scaling this is Phi of :func:`ocp.prediction.normalized_objective` with its exact gradient
+    (used for the L-BFGS-B references in tests, benchmark and example).
+    """
 
     def __init__(self, backend: "GradientBackend", instance: PlanningInstance):
         p = backend.problem
@@ -176,8 +184,8 @@ class _Evaluator:
             return np.array([self.cost(p)[0] for p in plans]), None
         J = np.asarray(fwd.J, dtype=float)
         if not self.literal:
-            prev = np.concatenate([np.broadcast_to(self.uav_state[None, None, :, 3:5], (len(plans), 1) + self.uav_state[:, 3:5].shape),
-                                   plans[:, :-1]], axis=1)
+            current = np.broadcast_to(self.uav_state[:, 3:5], (len(plans), 1) + self.uav_state[:, 3:5].shape)
+            prev = np.concatenate([current, plans[:, :-1]], axis=1)
             d = (plans - prev) / self.range
             J = (J - self.norm.J_hold) / self.norm.sigma + self.rho * np.sum(d * d, axis=(1, 2, 3))
         S = (np.abs(plans - self.center) - self.half) / self.half
@@ -219,7 +227,7 @@ class GradientBackend(Backend):
             raise ConfigError(f"backend 'gradient': warm-start plan must be a finite {expected} array; "
                               f"got shape {plan0.shape}")
         t0 = time.perf_counter()
-        ev = _Evaluator(self, instance)
+        ev = PenalizedCost(self, instance)
         if self.settings["scaling"] == "literal":
             best, best_cost, delta, n_eval, status = self._iterate_literal(ev, plan0, t0)
         else:
@@ -239,7 +247,7 @@ class GradientBackend(Backend):
         limit = self.problem.settings.time_limit
         return limit > 0 and time.perf_counter() - t0 > limit
 
-    def _iterate_literal(self, ev: _Evaluator, plan: np.ndarray, t0: float):
+    def _iterate_literal(self, ev: PenalizedCost, plan: np.ndarray, t0: float):
         """Table 1 as written: evaluate, keep J_min or shrink Delta, step from the current iterate."""
         s = self.settings
         delta, eps, alpha = s["step"], s["epsilon"], s["alpha"]
@@ -270,7 +278,7 @@ class GradientBackend(Backend):
             u = u - delta * g                          # eq. (35)
         return best, J_min, delta, n_eval, "step_below_epsilon"
 
-    def _iterate_normalized(self, ev: _Evaluator, plan: np.ndarray, t0: float):
+    def _iterate_normalized(self, ev: PenalizedCost, plan: np.ndarray, t0: float):
         """The paper's step rule on Phi + penalty with range-scaled steps and backtracking from the best plan.
 
         Sequentially: try ``best - Delta * d``; on success move there and
@@ -316,7 +324,7 @@ class GradientBackend(Backend):
                 batch = _BATCH
         return best, best_cost, delta, n_eval, "step_below_epsilon"
 
-    def _direction(self, ev: _Evaluator, plan: np.ndarray, fwd) -> np.ndarray | None:
+    def _direction(self, ev: PenalizedCost, plan: np.ndarray, fwd) -> np.ndarray | None:
         """The step direction in physical units for a unit Delta; None if the gradient vanishes.
 
         With ``z = u / range`` and ``g_z = range * dC/du``:
