@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 import math
-import time
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -24,6 +24,7 @@ from sim.runner import run_closed_loop
 from sim.scenario import load_scenario
 
 BENCH_TIMES = (0.0, 50.0, 120.0, 200.0)        # s: instances taken from a cruise closed loop
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
 
 # ------------------------------------------------------------------ helpers
@@ -40,7 +41,7 @@ def instance_at(result, scenario, t: float) -> PlanningInstance:
 
 @pytest.fixture(scope="module")
 def scenario():
-    return load_scenario("examples/two_uavs.toml")
+    return load_scenario(EXAMPLES / "two_uavs.toml")
 
 
 @pytest.fixture(scope="module")
