@@ -104,17 +104,57 @@ def smoothing_penalty(problem: TrackingProblem, uav_state: np.ndarray, plan: np.
 
 @dataclass(frozen=True)
 class Normalization:
-    """Per-solve objective normalization: ``Phi = (J - J_hold) / sigma + rho * smoothing``."""
+    """Per-solve objective normalization: ``Phi = (J - J_hold) / sigma + rho * smoothing``.
+
+    J_hold : J of the hold plan (:meth:`TrackingProblem.hold_plan`).
+    sigma : ``objective_scale * spread`` (see :func:`normalization_from_values`).
+    """
 
     J_hold: float
     sigma: float
 
 
+def probe_plans(problem: TrackingProblem, uav_state) -> np.ndarray:
+    """The plans (5, N, n, 2) whose objectives define the normalization.
+
+    Row 0 holds the current speed and yaw rate (:meth:`TrackingProblem.hold_plan`);
+    rows 1-4 change one command of every UAV to a bound for the whole
+    look-ahead, the other held: yaw rate at its upper, at its lower bound,
+    speed at its upper, at its lower bound.
+    """
+    hold = problem.hold_plan(uav_state)
+    out = np.broadcast_to(hold, (5,) + hold.shape).copy()
+    lo, hi = problem.control_lower, problem.control_upper
+    out[1, :, :, 1] = hi[:, 1]
+    out[2, :, :, 1] = lo[:, 1]
+    out[3, :, :, 0] = hi[:, 0]
+    out[4, :, :, 0] = lo[:, 0]
+    return out
+
+
+def normalization_from_values(problem: TrackingProblem, J_probes) -> Normalization:
+    """The normalization from the objectives J (5,) of :func:`probe_plans` (in that order).
+
+    ``spread = max_r |J_r - J_hold|`` is the first-order size of what steering
+    can change over this look-ahead, so ``(J - J_hold) / sigma`` is O(1 /
+    objective_scale) at the optimum at every instance of a mission, whatever
+    the objective, the units or the range (J itself may be near zero or
+    10^6 times larger than what can be gained). A floor of
+    ``1e-12 * max(1, |J_hold|)`` keeps sigma > 0 if no probe changes J.
+    """
+    J = np.asarray(J_probes, dtype=float)
+    if J.shape != (5,) or not np.all(np.isfinite(J)):
+        raise ValueError(f"need the 5 finite probe objectives, got {J!r}")
+    spread = float(np.max(np.abs(J[1:] - J[0])))
+    floor = 1e-12 * max(1.0, abs(float(J[0])))
+    return Normalization(J_hold=float(J[0]), sigma=problem.settings.objective_scale * max(spread, floor, _TINY))
+
+
 def normalization(problem: TrackingProblem, uav_state, target_mean, target_information) -> Normalization:
-    """J of the hold plan and the scale sigma = objective_scale * max(|J_hold|, tiny)."""
-    J_hold = raw_objective(problem, uav_state, problem.hold_plan(uav_state), target_mean, target_information)
-    sigma = problem.settings.objective_scale * max(abs(J_hold), _TINY)
-    return Normalization(J_hold=J_hold, sigma=sigma)
+    """The normalization of one planning instance (numpy reference; see :func:`normalization_from_values`)."""
+    J = [raw_objective(problem, uav_state, plan, target_mean, target_information)
+         for plan in probe_plans(problem, uav_state)]
+    return normalization_from_values(problem, J)
 
 
 def normalized_objective(problem: TrackingProblem, uav_state, plan, target_mean, target_information,

@@ -27,10 +27,19 @@ Objectives (``objective``):
 Backends minimize the *normalized* objective of :func:`ocp.prediction.normalized_objective`:
 ``Phi = (J - J_hold) / sigma + rho * sum ||W (u_m - u_{m-1})||^2`` where
 ``J_hold`` is the value of holding the current speed and yaw rate for the whole
-look-ahead, ``sigma = objective_scale * max(|J_hold|, tiny)``, W divides each
-control by its bound range and ``u_{-1}`` is the current ``[v, omega]``. The
-normalization is redone at every solve, so the problem is equally well
-scaled at 113 km and at 1 km; the small smoothing term ``rho`` keeps the
+look-ahead, ``sigma = objective_scale * spread``, ``spread`` the largest change
+of J that holding one command of every UAV at one of its bounds causes (four
+probe plans, :func:`ocp.prediction.probe_plans`), W divides each control by its
+bound range and ``u_{-1}`` is the current ``[v, omega]``.
+
+Why this scale: J's value says nothing about what steering can gain. At the
+start of the paper's scenario any plan changes J by about 1e-8 of its value
+(at 113 km the geometry turns by a fraction of a degree within the horizon),
+later by 1e-4; J = sum(-log det Y) crosses zero during the mission, and
+``det Y`` spans eight orders of magnitude. Scaling by the probe spread makes
+Phi's optimum O(1 / objective_scale) at every instance, for every objective,
+so a solver's default tolerances mean the same thing throughout a mission.
+It is redone at every solve. The small smoothing term ``rho`` keeps the
 trailing controls, which cannot influence J (with Ts = tau the speed and
 yaw-rate lags are pure one-step delays), well defined.
 """
@@ -62,7 +71,7 @@ class NMPCSettings:
         ``horizon * stage_span`` samples ahead with the same number of
         decision variables (move blocking: the command is held over a stage).
     objective : one of ``OBJECTIVES``.
-    objective_scale : relative normalization ``sigma / |J_hold|`` (see module doc).
+    objective_scale : ``sigma / spread`` of the normalization (see module doc).
     smoothing : weight rho of the control-change penalty in normalized units.
     min_standoff : m; if > 0, every predicted UAV position keeps at least this
         distance from the predicted target mean (hard constraint). 0 = off.

@@ -40,7 +40,7 @@ _CONTROLLERS: dict[str, _Entry] = {}
 _SECTIONS: dict[str, SectionParser] = {}
 
 # Modules that register further controller families when imported.
-_PLUGINS: tuple[str, ...] = ()
+_PLUGINS: tuple[str, ...] = ("sim.nmpc",)
 _plugins_loaded = False
 
 

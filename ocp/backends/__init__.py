@@ -15,7 +15,7 @@ from ocp.problem import TrackingProblem
 from ocp.validation import ConfigError
 
 _BACKENDS: dict[str, type[Backend]] = {}
-_BACKEND_MODULES: tuple[str, ...] = ()
+_BACKEND_MODULES: tuple[str, ...] = ("ocp.backends.casadi_nlp",)
 _loaded = False
 
 

@@ -7,11 +7,13 @@ clipping are the job of :class:`ocp.mpc.NMPCController`, not the backend.
 """
 from __future__ import annotations
 
+import abc
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Mapping
 
 import numpy as np
 
+from ocp.prediction import Normalization, normalization_from_values, probe_plans, raw_objective
 from ocp.problem import TrackingProblem
 
 
@@ -22,11 +24,15 @@ class PlanningInstance:
     uav_state : (n, 5) current UAV states.
     target_mean : (4,) current target estimate ``[x, vx, y, vy]``.
     target_information : (4, 4) current information matrix Y.
+    normalization : the per-solve normalization of Phi (J_hold, sigma), computed
+        once by the controller (:meth:`Backend.normalization`) so that every
+        backend minimizes the same Phi; ``None``: the backend computes it.
     """
 
     uav_state: np.ndarray
     target_mean: np.ndarray
     target_information: np.ndarray
+    normalization: Normalization | None = None
 
 
 @dataclass
@@ -66,7 +72,7 @@ class BackendSolution:
     extra: dict[str, float] = field(default_factory=dict)
 
 
-class Backend:
+class Backend(abc.ABC):
     """Base class of the solver backends.
 
     Subclasses set ``name``, ``supported_constraints`` (the subset of
@@ -98,8 +104,27 @@ class Backend:
             raise ConfigError(f"backend {self.name!r} cannot impose {', '.join(missing)} exactly; "
                               f"use a backend that can (e.g. ipopt) or switch them off in [nmpc]")
 
+    @abc.abstractmethod
     def solve(self, instance: PlanningInstance, warm: WarmStart) -> BackendSolution:
-        raise NotImplementedError(f"backend {self.name!r} does not implement solve()")
+        """Solve one planning instance from the warm start; never raises for solver trouble
+        (report it with ``success=False``)."""
+
+    def probe_objectives(self, instance: PlanningInstance) -> np.ndarray:
+        """J (5,) of :func:`ocp.prediction.probe_plans` (numpy reference; backends may
+        override with a faster evaluation of the same quantity)."""
+        return np.array([raw_objective(self.problem, instance.uav_state, plan, instance.target_mean,
+                                       instance.target_information)
+                         for plan in probe_plans(self.problem, instance.uav_state)])
+
+    def normalization(self, instance: PlanningInstance) -> Normalization:
+        """The instance's normalization (its own if set, else from :meth:`probe_objectives`)."""
+        if instance.normalization is not None:
+            return instance.normalization
+        return normalization_from_values(self.problem, self.probe_objectives(instance))
+
+    def shift_warm(self, data: Any) -> Any:
+        """Shift backend-private warm data (``BackendSolution.warm``) one stage; default: drop it."""
+        return None
 
     def describe(self) -> dict[str, Any]:
         return {"backend": self.name, "options": dict(self.options)}

@@ -1,0 +1,269 @@
+"""CasADi NLP backends on the lifted multiple-shooting transcription: ``ipopt``, ``sqpmethod``, ``fatrop``.
+
+All three solve the same NLP (:class:`ocp.transcription.LiftedTranscription`,
+built once per problem; the instance enters as parameters) with the command
+bounds of eq. (2) as simple bounds, so their plans satisfy them exactly.
+They differ only in the solver:
+
+``ipopt``
+    interior point with the exact Hessian and MUMPS; warm started from the
+    shifted primal and dual solution (``warm_start_init_point``).
+``sqpmethod``
+    CasADi's SQP with the exact Hessian (convexified) and a QP solver shipped
+    with CasADi (``qrqp`` by default, or ``osqp``).
+``fatrop``
+    the structure-exploiting interior-point OCP solver; the stage variables
+    are interleaved (``s_0, u_0, s_1, ...``) so its automatic structure
+    detection finds the Riccati structure.
+
+Options (``[nmpc.options.<backend>]``): ``verbose`` (bool, solver output on),
+``jit`` (bool, compile the NLP functions to C once per problem; pays back
+only in long runs), and any option of ``casadi.nlpsol`` for that solver, e.g.
+``"ipopt.max_iter" = 200``, ``"max_iter" = 50`` (sqpmethod),
+``"fatrop.tol" = 1e-8``. An option the solver does not know is refused at
+construction with one line naming it.
+"""
+from __future__ import annotations
+
+import time
+from typing import Any, ClassVar, Mapping
+
+import casadi as ca
+import numpy as np
+
+from ocp.backends import register_backend
+from ocp.backends.base import Backend, BackendSolution, PlanningInstance, WarmStart
+from ocp.problem import TrackingProblem
+from ocp.transcription import LiftedTranscription
+from ocp.validation import ConfigError
+
+_OWN_OPTIONS = ("verbose", "jit")
+_ALL_CONSTRAINTS = frozenset({"min_standoff", "min_separation", "state_bounds"})
+
+
+class CasadiNLPBackend(Backend):
+    """Shared machinery: build the transcription and the solver, warm start, read the result."""
+
+    solver_plugin: ClassVar[str] = ""
+    fatrop_layout: ClassVar[bool] = False
+    option_names = None           # validated against the solver itself
+    supported_constraints = _ALL_CONSTRAINTS
+    hard_bounds = True
+
+    def __init__(self, problem: TrackingProblem, options: Mapping[str, Any] | None = None):
+        super().__init__(problem, options)
+        opts = dict(self.options)
+        self.verbose = self._bool_option(opts.pop("verbose", False), "verbose")
+        self.jit = self._bool_option(opts.pop("jit", False), "jit")
+        self.user_solver_options = opts
+        self.tr = LiftedTranscription(problem, fatrop_layout=self.fatrop_layout)
+        solver_opts = self._solver_options(opts)
+        if self.jit:
+            solver_opts.update({"jit": True, "compiler": "shell",
+                                "jit_options": {"flags": ["-O1"], "verbose": False}})
+        try:
+            self.solver = ca.nlpsol(f"{self.name}_solver", self.solver_plugin, self.tr.nlp, solver_opts)
+        except RuntimeError as err:
+            raise ConfigError(f"backend {self.name!r}: solver refused the options "
+                              f"{sorted(opts)!r}: {_first_line(err)}") from None
+        self._probe_cache = None
+        self._check_options_by_dry_run()
+
+    # ----------------------------------------------------------- options
+    def _bool_option(self, value, name):
+        if not isinstance(value, bool):
+            raise ConfigError(f"backend {self.name!r}: option {name} = {value!r}: must be true or false")
+        return value
+
+    def _solver_options(self, user: dict) -> dict:
+        """Defaults (silent unless verbose) updated by the user's options."""
+        raise NotImplementedError
+
+    def _check_options_by_dry_run(self) -> None:
+        """Solvers that only see their options when solving (IPOPT, fatrop) are tried once."""
+
+    # ------------------------------------------------------------ solving
+    def _probe(self, instance: PlanningInstance):
+        """Raw rollouts of the 5 probe plans: J (5,) and the lifted covariances (5, N+1, 10).
+
+        Cached for the last instance, since the controller asks for the
+        normalization first and then solves the same instance.
+        """
+        key = (instance.uav_state.tobytes(), instance.target_mean.tobytes(),
+               instance.target_information.tobytes())
+        if self._probe_cache is not None and self._probe_cache[0] == key:
+            return self._probe_cache[1]
+        from ocp.prediction import probe_plans
+        tr = self.tr
+        p = tr.parameters(instance.uav_state, instance.target_mean, instance.target_information)
+        plans = probe_plans(self.problem, instance.uav_state)
+        U = np.clip((plans - tr.u_centre) / tr.u_half, -1.0, 1.0).reshape(5, -1).T
+        J, W = self.tr.rollout_probes(np.repeat(p[:, None], 5, axis=1), U)
+        W = np.asarray(W)
+        covs = np.stack([tr.raw_lifted_covariances(W[:, r]) for r in range(5)])
+        result = (np.asarray(J).ravel(), covs)
+        self._probe_cache = (key, result)
+        return result
+
+    def probe_objectives(self, instance: PlanningInstance) -> np.ndarray:
+        return self._probe(instance)[0]
+
+    def solve(self, instance: PlanningInstance, warm: WarmStart) -> BackendSolution:
+        norm = self.normalization(instance)
+        tr = self.tr
+        nominal = tr.deviation_scaling(self._probe(instance)[1])
+        p = tr.parameters(instance.uav_state, instance.target_mean, instance.target_information,
+                          norm.J_hold, norm.sigma, nominal)
+        w0 = tr.initial_guess(p, warm.plan)
+        lbx, ubx = tr.bounds(p)
+        args = dict(x0=w0, p=p, lbx=lbx, ubx=ubx, lbg=tr.lbg, ubg=tr.ubg)
+        if isinstance(warm.data, dict):
+            args["lam_x0"] = warm.data["lam_x"]
+            args["lam_g0"] = warm.data["lam_g"]
+        t0 = time.perf_counter()
+        try:
+            out = self.solver(**args)
+            error = None
+        except RuntimeError as err:      # e.g. NaN in a function evaluation
+            out, error = None, _first_line(err)
+        solve_time = time.perf_counter() - t0
+        try:
+            stats = self.solver.stats()
+        except RuntimeError:
+            stats = {}
+        iterations = int(stats.get("iter_count", 0) or 0)
+        if out is None:
+            return BackendSolution(plan=np.full_like(warm.plan, np.nan), objective=float("nan"), success=False,
+                                   status=f"error: {error}"[:200], iterations=iterations,
+                                   solve_time=solve_time)
+        w = np.asarray(out["x"]).ravel()
+        status = str(stats.get("return_status", "unknown"))
+        finite = bool(np.all(np.isfinite(w)))
+        success = bool(stats.get("success", False)) and finite and self._accept(status)
+        plan = tr.plan_from_w(w) if finite else np.full_like(warm.plan, np.nan)
+        warm_out = None
+        if finite:
+            warm_out = {"lam_x": np.asarray(out["lam_x"]).ravel(), "lam_g": np.asarray(out["lam_g"]).ravel()}
+        g = np.asarray(out["g"]).ravel()
+        return BackendSolution(plan=plan, objective=float(out["f"]), success=success, status=status,
+                               iterations=iterations, solve_time=solve_time, warm=warm_out,
+                               extra={"lifted_gap": float(np.max(np.abs(g[tr.equality]), initial=0.0))})
+
+    def _accept(self, status: str) -> bool:
+        return True
+
+    def shift_warm(self, data: Any) -> Any:
+        """Shift the multipliers one stage (the last stage keeps its own)."""
+        if not isinstance(data, dict):
+            return None
+        lay = self.tr.layout
+        lam_x = np.array(data["lam_x"], copy=True)
+        lam_x = self.tr.shift_stages(lam_x, lay.u)
+        rows = lay.s[1:] if not self.fatrop_layout else lay.s[1:]
+        lam_x = self.tr.shift_stages(lam_x, rows)
+        lam_g = np.asarray(data["lam_g"])[self.tr.g_shift_source]
+        return {"lam_x": lam_x, "lam_g": lam_g}
+
+    def describe(self) -> dict[str, Any]:
+        d = super().describe()
+        d.update({"solver": self.solver_plugin, "n_variables": self.tr.layout.n_w,
+                  "n_constraints": self.tr.layout.n_g})
+        return d
+
+
+def _first_line(err: Exception) -> str:
+    lines = [ln.strip() for ln in str(err).splitlines() if ln.strip()]
+    return lines[-1] if lines else type(err).__name__
+
+
+@register_backend
+class IpoptBackend(CasadiNLPBackend):
+    """IPOPT on the lifted NLP (exact Hessian, MUMPS), warm started primal-dual."""
+
+    name = "ipopt"
+    solver_plugin = "ipopt"
+
+    def _solver_options(self, user: dict) -> dict:
+        o: dict[str, Any] = {
+            "print_time": self.verbose,
+            "ipopt.print_level": 5 if self.verbose else 0,
+            "ipopt.sb": "yes",
+            "ipopt.warm_start_init_point": "yes",
+            "ipopt.warm_start_bound_push": 1e-6,
+            "ipopt.warm_start_mult_bound_push": 1e-6,
+            "ipopt.mu_init": 1e-3,
+            "ipopt.tol": 1e-8,
+        }
+        if self.problem.settings.time_limit > 0:
+            o["ipopt.max_wall_time"] = self.problem.settings.time_limit
+        o.update(user)
+        return o
+
+    def _check_options_by_dry_run(self) -> None:
+        ipopt_keys = [k for k in self.user_solver_options if k.startswith("ipopt.")]
+        if not ipopt_keys:
+            return
+        tr = self.tr
+        p = tr.parameters(np.tile([0.0, 0.0, 0.0, 100.0, 0.0], (tr.n, 1)), np.array([1e4, 0.0, 1e4, 0.0]),
+                          np.eye(4))
+        try:
+            self.solver(x0=np.zeros(tr.layout.n_w), p=p, lbx=tr.lbx, ubx=tr.ubx, lbg=tr.lbg, ubg=tr.ubg)
+        except RuntimeError:
+            pass
+        if self.solver.stats().get("return_status") == "Invalid_Option":
+            raise ConfigError(f"backend 'ipopt': IPOPT refused one of the options "
+                              f"{', '.join(ipopt_keys)} (unknown name or bad value)")
+
+    def _accept(self, status: str) -> bool:
+        return status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+
+
+@register_backend
+class SqpMethodBackend(CasadiNLPBackend):
+    """CasADi's sqpmethod (exact, convexified Hessian) with a QP solver shipped with CasADi."""
+
+    name = "sqpmethod"
+    solver_plugin = "sqpmethod"
+
+    def _solver_options(self, user: dict) -> dict:
+        qpsol = user.pop("qpsol", "qrqp")
+        qp_user = dict(user.pop("qpsol_options", {}))
+        if qpsol == "qrqp":
+            qp = {"print_iter": self.verbose, "print_header": self.verbose, "print_info": self.verbose,
+                  "error_on_fail": False}
+        elif qpsol == "osqp":
+            qp = {"osqp": {"verbose": self.verbose, "eps_abs": 1e-9, "eps_rel": 1e-9, "polish": True},
+                  "error_on_fail": False}
+        else:
+            qp = {"error_on_fail": False}
+        qp.update(qp_user)
+        o: dict[str, Any] = {
+            "qpsol": qpsol, "qpsol_options": qp,
+            "print_time": self.verbose, "print_header": self.verbose, "print_iteration": self.verbose,
+            "print_status": self.verbose, "error_on_fail": False,
+            "convexify_strategy": "eigen-clip", "max_iter": 100, "tol_du": 1e-9, "tol_pr": 1e-9,
+        }
+        o.update(user)
+        return o
+
+
+@register_backend
+class FatropBackend(CasadiNLPBackend):
+    """fatrop (structure-exploiting interior point) on the interleaved lifted NLP."""
+
+    name = "fatrop"
+    solver_plugin = "fatrop"
+    fatrop_layout = True
+
+    def _solver_options(self, user: dict) -> dict:
+        fat = {"print_level": 5 if self.verbose else 0, "tol": 1e-8, "mu_init": 1e-3,
+               "warm_start_init_point": True}
+        fat.update(user.pop("fatrop", {}))
+        for key in [k for k in user if k.startswith("fatrop.")]:
+            fat[key[len("fatrop."):]] = user.pop(key)
+        if self.problem.settings.time_limit > 0:
+            fat.setdefault("max_wall_time", self.problem.settings.time_limit)
+        o: dict[str, Any] = {"structure_detection": "auto", "equality": self.tr.equality.tolist(),
+                             "print_time": self.verbose, "error_on_fail": False, "fatrop": fat}
+        o.update(user)
+        return o
