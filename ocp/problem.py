@@ -86,7 +86,7 @@ class NMPCSettings:
     horizon: int = 9
     stage_span: int = 1
     objective: str = "logdet"
-    objective_scale: float = 1e-4
+    objective_scale: float = 1e-2
     smoothing: float = 1e-4
     min_standoff: float = 0.0
     min_separation: float = 0.0

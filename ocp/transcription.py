@@ -129,9 +129,10 @@ class LiftedTranscription:
         the feasible lifted point of a plan (the initial guess).
     """
 
-    def __init__(self, problem: TrackingProblem, fatrop_layout: bool = False):
+    def __init__(self, problem: TrackingProblem, fatrop_layout: bool = False, lift_covariance: bool = True):
         self.problem = problem
         self.fatrop_layout = bool(fatrop_layout)
+        self.lift_covariance = bool(lift_covariance)
         n, N, span = problem.n_uavs, problem.horizon, problem.stage_span
         self.n, self.N, self.span = n, N, span
         self.S = N * span
@@ -139,7 +140,8 @@ class LiftedTranscription:
         self.u_centre = 0.5 * (lo + hi)           # (n, 2)
         self.u_half = 0.5 * (hi - lo)             # (n, 2)
         self.L = np.array([max(p.v0, 1e-3) * problem.Ts for p in problem.uavs])   # m per step
-        self.ns = n * _UAV_NX + NP_ + (2 * n if self.fatrop_layout else 0)
+        self.ncov = NP_ if self.lift_covariance else 0
+        self.ns = n * _UAV_NX + self.ncov + (2 * n if self.fatrop_layout else 0)
         self._build()
 
     # ------------------------------------------------------------ parameters
@@ -276,16 +278,22 @@ class LiftedTranscription:
         self.n_p_all = n_p + sep_size
         rho = self.problem.settings.smoothing
 
-        def split_state(s, k):
-            """UAV part and covariance P~ = nom_k + eps_k * (lifted deviation) of s_k."""
+        lift = self.lift_covariance
+
+        def split_state(s, k, P_carry=None):
+            """UAV part and covariance P~ = nom_k + eps_k * (lifted deviation) of s_k
+            (the carried expression ``P_carry`` when the covariance is not lifted)."""
             x_hat = [[s[i * _UAV_NX + c] for c in range(_UAV_NX)] for i in range(n)]
             c0 = n * _UAV_NX
+            if not lift:
+                return x_hat, P_carry
             P = _sym_entries(ca.vertcat(*[nom[k * NP_ + e] + eps[k] * s[c0 + e] for e in range(NP_)]))
             return x_hat, P
 
         def join_state(x_hat, P, k, uprev=None):
             parts = [x_hat[i][c] for i in range(n) for c in range(_UAV_NX)]
-            parts += [(P[i][j] - nom[k * NP_ + e]) * inv_eps[k] for e, (i, j) in enumerate(SYM_INDEX)]
+            if lift:
+                parts += [(P[i][j] - nom[k * NP_ + e]) * inv_eps[k] for e, (i, j) in enumerate(SYM_INDEX)]
             if uprev is not None:
                 parts += [uprev[c] for c in range(uprev.numel())]
             return ca.vertcat(*parts)
@@ -294,7 +302,7 @@ class LiftedTranscription:
             base = (j - 1) * n * 2
             return [(tr[base + 2 * i], tr[base + 2 * i + 1]) for i in range(n)]
 
-        def stage_map(s, u, k):
+        def stage_map(s, u, k, P_carry=None):
             """Stage k: samples j = k*span + m, m = 0..span-1.
 
             ``s_k`` holds the UAVs at sample k*span and the covariance *before*
@@ -305,9 +313,10 @@ class LiftedTranscription:
             variables, so the update's Hessian does not chain through the
             Euler step), then the UAVs step. Returns s_{k+1}, the stage cost
             of the samples except the last one (charged on the lifted
-            covariance of s_{k+1}), and the path constraints of its samples.
+            covariance of s_{k+1}), the path constraints of its samples, and the
+            covariance after the stage (an expression).
             """
-            x_hat, P = split_state(s, k)
+            x_hat, P = split_state(s, k, P_carry)
             uu = [[u[2 * i], u[2 * i + 1]] for i in range(n)]
             cost, cons = 0, []
             for m in range(span):
@@ -318,7 +327,7 @@ class LiftedTranscription:
                     if m < span - 1:
                         cost = cost + self._stage_cost(P, log_scale, det_scale, d2)
                 x_hat = self._uav_step(x_hat, uu)
-            return join_state(x_hat, P, k + 1, u if self.fatrop_layout else None), cost, cons
+            return join_state(x_hat, P, k + 1, u if self.fatrop_layout else None), cost, cons, P
 
         def smooth(u, up):
             return sum(((u[c] - up[c]) * 0.5) ** 2 for c in range(2 * n))
@@ -339,6 +348,8 @@ class LiftedTranscription:
             idx_s.append(np.full(ns, -1))
         u_last = u_prev
         g_off, g_stage = 0, []
+        P0 = _sym_entries(nom[:NP_])        # the current posterior P~_0 (nom row 0, eps_0 = 1)
+        P_carry = P0
 
         g_keys = []
 
@@ -356,16 +367,16 @@ class LiftedTranscription:
             w.append(u_k)
             idx_u.append(np.arange(off, off + 2 * n))
             off += 2 * n
-            s_next_expr, c_int, cons = stage_map(s_k, u_k, k)
+            s_next_expr, c_int, cons, P_carry = stage_map(s_k, u_k, k, P_carry)
             if self.fatrop_layout:
-                u_last = s_k[n * _UAV_NX + NP_:]
+                u_last = s_k[n * _UAV_NX + self.ncov:]
             smooth_sum = smooth_sum + smooth(u_k, u_last)
             u_last = u_k
             s_next = ca.SX.sym(f"s{k + 1}", ns)
             w.append(s_next)
             idx_s.append(np.arange(off, off + ns))
             off += ns
-            _, P_next = split_state(s_next, k + 1)
+            _, P_next = split_state(s_next, k + 1, P_carry)
             J = J + c_int
             if (k + 1) * span - 1 >= 1:
                 J = J + self._stage_cost(P_next, log_scale, det_scale, d2)
@@ -375,7 +386,7 @@ class LiftedTranscription:
             g_stage.append((start, g_off))
             s_k = s_next
         # terminal sample S: update with the positions of s_N
-        x_N, P_N = split_state(s_k, N)
+        x_N, P_N = split_state(s_k, N, P_carry)
         P_S = self._cov_step(P_N, self._gain(x_N, target_at(self.S), d), Ft, Qt)
         J = J + self._stage_cost(P_S, log_scale, det_scale, d2)
         add_constraints(self._path_constraints(x_N, target_at(self.S)), 1.0, np.inf, "path", N)
@@ -394,7 +405,7 @@ class LiftedTranscription:
         idx_u = np.array(idx_u).reshape(N, n, 2)
         idx_s = np.array(idx_s)
         uav = idx_s[:, :n * _UAV_NX].reshape(N + 1, n, _UAV_NX)
-        cov = idx_s[:, n * _UAV_NX:n * _UAV_NX + NP_]
+        cov = idx_s[:, n * _UAV_NX:n * _UAV_NX + self.ncov]
         self.layout = Layout(u=idx_u, s=idx_s, uav=uav, cov=cov, n_w=off, n_g=g_off,
                              g_stage=np.array(g_stage))
         # simple bounds
@@ -417,9 +428,10 @@ class LiftedTranscription:
         parts = [s_k] if self.fatrop_layout else []
         if self.fatrop_layout:
             s_k = s0_par
+        P_carry = P0
         for k in range(N):
             u_k = U[k * 2 * n:(k + 1) * 2 * n]
-            s_k, _, _ = stage_map(s_k, u_k, k)
+            s_k, _, _, P_carry = stage_map(s_k, u_k, k, P_carry)
             parts += [u_k, s_k]
         self.rollout = ca.Function("rollout", [p_all, U], [ca.vertcat(*parts)])
         w_roll = ca.vertcat(*parts)
@@ -464,17 +476,14 @@ class LiftedTranscription:
         xh[:, 3] = (x[:, 3] - self.u_centre[:, 0]) / self.u_half[:, 0]
         xh[:, 4] = (x[:, 4] - self.u_centre[:, 1]) / self.u_half[:, 1]
         P0 = sym_to_vec(spd_inverse(target_information) / np.outer(d, d))
-        if nominal is None:
+        if nominal is None or not self.lift_covariance:
             nom = np.zeros((self.N + 1, NP_))
             eps = np.ones(self.N + 1)
-            cov0 = P0
         else:
-            nom, eps = np.array(nominal[0], dtype=float), np.asarray(nominal[1], dtype=float)
-            nom[0] = P0
-            eps = eps.copy()
-            eps[0] = 1.0
-            cov0 = np.zeros(NP_)
-        parts = [xh.ravel(), cov0] + ([xh[:, 3:5].ravel()] if self.fatrop_layout else [])
+            nom, eps = np.array(nominal[0], dtype=float), np.array(nominal[1], dtype=float)
+        nom[0] = P0          # row 0 carries the current posterior; s_0 holds a zero deviation
+        eps[0] = 1.0
+        parts = [xh.ravel(), np.zeros(self.ncov)] + ([xh[:, 3:5].ravel()] if self.fatrop_layout else [])
         out[pl["s0"]] = np.concatenate(parts)
         out[pl["d"]] = d
         F = self.problem.target_model.F
@@ -502,7 +511,8 @@ class LiftedTranscription:
     def deviation_scaling(self, lifted_cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Nominal and scale of the lifted covariances from the raw rollouts of the probe plans.
 
-        lifted_cov : (5, N+1, 10) raw ``P~_k`` of :func:`ocp.prediction.probe_plans` (row 0 = hold).
+        lifted_cov : (5, N+1, 10) raw ``P~_k`` (rows k >= 1) of :func:`ocp.prediction.probe_plans`
+            (first index 0 = the hold plan).
         Returns ``P_nom = `` the hold plan's, and ``eps_k = max |P~_probe,k - P_nom,k|``
         (floored at 1e-12 of the entries' size), so the lifted deviations are O(1).
         """
@@ -534,14 +544,15 @@ class LiftedTranscription:
         nom = p[pl["nom"]].reshape(self.N + 1, NP_)
         eps = p[pl["eps"]]
         dev = np.empty((self.N + 1, NP_))
-        dev[0] = p[pl["s0"]][self.n * _UAV_NX:self.n * _UAV_NX + NP_]
+        dev[0] = 0.0
         dev[1:] = np.asarray(w)[self.layout.cov[1:]]
         return vec_to_sym(nom + eps[:, None] * dev) * np.outer(d, d)
 
     def raw_lifted_covariances(self, w: np.ndarray) -> np.ndarray:
         """The covariance part (N+1, 10) of a raw rollout (row 0 left as zeros unless in w)."""
         out = np.zeros((self.N + 1, NP_))
-        out[1:] = np.asarray(w)[self.layout.cov[1:]]
+        if self.lift_covariance:
+            out[1:] = np.asarray(w)[self.layout.cov[1:]]
         return out
 
     def lifted_uav_states(self, w: np.ndarray, p: np.ndarray, uav_state: np.ndarray) -> np.ndarray:

@@ -46,6 +46,7 @@ class CasadiNLPBackend(Backend):
 
     solver_plugin: ClassVar[str] = ""
     fatrop_layout: ClassVar[bool] = False
+    lift_covariance: ClassVar[bool] = True
     option_names = None           # validated against the solver itself
     supported_constraints = _ALL_CONSTRAINTS
     hard_bounds = True
@@ -56,7 +57,8 @@ class CasadiNLPBackend(Backend):
         self.verbose = self._bool_option(opts.pop("verbose", False), "verbose")
         self.jit = self._bool_option(opts.pop("jit", False), "jit")
         self.user_solver_options = opts
-        self.tr = LiftedTranscription(problem, fatrop_layout=self.fatrop_layout)
+        self.tr = LiftedTranscription(problem, fatrop_layout=self.fatrop_layout,
+                                      lift_covariance=self.lift_covariance)
         solver_opts = self._solver_options(opts)
         if self.jit:
             solver_opts.update({"jit": True, "compiler": "shell",
@@ -111,7 +113,7 @@ class CasadiNLPBackend(Backend):
     def solve(self, instance: PlanningInstance, warm: WarmStart) -> BackendSolution:
         norm = self.normalization(instance)
         tr = self.tr
-        nominal = tr.deviation_scaling(self._probe(instance)[1])
+        nominal = tr.deviation_scaling(self._probe(instance)[1]) if tr.lift_covariance else None
         p = tr.parameters(instance.uav_state, instance.target_mean, instance.target_information,
                           norm.J_hold, norm.sigma, nominal)
         w0 = tr.initial_guess(p, warm.plan)
@@ -139,18 +141,18 @@ class CasadiNLPBackend(Backend):
         w = np.asarray(out["x"]).ravel()
         status = str(stats.get("return_status", "unknown"))
         finite = bool(np.all(np.isfinite(w)))
-        success = bool(stats.get("success", False)) and finite and self._accept(status)
+        g = np.asarray(out["g"]).ravel()
+        success = finite and self._success(stats, status, w, g)
         plan = tr.plan_from_w(w) if finite else np.full_like(warm.plan, np.nan)
         warm_out = None
         if finite:
             warm_out = {"lam_x": np.asarray(out["lam_x"]).ravel(), "lam_g": np.asarray(out["lam_g"]).ravel()}
-        g = np.asarray(out["g"]).ravel()
         return BackendSolution(plan=plan, objective=float(out["f"]), success=success, status=status,
                                iterations=iterations, solve_time=solve_time, warm=warm_out,
                                extra={"lifted_gap": float(np.max(np.abs(g[tr.equality]), initial=0.0))})
 
-    def _accept(self, status: str) -> bool:
-        return True
+    def _success(self, stats: dict, status: str, w: np.ndarray, g: np.ndarray) -> bool:
+        return bool(stats.get("success", False))
 
     def shift_warm(self, data: Any) -> Any:
         """Shift the multipliers one stage (the last stage keeps its own)."""
@@ -204,17 +206,19 @@ class IpoptBackend(CasadiNLPBackend):
         if not ipopt_keys:
             return
         tr = self.tr
-        p = tr.parameters(np.tile([0.0, 0.0, 0.0, 100.0, 0.0], (tr.n, 1)), np.array([1e4, 0.0, 1e4, 0.0]),
-                          np.eye(4))
+        x = np.tile([0.0, 0.0, 0.0, 100.0, 0.0], (tr.n, 1))
+        x[:, 1] = 1e3 * np.arange(tr.n)
+        p = tr.parameters(x, np.array([1e4, 0.0, 1e4, 0.0]), np.eye(4), 0.0, 1.0)
         try:
-            self.solver(x0=np.zeros(tr.layout.n_w), p=p, lbx=tr.lbx, ubx=tr.ubx, lbg=tr.lbg, ubg=tr.ubg)
+            self.solver(x0=tr.initial_guess(p, self.problem.hold_plan(x)), p=p, lbx=tr.lbx, ubx=tr.ubx,
+                        lbg=tr.lbg, ubg=tr.ubg)
         except RuntimeError:
             pass
         if self.solver.stats().get("return_status") == "Invalid_Option":
             raise ConfigError(f"backend 'ipopt': IPOPT refused one of the options "
                               f"{', '.join(ipopt_keys)} (unknown name or bad value)")
 
-    def _accept(self, status: str) -> bool:
+    def _success(self, stats: dict, status: str, w: np.ndarray, g: np.ndarray) -> bool:
         return status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 
 
@@ -224,6 +228,10 @@ class SqpMethodBackend(CasadiNLPBackend):
 
     name = "sqpmethod"
     solver_plugin = "sqpmethod"
+    # With the covariance lifted, its multipliers are ~1/sigma and the full-space Lagrangian
+    # Hessian has eigenvalues of +-1e5 that no convexification survives; condensing the
+    # covariance recursion (UAV states still lifted) leaves a well-scaled QP.
+    lift_covariance = False
 
     def _solver_options(self, user: dict) -> dict:
         qpsol = user.pop("qpsol", "qrqp")
@@ -241,10 +249,19 @@ class SqpMethodBackend(CasadiNLPBackend):
             "qpsol": qpsol, "qpsol_options": qp,
             "print_time": self.verbose, "print_header": self.verbose, "print_iteration": self.verbose,
             "print_status": self.verbose, "error_on_fail": False,
-            "convexify_strategy": "eigen-clip", "max_iter": 100, "tol_du": 1e-9, "tol_pr": 1e-9,
+            "convexify_strategy": "eigen-clip", "max_iter_eig": 5000, "max_iter": 100,
+            "tol_du": 1e-8, "tol_pr": 1e-9,
         }
         o.update(user)
         return o
+
+    def _success(self, stats: dict, status: str, w: np.ndarray, g: np.ndarray) -> bool:
+        # sqpmethod stops with Search_Direction_Becomes_Too_Small when its step falls below
+        # min_step_size: at a feasible point that is a converged iterate (the agreement tests
+        # check the optimality of such plans).
+        if status == "Search_Direction_Becomes_Too_Small":
+            return bool(np.max(np.abs(g[self.tr.equality]), initial=0.0) < 1e-8)
+        return super()._success(stats, status, w, g)
 
 
 @register_backend
@@ -256,8 +273,7 @@ class FatropBackend(CasadiNLPBackend):
     fatrop_layout = True
 
     def _solver_options(self, user: dict) -> dict:
-        fat = {"print_level": 5 if self.verbose else 0, "tol": 1e-8, "mu_init": 1e-3,
-               "warm_start_init_point": True}
+        fat = {"print_level": 5 if self.verbose else 0, "tol": 1e-8, "mu_init": 1e-3}
         fat.update(user.pop("fatrop", {}))
         for key in [k for k in user if k.startswith("fatrop.")]:
             fat[key[len("fatrop."):]] = user.pop(key)
