@@ -193,7 +193,8 @@ class IpoptBackend(CasadiNLPBackend):
             "ipopt.warm_start_init_point": "yes",
             "ipopt.warm_start_bound_push": 1e-6,
             "ipopt.warm_start_mult_bound_push": 1e-6,
-            "ipopt.mu_init": 1e-3,
+            "ipopt.mu_init": 1e-5,
+            "ipopt.mu_strategy": "adaptive",
             "ipopt.tol": 1e-8,
         }
         if self.problem.settings.time_limit > 0:
@@ -228,10 +229,10 @@ class SqpMethodBackend(CasadiNLPBackend):
 
     name = "sqpmethod"
     solver_plugin = "sqpmethod"
-    # With the covariance lifted, its multipliers are ~1/sigma and the full-space Lagrangian
-    # Hessian has eigenvalues of +-1e5 that no convexification survives; condensing the
-    # covariance recursion (UAV states still lifted) leaves a well-scaled QP.
-    lift_covariance = False
+    # The Lagrangian Hessian is indefinite (the reduced Hessian too: the optimum is mostly
+    # bang-bang); eigen-clip convexifies it stage block by stage block. Its eigen-solver
+    # needs many sweeps on these blocks: with casadi's default max_iter_eig = 50 it fails
+    # silently at the first iteration.
 
     def _solver_options(self, user: dict) -> dict:
         qpsol = user.pop("qpsol", "qrqp")
@@ -249,7 +250,7 @@ class SqpMethodBackend(CasadiNLPBackend):
             "qpsol": qpsol, "qpsol_options": qp,
             "print_time": self.verbose, "print_header": self.verbose, "print_iteration": self.verbose,
             "print_status": self.verbose, "error_on_fail": False,
-            "convexify_strategy": "eigen-clip", "max_iter_eig": 5000, "max_iter": 100,
+            "convexify_strategy": "eigen-clip", "max_iter_eig": 100000, "max_iter": 200,
             "tol_du": 1e-8, "tol_pr": 1e-9,
         }
         o.update(user)
