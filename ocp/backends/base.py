@@ -109,6 +109,19 @@ class Backend(abc.ABC):
         """Solve one planning instance from the warm start; never raises for solver trouble
         (report it with ``success=False``)."""
 
+    def check_warm_start(self, warm: WarmStart) -> np.ndarray:
+        """The warm-start plan as a float array, or a ConfigError naming its wrong shape / values."""
+        from ocp.validation import ConfigError
+
+        plan = np.asarray(warm.plan, dtype=float)
+        expected = (self.problem.horizon, self.problem.n_uavs, 2)
+        if plan.shape != expected:
+            raise ConfigError(f"backend {self.name!r}: initial guess has shape {plan.shape}, expected {expected} "
+                              "(horizon, UAVs, [u_v, u_omega])")
+        if not np.all(np.isfinite(plan)):
+            raise ConfigError(f"backend {self.name!r}: initial guess has non-finite entries")
+        return plan
+
     def probe_objectives(self, instance: PlanningInstance) -> np.ndarray:
         """J (5,) of :func:`ocp.prediction.probe_plans` (numpy reference; backends may
         override with a faster evaluation of the same quantity)."""

@@ -25,6 +25,10 @@ construction with one line naming it.
 """
 from __future__ import annotations
 
+import contextlib
+import os
+import sys
+import tempfile
 import time
 from typing import Any, ClassVar, Mapping
 
@@ -64,12 +68,14 @@ class CasadiNLPBackend(Backend):
             solver_opts.update({"jit": True, "compiler": "shell",
                                 "jit_options": {"flags": ["-O1"], "verbose": False}})
         try:
-            self.solver = ca.nlpsol(f"{self.name}_solver", self.solver_plugin, self.tr.nlp, solver_opts)
+            with _silenced(not self.verbose):
+                self.solver = ca.nlpsol(f"{self.name}_solver", self.solver_plugin, self.tr.nlp, solver_opts)
         except RuntimeError as err:
             raise ConfigError(f"backend {self.name!r}: solver refused the options "
                               f"{sorted(opts)!r}: {_first_line(err)}") from None
         self._probe_cache = None
-        self._check_options_by_dry_run()
+        with _silenced(not self.verbose):
+            self._check_options_by_dry_run()
 
     # ----------------------------------------------------------- options
     def _bool_option(self, value, name):
@@ -82,7 +88,29 @@ class CasadiNLPBackend(Backend):
         raise NotImplementedError
 
     def _check_options_by_dry_run(self) -> None:
-        """Solvers that only see their options when solving (IPOPT, fatrop) are tried once."""
+        """IPOPT and fatrop read some options only when solving: try one solve if options were given."""
+        if not self.user_solver_options:
+            return
+        tr = self.tr
+        x = np.tile([0.0, 0.0, 0.0, 100.0, 0.0], (tr.n, 1))
+        x[:, 1] = 1e3 * np.arange(tr.n)
+        p = tr.parameters(x, np.array([1e4, 0.0, 1e4, 0.0]), np.eye(4), 0.0, 1.0)
+        lbx, ubx = tr.bounds(p)
+        names = ", ".join(sorted(self.user_solver_options))
+        try:
+            self.solver(x0=tr.initial_guess(p, self.problem.hold_plan(x)), p=p, lbx=lbx, ubx=ubx,
+                        lbg=tr.lbg, ubg=tr.ubg)
+        except RuntimeError as err:
+            if "option" in str(err).lower():
+                raise ConfigError(f"backend {self.name!r}: the solver refused the options {names}: "
+                                  f"{_first_line(err)}") from None
+        try:
+            status = self.solver.stats().get("return_status")
+        except RuntimeError:
+            status = None
+        if status == "Invalid_Option":
+            raise ConfigError(f"backend {self.name!r}: the solver refused one of the options {names} "
+                              "(unknown name or bad value)")
 
     # ------------------------------------------------------------ solving
     def _probe(self, instance: PlanningInstance):
@@ -111,23 +139,25 @@ class CasadiNLPBackend(Backend):
         return self._probe(instance)[0]
 
     def solve(self, instance: PlanningInstance, warm: WarmStart) -> BackendSolution:
+        guess = self.check_warm_start(warm)
         norm = self.normalization(instance)
         tr = self.tr
         nominal = tr.deviation_scaling(self._probe(instance)[1]) if tr.lift_covariance else None
         p = tr.parameters(instance.uav_state, instance.target_mean, instance.target_information,
                           norm.J_hold, norm.sigma, nominal)
-        w0 = tr.initial_guess(p, warm.plan)
+        w0 = tr.initial_guess(p, guess)
         lbx, ubx = tr.bounds(p)
         args = dict(x0=w0, p=p, lbx=lbx, ubx=ubx, lbg=tr.lbg, ubg=tr.ubg)
         if isinstance(warm.data, dict):
             args["lam_x0"] = warm.data["lam_x"]
             args["lam_g0"] = warm.data["lam_g"]
         t0 = time.perf_counter()
-        try:
-            out = self.solver(**args)
-            error = None
-        except RuntimeError as err:      # e.g. NaN in a function evaluation
-            out, error = None, _first_line(err)
+        with _silenced(not self.verbose):
+            try:
+                out = self.solver(**args)
+                error = None
+            except RuntimeError as err:      # e.g. NaN in a function evaluation
+                out, error = None, _first_line(err)
         solve_time = time.perf_counter() - t0
         try:
             stats = self.solver.stats()
@@ -139,7 +169,7 @@ class CasadiNLPBackend(Backend):
                                    status=f"error: {error}"[:200], iterations=iterations,
                                    solve_time=solve_time)
         w = np.asarray(out["x"]).ravel()
-        status = str(stats.get("return_status", "unknown"))
+        status = self._status_text(stats.get("return_status", "unknown"))
         finite = bool(np.all(np.isfinite(w)))
         g = np.asarray(out["g"]).ravel()
         success = finite and self._success(stats, status, w, g)
@@ -153,6 +183,9 @@ class CasadiNLPBackend(Backend):
 
     def _success(self, stats: dict, status: str, w: np.ndarray, g: np.ndarray) -> bool:
         return bool(stats.get("success", False))
+
+    def _status_text(self, status: Any) -> str:
+        return str(status)
 
     def shift_warm(self, data: Any) -> Any:
         """Shift the multipliers one stage (the last stage keeps its own)."""
@@ -173,8 +206,45 @@ class CasadiNLPBackend(Backend):
         return d
 
 
+@contextlib.contextmanager
+def _silenced(active: bool):
+    """Send what C/C++ code writes to stdout/stderr (IPOPT, fatrop, CasADi warnings) to a
+    scratch file while ``active``; yields a callable returning what was written."""
+    if not active:
+        yield lambda: ""
+        return
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (AttributeError, ValueError):
+            pass
+    with tempfile.TemporaryFile(mode="w+b") as sink:
+        saved = [os.dup(1), os.dup(2)]
+        try:
+            os.dup2(sink.fileno(), 1)
+            os.dup2(sink.fileno(), 2)
+            captured = {"text": None}
+
+            def read() -> str:
+                if captured["text"] is None:
+                    sink.seek(0)
+                    captured["text"] = sink.read().decode(errors="replace")
+                return captured["text"]
+            yield read
+        finally:
+            os.dup2(saved[0], 1)
+            os.dup2(saved[1], 2)
+            os.close(saved[0])
+            os.close(saved[1])
+
+
 def _first_line(err: Exception) -> str:
+    """The informative line of a CasADi error message."""
     lines = [ln.strip() for ln in str(err).splitlines() if ln.strip()]
+    for key in ("Unknown option", "No such", "not supported", "Invalid", "NaN"):
+        for ln in lines:
+            if key in ln:
+                return ln[ln.find(key):] if key != "NaN" else ln
     return lines[-1] if lines else type(err).__name__
 
 
@@ -201,23 +271,6 @@ class IpoptBackend(CasadiNLPBackend):
             o["ipopt.max_wall_time"] = self.problem.settings.time_limit
         o.update(user)
         return o
-
-    def _check_options_by_dry_run(self) -> None:
-        ipopt_keys = [k for k in self.user_solver_options if k.startswith("ipopt.")]
-        if not ipopt_keys:
-            return
-        tr = self.tr
-        x = np.tile([0.0, 0.0, 0.0, 100.0, 0.0], (tr.n, 1))
-        x[:, 1] = 1e3 * np.arange(tr.n)
-        p = tr.parameters(x, np.array([1e4, 0.0, 1e4, 0.0]), np.eye(4), 0.0, 1.0)
-        try:
-            self.solver(x0=tr.initial_guess(p, self.problem.hold_plan(x)), p=p, lbx=tr.lbx, ubx=tr.ubx,
-                        lbg=tr.lbg, ubg=tr.ubg)
-        except RuntimeError:
-            pass
-        if self.solver.stats().get("return_status") == "Invalid_Option":
-            raise ConfigError(f"backend 'ipopt': IPOPT refused one of the options "
-                              f"{', '.join(ipopt_keys)} (unknown name or bad value)")
 
     def _success(self, stats: dict, status: str, w: np.ndarray, g: np.ndarray) -> bool:
         return status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
@@ -273,14 +326,30 @@ class FatropBackend(CasadiNLPBackend):
     solver_plugin = "fatrop"
     fatrop_layout = True
 
+    # fatrop options verified to be passed through and to act (casadi 3.7); fatrop ignores
+    # some unknown names silently, so only these are accepted.
+    FATROP_OPTIONS = ("max_iter", "tol", "mu_init", "print_level")
+    _STATUS = {0: "Solve_Succeeded", 1: "Maximum_Iterations_Exceeded"}
+
     def _solver_options(self, user: dict) -> dict:
         fat = {"print_level": 5 if self.verbose else 0, "tol": 1e-8, "mu_init": 1e-3}
-        fat.update(user.pop("fatrop", {}))
+        given = dict(user.pop("fatrop", {}))
         for key in [k for k in user if k.startswith("fatrop.")]:
-            fat[key[len("fatrop."):]] = user.pop(key)
-        if self.problem.settings.time_limit > 0:
-            fat.setdefault("max_wall_time", self.problem.settings.time_limit)
+            given[key[len("fatrop."):]] = user.pop(key)
+        unknown = sorted(set(given) - set(self.FATROP_OPTIONS))
+        if unknown:
+            raise ConfigError(f"backend 'fatrop': unknown option(s) {', '.join('fatrop.' + k for k in unknown)}; "
+                              f"accepted: {', '.join('fatrop.' + k for k in self.FATROP_OPTIONS)}, verbose, jit "
+                              "and the casadi nlpsol options")
+        fat.update(given)
+        # fatrop has no wall-time limit: the controller checks the time limit after the solve.
         o: dict[str, Any] = {"structure_detection": "auto", "equality": self.tr.equality.tolist(),
                              "print_time": self.verbose, "error_on_fail": False, "fatrop": fat}
         o.update(user)
         return o
+
+    def _status_text(self, status: Any) -> str:
+        try:
+            return self._STATUS.get(int(status), f"fatrop_status_{status}")
+        except (TypeError, ValueError):
+            return str(status)
