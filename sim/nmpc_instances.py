@@ -27,3 +27,11 @@ def closed_loop_instances(scenario: Scenario, times: Sequence[float], controller
     res = run_closed_loop(sc, build_controller(sc), seed=seed, duration=duration, progress=False)
     return [PlanningInstance(np.array(res["uav_state"][k]), np.array(res["target_estimate"][k]),
                              np.array(res["target_information"][k])) for k in ks]
+
+
+def line_of_sight_angle(uav_a: np.ndarray, uav_b: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """Angle (deg, in [0, 180]) between two UAVs as seen from the target; positions (..., 2) in m."""
+    da = np.asarray(uav_a) - np.asarray(target)
+    db = np.asarray(uav_b) - np.asarray(target)
+    a = np.arctan2(da[..., 1], da[..., 0]) - np.arctan2(db[..., 1], db[..., 0])
+    return np.degrees(np.abs((a + np.pi) % (2 * np.pi) - np.pi))
