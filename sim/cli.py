@@ -16,7 +16,7 @@ from ocp.validation import ConfigError
 from sim.results import ResultsError
 
 # Modules providing further sub-commands via ``add_parser(subparsers)``.
-_COMMAND_MODULES: tuple[str, ...] = ()
+_COMMAND_MODULES: tuple[str, ...] = ("sim.bench_command",)
 
 
 class UserError(Exception):
