@@ -141,6 +141,7 @@ class LiftedTranscription:
         self.u_half = 0.5 * (hi - lo)             # (n, 2)
         self.L = np.array([max(p.v0, 1e-3) * problem.Ts for p in problem.uavs])   # m per step
         self.ncov = NP_ if self.lift_covariance else 0
+        self._iu = tuple(np.array(SYM_INDEX).T)
         self.ns = n * _UAV_NX + self.ncov + (2 * n if self.fatrop_layout else 0)
         self._build()
 
@@ -466,47 +467,61 @@ class LiftedTranscription:
             change (see :meth:`deviation_scaling`); ``None``: raw ``P~_k``
             (nominal 0, eps 1), as used for rollouts of probe plans.
         """
-        from estimation.linalg import spd_inverse
+        p = self.base_parameters(uav_state, target_mean, target_information)
+        return self.with_normalization(p, J_hold, sigma, nominal)
+
+    def base_parameters(self, uav_state: np.ndarray, target_mean: np.ndarray,
+                        target_information: np.ndarray) -> np.ndarray:
+        """p of an instance with J_hold = 0, sigma = 1 and raw lifted covariances."""
         pl = self.param_slices
         n = self.n
         x = np.asarray(uav_state, dtype=float)
-        d = self.covariance_scale(target_information)
-        out = np.empty(self.n_p_all)
-        xh = np.zeros((n, _UAV_NX))
-        xh[:, 3] = (x[:, 3] - self.u_centre[:, 0]) / self.u_half[:, 0]
-        xh[:, 4] = (x[:, 4] - self.u_centre[:, 1]) / self.u_half[:, 1]
-        P0 = sym_to_vec(spd_inverse(target_information) / np.outer(d, d))
-        if nominal is None or not self.lift_covariance:
-            nom = np.zeros((self.N + 1, NP_))
-            eps = np.ones(self.N + 1)
-        else:
-            nom, eps = np.array(nominal[0], dtype=float), np.array(nominal[1], dtype=float)
-        nom[0] = P0          # row 0 carries the current posterior; s_0 holds a zero deviation
-        eps[0] = 1.0
-        parts = [xh.ravel(), np.zeros(self.ncov)] + ([xh[:, 3:5].ravel()] if self.fatrop_layout else [])
-        out[pl["s0"]] = np.concatenate(parts)
+        P = np.linalg.inv(target_information)            # SPD, checked by the caller
+        P = 0.5 * (P + P.T)
+        d = np.sqrt(np.diag(P))
+        out = np.zeros(self.n_p_all)
+        vh = (x[:, 3:5] - self.u_centre) / self.u_half   # scaled speed and yaw rate (n, 2)
+        s0 = out[pl["s0"]]
+        s0[3:n * _UAV_NX:_UAV_NX] = vh[:, 0]
+        s0[4:n * _UAV_NX:_UAV_NX] = vh[:, 1]
+        if self.fatrop_layout:
+            s0[n * _UAV_NX + self.ncov:] = vh.ravel()
+        out[pl["s0"]] = s0
         out[pl["d"]] = d
-        F = self.problem.target_model.F
         m = np.asarray(target_mean, dtype=float)
-        rel = np.empty((self.S, n, 2))
-        for j in range(self.S):
-            m = F @ m                                                   # eq. (4), noise-free
-            rel[j] = m[list(POSITION_INDEX)] - x[:, :2]
-        out[pl["target_rel"]] = rel.ravel()
-        out[pl["J_hold"]] = J_hold
-        out[pl["inv_sigma"]] = 1.0 / sigma
-        out[pl["u_prev"]] = xh[:, 3:5].ravel()
+        j = np.arange(1, self.S + 1)[:, None] * self.problem.Ts        # eq. (4), noise-free: F^j m
+        tx = (m[0] + j * m[1]) - x[None, :, 0]
+        ty = (m[2] + j * m[3]) - x[None, :, 1]
+        out[pl["target_rel"]] = np.stack([tx, ty], axis=-1).ravel()
+        out[pl["inv_sigma"]] = 1.0
+        out[pl["u_prev"]] = vh.ravel()
         out[pl["psi0"]] = x[:, 2]
+        nom = np.zeros((self.N + 1, NP_))
+        nom[0] = (P / np.outer(d, d))[self._iu]     # row 0: the current posterior P~_0
         out[pl["nom"]] = nom.ravel()
-        out[pl["eps"]] = eps
-        out[pl["inv_eps"]] = 1.0 / eps
+        out[pl["eps"]] = 1.0
+        out[pl["inv_eps"]] = 1.0
         if self.n_p_all > self.n_p:
-            sep = []
-            for i in range(n):
-                for j in range(i + 1, n):
-                    sep += list(x[i, :2] - x[j, :2])
-            out[self.n_p:] = sep
+            ii, jj = np.triu_indices(n, 1)
+            out[self.n_p:] = (x[ii, :2] - x[jj, :2]).ravel()
         return out
+
+    def with_normalization(self, base: np.ndarray, J_hold: float, sigma: float,
+                           nominal: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+        """A copy of ``base`` with the normalization and (lifted backends) the deviation scaling."""
+        pl = self.param_slices
+        p = base.copy()
+        p[pl["J_hold"]] = J_hold
+        p[pl["inv_sigma"]] = 1.0 / sigma
+        if nominal is not None and self.lift_covariance:
+            nom = p[pl["nom"]].reshape(self.N + 1, NP_)
+            nom[1:] = nominal[0][1:]
+            eps = np.asarray(nominal[1], dtype=float).copy()
+            eps[0] = 1.0
+            p[pl["nom"]] = nom.ravel()
+            p[pl["eps"]] = eps
+            p[pl["inv_eps"]] = 1.0 / eps
+        return p
 
     def deviation_scaling(self, lifted_cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Nominal and scale of the lifted covariances from the raw rollouts of the probe plans.

@@ -37,6 +37,7 @@ import numpy as np
 
 from ocp.backends import register_backend
 from ocp.backends.base import Backend, BackendSolution, PlanningInstance, WarmStart
+from ocp.prediction import probe_plans
 from ocp.problem import TrackingProblem
 from ocp.transcription import LiftedTranscription
 from ocp.validation import ConfigError
@@ -123,15 +124,16 @@ class CasadiNLPBackend(Backend):
                instance.target_information.tobytes())
         if self._probe_cache is not None and self._probe_cache[0] == key:
             return self._probe_cache[1]
-        from ocp.prediction import probe_plans
         tr = self.tr
-        p = tr.parameters(instance.uav_state, instance.target_mean, instance.target_information)
-        plans = probe_plans(self.problem, instance.uav_state)
-        U = np.clip((plans - tr.u_centre) / tr.u_half, -1.0, 1.0).reshape(5, -1).T
-        J, W = self.tr.rollout_probes(np.repeat(p[:, None], 5, axis=1), U)
-        W = np.asarray(W)
-        covs = np.stack([tr.raw_lifted_covariances(W[:, r]) for r in range(5)])
-        result = (np.asarray(J).ravel(), covs)
+        p = tr.base_parameters(instance.uav_state, instance.target_mean, instance.target_information)
+        U = np.clip((probe_plans(self.problem, instance.uav_state) - tr.u_centre) / tr.u_half,
+                    -1.0, 1.0).reshape(5, -1).T
+        J, W = tr.rollout_probes(np.repeat(p[:, None], 5, axis=1), U)
+        J = np.asarray(J).ravel()
+        covs = None
+        if tr.lift_covariance:
+            covs = np.asarray(W)[tr.layout.cov.ravel()].T.reshape(5, tr.N + 1, -1)
+        result = (J, covs, p)
         self._probe_cache = (key, result)
         return result
 
@@ -142,9 +144,9 @@ class CasadiNLPBackend(Backend):
         guess = self.check_warm_start(warm)
         norm = self.normalization(instance)
         tr = self.tr
-        nominal = tr.deviation_scaling(self._probe(instance)[1]) if tr.lift_covariance else None
-        p = tr.parameters(instance.uav_state, instance.target_mean, instance.target_information,
-                          norm.J_hold, norm.sigma, nominal)
+        _, covs, base = self._probe(instance)
+        nominal = tr.deviation_scaling(covs) if tr.lift_covariance else None
+        p = tr.with_normalization(base, norm.J_hold, norm.sigma, nominal)
         w0 = tr.initial_guess(p, guess)
         lbx, ubx = tr.bounds(p)
         args = dict(x0=w0, p=p, lbx=lbx, ubx=ubx, lbg=tr.lbg, ubg=tr.ubg)
@@ -332,7 +334,7 @@ class FatropBackend(CasadiNLPBackend):
     _STATUS = {0: "Solve_Succeeded", 1: "Maximum_Iterations_Exceeded"}
 
     def _solver_options(self, user: dict) -> dict:
-        fat = {"print_level": 5 if self.verbose else 0, "tol": 1e-8, "mu_init": 1e-3}
+        fat = {"print_level": 5 if self.verbose else 0, "tol": 1e-8, "mu_init": 1e-7}
         given = dict(user.pop("fatrop", {}))
         for key in [k for k in user if k.startswith("fatrop.")]:
             given[key[len("fatrop."):]] = user.pop(key)
