@@ -30,8 +30,21 @@ def _int_list(text: str, what: str) -> list[int]:
         raise ConfigError(f"--{what} {text!r}: must be a comma-separated list of integers") from None
 
 
+def _with_codegen(scenario, backend: str):
+    """The scenario with ``codegen = true`` in ``[nmpc.options.<backend>]`` (CasADi backends only)."""
+    from ocp.backends import available_backends, backend_class
+    from ocp.backends.casadi_nlp import CasadiNLPBackend
+    from sim.scenario import Scenario
+
+    if backend not in available_backends() or not issubclass(backend_class(backend), CasadiNLPBackend):
+        return scenario
+    raw = scenario.to_dict()
+    raw.setdefault("nmpc", {}).setdefault("options", {}).setdefault(backend, {})["codegen"] = True
+    return Scenario.from_dict(raw, source=scenario.source)
+
+
 def run_bench(backends: list[str], uavs: list[int], steps: int, repeat: int, examples: Path,
-              seed: int = 0, echo=print) -> dict:
+              seed: int = 0, codegen: bool = False, echo=print) -> dict:
     """Fly every (UAV count, backend) pair ``repeat`` times; returns the JSON-ready summary."""
     from sim.controllers import build_controller, known_controllers
     from sim.runner import run_closed_loop
@@ -50,6 +63,8 @@ def run_bench(backends: list[str], uavs: list[int], steps: int, repeat: int, exa
         for n in uavs:
             for b in backends:
                 sc = scenarios[n].replace(controller=b)
+                if codegen:
+                    sc = _with_codegen(sc, b)
                 t0 = time.perf_counter()
                 ctrl = build_controller(sc)
                 build = time.perf_counter() - t0
@@ -75,7 +90,7 @@ def run_bench(backends: list[str], uavs: list[int], steps: int, repeat: int, exa
     summary = {}
     for key, recs in raw.items():
         summary[key] = {k: float(np.median([rc[k] for rc in recs])) for k in recs[0]}
-    return {"steps": steps, "repeat": repeat, "seed": seed, "backends": backends, "uavs": uavs,
+    return {"steps": steps, "repeat": repeat, "seed": seed, "codegen": codegen, "backends": backends, "uavs": uavs,
             "median_over_repeats": summary, "runs": raw, "machine": _machine()}
 
 
@@ -108,7 +123,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         raise UserError(f"--examples {examples}: not a directory")
     print(f"uavtrack bench: {args.steps} steps, {args.repeat} repeat(s), backends {', '.join(backends)}, "
           f"UAVs {', '.join(map(str, uavs))}")
-    result = run_bench(backends, uavs, args.steps, args.repeat, examples, seed=args.seed)
+    result = run_bench(backends, uavs, args.steps, args.repeat, examples, seed=args.seed, codegen=args.codegen)
     print(f"{'backend':10s} {'UAVs':>4s} {'median ms':>10s} {'p95 ms':>9s} {'cpu ms':>8s} {'iter':>5s} "
           f"{'fail':>5s} {'objective':>11s} {'run s':>7s}")
     for key, s in result["median_over_repeats"].items():
@@ -134,6 +149,8 @@ def add_parser(subparsers) -> None:
     p.add_argument("--seed", type=int, default=0, help="scenario seed (default: 0)")
     p.add_argument("--examples", default=str(Path(__file__).resolve().parent.parent / "examples"),
                    help="directory with the {two,three,four,five}_uavs.toml scenarios")
+    p.add_argument("--codegen", action="store_true",
+                   help="CasADi backends evaluate C code of the NLP, compiled once and cached (see docs/nmpc.md)")
     p.add_argument("--out", help="write the figures as JSON to this file")
     p.add_argument("--force", action="store_true", help="overwrite --out if it exists")
     p.set_defaults(func=_cmd_bench)

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+from pathlib import Path
 import sys
 import tempfile
 import time
@@ -42,7 +43,7 @@ from ocp.problem import TrackingProblem
 from ocp.transcription import LiftedTranscription
 from ocp.validation import ConfigError
 
-_OWN_OPTIONS = ("verbose", "jit")
+_OWN_OPTIONS = ("verbose", "jit", "codegen")
 _ALL_CONSTRAINTS = frozenset({"min_standoff", "min_separation", "state_bounds"})
 
 
@@ -61,6 +62,7 @@ class CasadiNLPBackend(Backend):
         opts = dict(self.options)
         self.verbose = self._bool_option(opts.pop("verbose", False), "verbose")
         self.jit = self._bool_option(opts.pop("jit", False), "jit")
+        self.codegen = self._bool_option(opts.pop("codegen", False), "codegen")
         self.user_solver_options = opts
         self.tr = LiftedTranscription(problem, fatrop_layout=self.fatrop_layout,
                                       lift_covariance=self.lift_covariance)
@@ -74,9 +76,49 @@ class CasadiNLPBackend(Backend):
         except RuntimeError as err:
             raise ConfigError(f"backend {self.name!r}: solver refused the options "
                               f"{sorted(opts)!r}: {_first_line(err)}") from None
+        if self.codegen:
+            self.solver = self._compiled_solver(solver_opts)
         self._probe_cache = None
         with _silenced(not self.verbose):
             self._check_options_by_dry_run()
+
+    def _compiled_solver(self, solver_opts: dict):
+        """The same solver on C code of the NLP functions, compiled once and cached on disk.
+
+        The C source is generated from the solver (``generate_dependencies``), and the
+        shared library is keyed by its hash, so a later run with the same problem
+        structure loads it without compiling (the first compile takes tens of seconds).
+        """
+        import hashlib
+        import shutil
+        import subprocess
+
+        cache = Path(os.environ.get("UAVTRACK_CACHE", Path.home() / ".cache" / "uavtrack")) / "codegen"
+        compiler = shutil.which(os.environ.get("CC", "gcc")) or shutil.which("cc")
+        if compiler is None:
+            raise ConfigError(f"backend {self.name!r}: codegen = true needs a C compiler (gcc or cc) on PATH")
+        with tempfile.TemporaryDirectory() as tmp:
+            cwd = os.getcwd()
+            try:
+                os.chdir(tmp)
+                self.solver.generate_dependencies("nlp.c")
+            finally:
+                os.chdir(cwd)
+            src = Path(tmp, "nlp.c").read_bytes()
+            key = hashlib.sha256(src + ca.__version__.encode()).hexdigest()[:20]
+            lib = cache / f"{self.solver_plugin}_{key}.so"
+            if not lib.exists():
+                cache.mkdir(parents=True, exist_ok=True)
+                part = cache / f".{lib.name}.{os.getpid()}.part"
+                run = subprocess.run([compiler, "-fPIC", "-shared", "-O1", str(Path(tmp, "nlp.c")), "-o", str(part)],
+                                     capture_output=True, text=True)
+                if run.returncode != 0:
+                    part.unlink(missing_ok=True)
+                    raise ConfigError(f"backend {self.name!r}: compiling the NLP failed: "
+                                      f"{(run.stderr.strip().splitlines() or ['?'])[-1]}")
+                os.replace(part, lib)
+        with _silenced(not self.verbose):
+            return ca.nlpsol(f"{self.name}_solver", self.solver_plugin, str(lib), solver_opts)
 
     # ----------------------------------------------------------- options
     def _bool_option(self, value, name):
