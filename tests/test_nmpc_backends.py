@@ -233,3 +233,22 @@ def test_verbose_option_shows_the_solver_output(two, capfd):
     backend.solve(inst, WarmStart(problem.hold_plan(inst.uav_state)))
     out, _ = capfd.readouterr()
     assert "Ipopt" in out
+
+
+def test_codegen_option_must_be_a_bool(two):
+    with pytest.raises(ConfigError, match="codegen"):
+        make_backend("fatrop", build_problem(two), {"codegen": "yes"})
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["ipopt", "fatrop"])
+def test_compiled_nlp_gives_the_same_plan(two, name, tmp_path, monkeypatch):
+    monkeypatch.setenv("UAVTRACK_CACHE", str(tmp_path))
+    problem = build_problem(two)
+    inst = closed_loop_instances(two, [50.0])[0]
+    hold = problem.hold_plan(inst.uav_state)
+    a = make_backend(name, problem).solve(inst, WarmStart(hold))
+    b = make_backend(name, problem, {"codegen": True}).solve(inst, WarmStart(hold))
+    assert a.success and b.success
+    np.testing.assert_allclose(b.plan, a.plan, atol=1e-9 * np.max(problem.control_range))
+    assert list((tmp_path / "codegen").glob("*.so"))
