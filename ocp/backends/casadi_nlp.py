@@ -79,6 +79,7 @@ class CasadiNLPBackend(Backend):
         if self.codegen:
             self.solver = self._compiled_solver(solver_opts)
         self._probe_cache = None
+        self._sink = None
         with _silenced(not self.verbose):
             self._check_options_by_dry_run()
 
@@ -196,7 +197,9 @@ class CasadiNLPBackend(Backend):
             args["lam_x0"] = warm.data["lam_x"]
             args["lam_g0"] = warm.data["lam_g"]
         t0 = time.perf_counter()
-        with _silenced(not self.verbose):
+        if self._sink is None and not self.verbose:
+            self._sink = tempfile.TemporaryFile(mode="w+b")
+        with _silenced(not self.verbose, self._sink):
             try:
                 out = self.solver(**args)
                 error = None
@@ -251,35 +254,35 @@ class CasadiNLPBackend(Backend):
 
 
 @contextlib.contextmanager
-def _silenced(active: bool):
+def _silenced(active: bool, sink=None):
     """Send what C/C++ code writes to stdout/stderr (IPOPT, fatrop, CasADi warnings) to a
-    scratch file while ``active``; yields a callable returning what was written."""
+    scratch file (``sink``, or a new temporary file) while ``active``."""
     if not active:
-        yield lambda: ""
+        yield
         return
     for stream in (sys.stdout, sys.stderr):
         try:
             stream.flush()
         except (AttributeError, ValueError):
             pass
-    with tempfile.TemporaryFile(mode="w+b") as sink:
-        saved = [os.dup(1), os.dup(2)]
-        try:
-            os.dup2(sink.fileno(), 1)
-            os.dup2(sink.fileno(), 2)
-            captured = {"text": None}
-
-            def read() -> str:
-                if captured["text"] is None:
-                    sink.seek(0)
-                    captured["text"] = sink.read().decode(errors="replace")
-                return captured["text"]
-            yield read
-        finally:
-            os.dup2(saved[0], 1)
-            os.dup2(saved[1], 2)
-            os.close(saved[0])
-            os.close(saved[1])
+    own = sink is None
+    if own:
+        sink = tempfile.TemporaryFile(mode="w+b")
+    saved = [os.dup(1), os.dup(2)]
+    try:
+        os.dup2(sink.fileno(), 1)
+        os.dup2(sink.fileno(), 2)
+        yield
+    finally:
+        os.dup2(saved[0], 1)
+        os.dup2(saved[1], 2)
+        os.close(saved[0])
+        os.close(saved[1])
+        if own:
+            sink.close()
+        else:
+            sink.seek(0)
+            sink.truncate()
 
 
 def _first_line(err: Exception) -> str:
