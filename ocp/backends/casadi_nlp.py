@@ -89,37 +89,51 @@ class CasadiNLPBackend(Backend):
         The C source is generated from the solver (``generate_dependencies``), and the
         shared library is keyed by its hash, so a later run with the same problem
         structure loads it without compiling (the first compile takes tens of seconds).
+        The rollout functions (initial guess, normalization probes) are compiled alike.
         """
-        import hashlib
-        import shutil
-        import subprocess
-
-        cache = Path(os.environ.get("UAVTRACK_CACHE", Path.home() / ".cache" / "uavtrack")) / "codegen"
-        compiler = shutil.which(os.environ.get("CC", "gcc")) or shutil.which("cc")
-        if compiler is None:
-            raise ConfigError(f"backend {self.name!r}: codegen = true needs a C compiler (gcc or cc) on PATH")
         with tempfile.TemporaryDirectory() as tmp:
             cwd = os.getcwd()
             try:
                 os.chdir(tmp)
                 self.solver.generate_dependencies("nlp.c")
+                cg = ca.CodeGenerator("rollout.c")
+                cg.add(self.tr.rollout)
+                cg.add(self.tr.rollout_probes)
+                cg.generate()
             finally:
                 os.chdir(cwd)
-            src = Path(tmp, "nlp.c").read_bytes()
-            key = hashlib.sha256(src + ca.__version__.encode()).hexdigest()[:20]
-            lib = cache / f"{self.solver_plugin}_{key}.so"
-            if not lib.exists():
-                cache.mkdir(parents=True, exist_ok=True)
-                part = cache / f".{lib.name}.{os.getpid()}.part"
-                run = subprocess.run([compiler, "-fPIC", "-shared", "-O1", str(Path(tmp, "nlp.c")), "-o", str(part)],
-                                     capture_output=True, text=True)
-                if run.returncode != 0:
-                    part.unlink(missing_ok=True)
-                    raise ConfigError(f"backend {self.name!r}: compiling the NLP failed: "
-                                      f"{(run.stderr.strip().splitlines() or ['?'])[-1]}")
-                os.replace(part, lib)
+            lib = self._compile_cached(Path(tmp, "nlp.c"), self.solver_plugin)
+            roll = self._compile_cached(Path(tmp, "rollout.c"), "rollout")
+        self.tr.rollout = ca.external(self.tr.rollout.name(), str(roll))
+        self.tr.rollout_probes = ca.external(self.tr.rollout_probes.name(), str(roll))
         with _silenced(not self.verbose):
             return ca.nlpsol(f"{self.name}_solver", self.solver_plugin, str(lib), solver_opts)
+
+    def _compile_cached(self, source: Path, prefix: str) -> Path:
+        """``source`` compiled into a shared library in the cache, named by the hash of the source."""
+        import hashlib
+        import shutil
+        import subprocess
+
+        cache = Path(os.environ.get("UAVTRACK_CACHE", Path.home() / ".cache" / "uavtrack")) / "codegen"
+        src = source.read_bytes()
+        key = hashlib.sha256(src + ca.__version__.encode()).hexdigest()[:20]
+        lib = cache / f"{prefix}_{key}.so"
+        if lib.exists():
+            return lib
+        compiler = shutil.which(os.environ.get("CC", "gcc")) or shutil.which("cc")
+        if compiler is None:
+            raise ConfigError(f"backend {self.name!r}: codegen = true needs a C compiler (gcc or cc) on PATH")
+        cache.mkdir(parents=True, exist_ok=True)
+        part = cache / f".{lib.name}.{os.getpid()}.part"
+        run = subprocess.run([compiler, "-fPIC", "-shared", "-O1", str(source), "-o", str(part)],
+                             capture_output=True, text=True)
+        if run.returncode != 0:
+            part.unlink(missing_ok=True)
+            raise ConfigError(f"backend {self.name!r}: compiling the NLP failed: "
+                              f"{(run.stderr.strip().splitlines() or ['?'])[-1]}")
+        os.replace(part, lib)
+        return lib
 
     # ----------------------------------------------------------- options
     def _bool_option(self, value, name):
@@ -171,7 +185,7 @@ class CasadiNLPBackend(Backend):
         p = tr.base_parameters(instance.uav_state, instance.target_mean, instance.target_information)
         U = np.clip((probe_plans(self.problem, instance.uav_state) - tr.u_centre) / tr.u_half,
                     -1.0, 1.0).reshape(5, -1).T
-        J, W = tr.rollout_probes(np.repeat(p[:, None], 5, axis=1), U)
+        J, W = tr.rollout_probes(p, U)       # p is broadcast over the 5 plans
         J = np.asarray(J).ravel()
         covs = None
         if tr.lift_covariance:
