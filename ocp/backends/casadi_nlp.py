@@ -72,7 +72,7 @@ class CasadiNLPBackend(Backend):
                                 "jit_options": {"flags": ["-O1"], "verbose": False}})
         try:
             with _silenced(not self.verbose):
-                self.solver = ca.nlpsol(f"{self.name}_solver", self.solver_plugin, self.tr.nlp, solver_opts)
+                self.solver = ca.nlpsol(f"{self.solver_plugin}_nlp", self.solver_plugin, self.tr.nlp, solver_opts)
         except RuntimeError as err:
             raise ConfigError(f"backend {self.name!r}: solver refused the options "
                               f"{sorted(opts)!r}: {_first_line(err)}") from None
@@ -107,7 +107,7 @@ class CasadiNLPBackend(Backend):
         self.tr.rollout = ca.external(self.tr.rollout.name(), str(roll))
         self.tr.rollout_probes = ca.external(self.tr.rollout_probes.name(), str(roll))
         with _silenced(not self.verbose):
-            return ca.nlpsol(f"{self.name}_solver", self.solver_plugin, str(lib), solver_opts)
+            return ca.nlpsol(f"{self.solver_plugin}_nlp", self.solver_plugin, str(lib), solver_opts)
 
     def _compile_cached(self, source: Path, prefix: str) -> Path:
         """``source`` compiled into a shared library in the cache, named by the hash of the source."""
