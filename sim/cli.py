@@ -16,7 +16,8 @@ from ocp.validation import ConfigError
 from sim.results import ResultsError
 
 # Modules providing further sub-commands via ``add_parser(subparsers)``.
-_COMMAND_MODULES: tuple[str, ...] = ("sim.plot_command", "sim.mc_command", "sim.report_command")
+_COMMAND_MODULES: tuple[str, ...] = ("sim.plot_command", "sim.mc_command", "sim.report_command",
+                                    "sim.bench_command")
 
 
 class UserError(Exception):
