@@ -96,7 +96,7 @@ def test_local_cluster_campaign_is_bit_identical_to_serial_runs(reference_campai
 
 def test_killed_campaign_reruns_exactly_the_missing_runs_and_reports_the_same(reference_campaign, tmp_path):
     out = tmp_path / "campaign"
-    cmd = [sys.executable, "-m", "sim", "mc", str(SCENARIO), "--runs", str(RUNS), "--duration", str(DURATION),
+    cmd = [sys.executable, "-m", "sim", "mc", str(SCENARIO), "--controller", "cruise", "--runs", str(RUNS), "--duration", str(DURATION),
            "--workers", "1", "--quiet", "--out", str(out)]
     proc = subprocess.Popen(cmd, cwd=ROOT, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             start_new_session=True)
@@ -161,7 +161,7 @@ def test_campaign_survives_a_worker_killed_mid_task(plan, tmp_path):
 
         out = tmp_path / "campaign"
         campaign = subprocess.Popen(
-            [sys.executable, "-m", "sim", "mc", str(SCENARIO), "--runs", str(RUNS), "--duration", "600",
+            [sys.executable, "-m", "sim", "mc", str(SCENARIO), "--controller", "cruise", "--runs", str(RUNS), "--duration", "600",
              "--scheduler", address, "--quiet", "--out", str(out)],
             cwd=ROOT, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         procs["campaign"] = campaign
@@ -179,7 +179,7 @@ def test_campaign_survives_a_worker_killed_mid_task(plan, tmp_path):
         assert len(observer.nthreads()) == 1
         # The same cluster reached through its scheduler file grows the campaign by one seed.
         grow = subprocess.run(
-            [sys.executable, "-m", "sim", "mc", str(SCENARIO), "--runs", str(RUNS + 1), "--duration", "600",
+            [sys.executable, "-m", "sim", "mc", str(SCENARIO), "--controller", "cruise", "--runs", str(RUNS + 1), "--duration", "600",
              "--scheduler", str(sched_file), "--quiet", "--out", str(out)],
             cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=120)
         assert grow.returncode == 0, grow.stderr
@@ -321,7 +321,7 @@ def test_bad_campaign_requests_give_one_line_and_exit_2(tmp_path, capsys):
         assert not out.exists()
     assert cli_main(["mc", str(tmp_path / "missing.toml"), "--runs", "2", "--out", str(tmp_path / "x")]) == 2
     assert "scenario file not found" in capsys.readouterr().err
-    assert cli_main(["mc", str(SCENARIO), "--runs", "2", "--out", str(tmp_path / "junk")]) == 2
+    assert cli_main(["mc", str(SCENARIO), "--controller", "cruise", "--runs", "2", "--out", str(tmp_path / "junk")]) == 2
     assert "holds no campaign.json" in capsys.readouterr().err
     assert sorted(p.name for p in (tmp_path / "junk").iterdir()) == ["notes.txt"]   # nothing added
     assert cli_main(["report", str(tmp_path / "junk")]) == 2

@@ -138,8 +138,9 @@ def reference_optimum(problem, inst, starts) -> float:
         if r.fun < best:
             best, best_x = float(r.fun), r.x.reshape(shape)
     ref = prediction.normalized_objective(problem, inst.uav_state, best_x, inst.target_mean,
-                                          inst.target_information)
-    assert ref == pytest.approx(best, rel=1e-9, abs=1e-8)   # Phi amplifies J round-off by 1/sigma
+                                          inst.target_information, ev.norm)
+    # Phi amplifies J round-off by 1/sigma: allow 1e-13 of |J| in Phi units
+    assert ref == pytest.approx(best, rel=1e-9, abs=1e-13 * max(1.0, abs(ev.norm.J_hold)) / ev.norm.sigma)
     return ref
 
 
@@ -254,9 +255,12 @@ def test_reported_objective_is_the_reference_phi_and_violation_is_eq2(scenario, 
     backend = make_backend("gradient", problem)
     for inst in instances[:2]:
         sol = backend.solve(inst, WarmStart(problem.cruise_plan()))
+        norm = prediction.normalization(problem, inst.uav_state, inst.target_mean, inst.target_information)
         ref = prediction.normalized_objective(problem, inst.uav_state, sol.plan, inst.target_mean,
-                                              inst.target_information)
-        assert sol.objective == pytest.approx(ref, rel=1e-9, abs=1e-9)
+                                              inst.target_information, norm)
+        # Phi = (J - J_hold) / sigma magnifies round-off in J by 1/sigma: allow
+        # 1e-13 of |J| (two independent implementations of J) in Phi units.
+        assert sol.objective == pytest.approx(ref, rel=1e-9, abs=1e-13 * max(1.0, abs(norm.J_hold)) / norm.sigma)
         lo, hi = problem.control_lower, problem.control_upper
         half = (hi - lo) / 2
         viol = max(0.0, float(np.max(np.maximum((lo - sol.plan) / half, (sol.plan - hi) / half))))
@@ -368,8 +372,10 @@ def test_move_blocking_is_honoured(scenario, instances):
     sol = make_backend("gradient", problem).solve(instances[1], WarmStart(problem.cruise_plan()))
     assert sol.plan.shape == (4, 2, 2) and sol.success
     inst = instances[1]
+    norm = prediction.normalization(problem, inst.uav_state, inst.target_mean, inst.target_information)
     assert sol.objective == pytest.approx(prediction.normalized_objective(
-        problem, inst.uav_state, sol.plan, inst.target_mean, inst.target_information), rel=1e-9)
+        problem, inst.uav_state, sol.plan, inst.target_mean, inst.target_information, norm),
+        rel=1e-9, abs=1e-13 * max(1.0, abs(norm.J_hold)) / norm.sigma)
     assert sol.objective < 0
 
 

@@ -57,7 +57,7 @@ import numpy as np
 from ocp.backends import register_backend
 from ocp.backends.base import Backend, BackendSolution, PlanningInstance, WarmStart
 from ocp.costate import GRADIENT_MODES, CostateModel, InstanceContext
-from ocp.prediction import _TINY, Normalization
+from ocp.prediction import normalization_from_values, probe_plans
 from ocp.problem import TrackingProblem
 from ocp.validation import ConfigError, as_choice, as_float, as_int
 
@@ -129,8 +129,12 @@ class PenalizedCost:
         self.uav_state = np.asarray(instance.uav_state, dtype=float)
         self.ctx: InstanceContext = self.model.prepare(instance.uav_state, instance.target_mean,
                                                        instance.target_information)
-        J_hold = float(self.model.forward(self.ctx, p.hold_plan(self.uav_state)).J)
-        self.norm = Normalization(J_hold=J_hold, sigma=p.settings.objective_scale * max(abs(J_hold), _TINY))
+        if instance.normalization is not None:      # computed once per step by the controller
+            self.norm = instance.normalization
+        else:                                       # same definition, this backend's fast rollout
+            probes = probe_plans(p, self.uav_state)
+            self.norm = normalization_from_values(
+                p, [float(self.model.forward(self.ctx, plan).J) for plan in probes])
         self.rho = p.settings.smoothing
         lo, hi = p.control_lower, p.control_upper
         self.center, self.half = 0.5 * (lo + hi), 0.5 * (hi - lo)
