@@ -25,6 +25,8 @@ construction with one line naming it.
 """
 from __future__ import annotations
 
+import abc
+
 import contextlib
 import os
 from pathlib import Path
@@ -141,9 +143,9 @@ class CasadiNLPBackend(Backend):
             raise ConfigError(f"backend {self.name!r}: option {name} = {value!r}: must be true or false")
         return value
 
+    @abc.abstractmethod
     def _solver_options(self, user: dict) -> dict:
         """Defaults (silent unless verbose) updated by the user's options."""
-        raise NotImplementedError
 
     def _check_options_by_dry_run(self) -> None:
         """IPOPT and fatrop read some options only when solving: try one solve if options were given."""
