@@ -5,6 +5,11 @@ independent child streams for the initial estimate, the target's process
 noise, the measurement noise and the dropouts. The streams do not depend on
 the controller, so two controllers flown with the same seed see the same
 target track and the same noise draws (paired comparisons).
+
+Scheduled faults (``scenario.faults``, see :mod:`sim.faults`) are injected
+into the measurements after all draws of a step are made, so they never
+shift a random stream: a run with a fault differs from the run without it
+only in the measurements the fault names (and what the loop does with them).
 """
 from __future__ import annotations
 
@@ -22,6 +27,8 @@ class Plant:
     uav_state : (n, 5) true UAV states ``[x, y, psi, v, omega]``.
     target_state : (4,) true target ``[x, vx, y, vy]``.
     initial_estimate : (4,) the filter's prior mean for this seed.
+    step_index : k, the number of :meth:`step` calls so far; the current
+        time is ``k * Ts``.
     """
 
     def __init__(self, scenario, seed: int):
@@ -38,6 +45,8 @@ class Plant:
         self._sensors = scenario.sensors
         self._dropout = np.array([u.dropout_probability for u in scenario.uavs])
         self._sigma = np.array([[s.sigma_range, s.sigma_bearing] for s in self._sensors])
+        self._faults = scenario.faults
+        self.step_index = 0
         L = np.linalg.cholesky(scenario.filter.P0)
         draw = init_rng.standard_normal(4)
         if scenario.filter.initial_estimate == "sampled":
@@ -54,13 +63,19 @@ class Plant:
     def target_position(self) -> np.ndarray:
         return self.target_state[list(POSITION_INDEX)].copy()
 
+    @property
+    def time(self) -> float:
+        """Current simulated time (s)."""
+        return self.step_index * self.scenario.Ts
+
     def measure(self) -> np.ndarray:
         """Noisy measurements at the current time, eq. (6).
 
         Returns (n, 2) ``[range (m), bearing (rad)]``; NaN in the columns a
-        sensor does not measure, and in whole rows for dropouts or when the
-        UAV is closer than the sensor's ``min_range``. A fixed number of
-        random draws is made per call, whatever is dropped.
+        sensor does not measure, and in whole rows for dropouts (random or
+        scheduled) or when the UAV is closer than the sensor's ``min_range``.
+        A fixed number of random draws is made per call, whatever is dropped,
+        and scheduled faults are applied after the draws.
         """
         n = len(self._sensors)
         noise = self._noise_rng.standard_normal((n, 2)) * self._sigma
@@ -74,6 +89,8 @@ class Plant:
             cols = list(s.columns)
             z[i, cols] = clean + noise[i, cols]
         z[:, 1] = (z[:, 1] + np.pi) % (2 * np.pi) - np.pi   # NaN stays NaN
+        if self._faults:
+            z = self._faults.apply(self.step_index, z)
         return z
 
     def step(self, control_cmd: np.ndarray) -> np.ndarray:
@@ -83,4 +100,5 @@ class Plant:
         self.uav_state = euler_step(self.uav_state, u, Ts, self._tau_v, self._tau_w)   # eq. (3)
         w = self._target_rng.standard_normal(2) * np.sqrt(self._model.q)
         self.target_state = self._model.step(self.target_state, w)
+        self.step_index += 1
         return u

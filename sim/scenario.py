@@ -3,7 +3,8 @@
 A scenario fixes everything about one closed-loop experiment except the seed:
 the sample time and duration, the true target, the filter's prior, the UAV
 fleet with its sensors, and which controller flies it (with the settings of
-every controller family in their own tables). See ``examples/two_uavs.toml``
+every controller family in their own tables), and optionally scheduled
+sensor faults (``[[fault]]`` tables, see :mod:`sim.faults`). See ``examples/two_uavs.toml``
 for an annotated file. Every value is checked at load time; a bad one is
 refused with one line naming the file, the field, the value and what is
 allowed (:class:`ocp.validation.ConfigError`).
@@ -25,9 +26,10 @@ from estimation.target_model import TargetModel
 from ocp.uav_model import UAVParams
 from ocp.validation import (ConfigError, as_bool, as_choice, as_float, as_int, as_vector,
                             check_keys)
+from sim.faults import FaultSchedule, parse_faults
 
 _TOP_KEYS = ("name", "description", "Ts", "duration", "seed", "target", "filter", "sensor",
-             "fleet", "uav", "controller")
+             "fleet", "uav", "controller", "fault")
 _FLEET_KEYS = ("v0", "dv_max", "w_max", "tau_v", "tau_w", "dropout_probability")
 _SENSOR_KEYS = ("kind", "sigma_range", "sigma_bearing_deg", "min_range")
 
@@ -85,6 +87,7 @@ class Scenario:
     controller: str
     raw: dict[str, Any] = field(repr=False, compare=False)
     source: str = ""
+    faults: FaultSchedule = FaultSchedule()     # scheduled sensor faults, see sim.faults
 
     # -------------------------------------------------------------- derived
     @property
@@ -291,8 +294,11 @@ def _parse(raw: dict, source: str) -> Scenario:
     check_keys(ct, "[controller]", optional=("name",))
     controller = as_choice(ct.get("name", "cruise"), "name", known_controllers(), "[controller]")
 
+    faults = parse_faults(raw["fault"], [u.sensor for u in uavs], Ts, duration) if "fault" in raw \
+        else FaultSchedule()
+
     scenario = Scenario(name=name, Ts=Ts, duration=duration, seed=seed, target=target, filter=filt,
-                        uavs=tuple(uavs), controller=controller, raw=raw, source=source)
+                        uavs=tuple(uavs), controller=controller, raw=raw, source=source, faults=faults)
     for sec in sections:
         if sec in raw:
             tab = raw[sec]
