@@ -22,6 +22,10 @@ from estimation.mathns import components, namespace, wrap_angle
 
 SENSOR_KINDS = ("range_bearing", "range", "bearing")
 
+RANGE_FLOOR = 1e-9
+"""m: the smallest range at which the geometry counts as defined, whatever
+``min_range`` says (``min_range = 0`` means "measure down to this floor")."""
+
 
 def _geometry(tx, ty, ux, uy):
     ns = namespace(tx, ty, ux, uy)
@@ -40,8 +44,10 @@ class SensorModel:
     kind : one of ``SENSOR_KINDS``.
     sigma_range : range noise standard deviation (m); used if the kind measures range.
     sigma_bearing : bearing noise standard deviation (rad); used if the kind measures bearing.
-    min_range : below this range (m) no measurement is taken or predicted
-        (the geometry is singular at r = 0).
+    min_range : below this range (m) no measurement is taken or fused, and the
+        planner's predicted information is capped at its value at this range
+        (the geometry is singular at r = 0). Values below ``RANGE_FLOOR``
+        act as ``RANGE_FLOOR``.
     """
 
     kind: str = "range_bearing"
@@ -60,6 +66,11 @@ class SensorModel:
             raise ValueError(f"sensor min_range = {self.min_range!r}: must be a finite number >= 0")
 
     # ------------------------------------------------------------------ layout
+    @property
+    def effective_min_range(self) -> float:
+        """``max(min_range, RANGE_FLOOR)`` (m): the range below which nothing is measured."""
+        return max(self.min_range, RANGE_FLOOR)
+
     @property
     def has_range(self) -> bool:
         return self.kind in ("range_bearing", "range")
@@ -117,13 +128,12 @@ class SensorModel:
 
         The contribution lives entirely in the position sub-space of the
         target state; these three numbers are its 2x2 symmetric block.
-        For planning, the squared range is floored at ``min_range**2`` so the
-        expression stays finite (and smooth away from the floor) when a
+        For planning, the squared range is floored at ``effective_min_range**2``
+        so the expression stays finite (and smooth away from the floor) when a
         predicted UAV position passes over the target.
         """
         ns, dx, dy, r2, _ = _geometry(tx, ty, ux, uy)
-        if self.min_range > 0:
-            r2 = ns.fmax(r2, self.min_range**2)
+        r2 = ns.fmax(r2, self.effective_min_range**2)
         ixx = ixy = iyy = 0.0
         if self.has_range:
             a = 1.0 / (self.sigma_range**2 * r2)
@@ -175,4 +185,4 @@ class SensorModel:
     def in_range(self, target_pos, uav_pos) -> np.ndarray:
         """True where the range is at least ``min_range`` (and the geometry is defined)."""
         d = np.asarray(target_pos, dtype=float) - np.asarray(uav_pos, dtype=float)
-        return np.hypot(d[..., 0], d[..., 1]) >= max(self.min_range, 1e-9)
+        return np.hypot(d[..., 0], d[..., 1]) >= self.effective_min_range
