@@ -7,7 +7,7 @@ information matrix ``Y = P^-1``. Each UAV contributes
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Sequence
 
 import numpy as np
@@ -20,19 +20,30 @@ from estimation.target_model import TargetModel
 
 @dataclass(frozen=True)
 class InformationEstimate:
-    """Target estimate in information form: ``y`` (4,), ``Y`` (4, 4)."""
+    """Target estimate in information form: ``y`` (4,), ``Y`` (4, 4).
+
+    ``x`` (4,), optional, is the state estimate ``Y^-1 y`` carried alongside
+    when the filter knows it. Recovering the mean from ``y`` costs about
+    ``cond(Y) * eps * |x|``: with positions of 1e5 m and a badly conditioned
+    ``Y`` that is a visible fraction of a standard deviation, so the filter
+    keeps the mean it computed (in increment form) and :attr:`mean` returns it.
+    """
 
     y: np.ndarray
     Y: np.ndarray
+    x: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     @classmethod
     def from_moments(cls, mean: np.ndarray, covariance: np.ndarray) -> "InformationEstimate":
         Y = spd_inverse(np.asarray(covariance, dtype=float))
-        return cls(y=Y @ np.asarray(mean, dtype=float), Y=Y)
+        x = np.array(mean, dtype=float)
+        return cls(y=Y @ x, Y=Y, x=x)
 
     @property
     def mean(self) -> np.ndarray:
         """State estimate x = Y^-1 y, eq. (11)/(14), shape (4,)."""
+        if self.x is not None:
+            return self.x.copy()
         return spd_solve(self.Y, self.y)
 
     @property
@@ -66,7 +77,8 @@ class ExtendedInformationFilter:
         x = est.mean
         P_pred = symmetrize(self._F @ spd_inverse(est.Y) @ self._F.T + self._Q)
         Y_pred = spd_inverse(P_pred)                           # eq. (7)
-        return InformationEstimate(y=Y_pred @ (self._F @ x), Y=Y_pred)   # eq. (8)
+        x_pred = self._F @ x
+        return InformationEstimate(y=Y_pred @ x_pred, Y=Y_pred, x=x_pred)   # eq. (8)
 
     def update(self, est: InformationEstimate, measurements: np.ndarray,
                uav_positions: np.ndarray) -> tuple[InformationEstimate, np.ndarray]:
@@ -82,8 +94,14 @@ class ExtendedInformationFilter:
             spd_inverse(est.Y), self.gate_probability)
         Y = est.Y.copy()
         y = est.y.copy()
+        b = np.zeros(4)
         for m in accepted:
             HtRinv = m.H.T @ np.linalg.inv(m.R)
             Y += HtRinv @ m.H                                  # eq. (9), (12)
             y += HtRinv @ (m.innovation + m.H @ x_pred)        # eq. (10), (13)
-        return InformationEstimate(y=y, Y=symmetrize(Y)), status
+            b += HtRinv @ m.innovation
+        Y = symmetrize(Y)
+        # eq. (14) in increment form: Y^-1 y = x_pred + Y^-1 sum_i H_i^T R_i^-1 nu_i,
+        # which never subtracts large coordinates.
+        x_post = x_pred + spd_solve(Y, b) if accepted else x_pred
+        return InformationEstimate(y=y, Y=Y, x=x_post), status

@@ -131,12 +131,20 @@ class Scenario:
         return copy.deepcopy(self.raw.get(name, {}))
 
     def to_dict(self) -> dict[str, Any]:
-        """The scenario as plain data; ``Scenario.from_dict(s.to_dict()) == s``."""
-        return copy.deepcopy(self.raw)
+        """The scenario as plain data; ``Scenario.from_dict(s.to_dict()) == s``.
+
+        The resolved ``name`` is included even when the source left it to
+        default (to the file's stem), so a copy saved elsewhere keeps it.
+        """
+        raw = copy.deepcopy(self.raw)
+        if "name" not in raw:
+            raw = {"name": self.name, **raw}
+        return raw
 
     def to_toml(self) -> str:
+        """The scenario as a TOML document; :func:`load_scenario` on it gives this scenario back."""
         import tomli_w
-        return tomli_w.dumps(self.raw)
+        return tomli_w.dumps(self.to_dict())
 
     def replace(self, **changes: Any) -> "Scenario":
         """A new validated scenario with top-level keys changed (e.g. ``duration=200.0``).

@@ -359,11 +359,11 @@ def test_an_ill_conditioned_3000_step_run_stays_finite_symmetric_and_positive_de
         phi = normalized_objective(problem, r["uav_state"][k], hold, r["target_estimate"][k], Y[k])
         assert math.isfinite(phi)
     # EIF and EKF on the same measurements: the agreement achieved under this
-    # conditioning (documented in docs/reliability.md), not the 1e-9 of a benign prior.
+    # conditioning (documented in docs/reliability.md), not the 1e-12 of a benign prior.
     dm, dP, dstatus = replay_with_ekf(r, s)
     assert dstatus == 0
-    assert dm.max() < 2e-2 and dP.max() < 2e-2, (dm.max(), dP.max())
-    assert np.median(dm) < 5e-3 and np.median(dP) < 1e-3
+    assert dm.max() < 1e-4 and dP.max() < 3e-4, (dm.max(), dP.max())
+    assert np.median(dm) < 1e-5 and np.median(dP) < 1e-6, (np.median(dm), np.median(dP))
 
 
 @pytest.mark.filterwarnings("error")
@@ -378,13 +378,33 @@ def test_other_extreme_priors_stay_finite_and_agree_with_the_ekf(P0_diag, kind):
     np.linalg.cholesky(Y)
     assert np.all(np.isfinite(r["target_estimate"])) and np.all(np.isfinite(r["entropy"]))
     dm, dP, dstatus = replay_with_ekf(r, s)
-    assert dstatus == 0 and dm.max() < 1e-3 and dP.max() < 1e-3, (dm.max(), dP.max())
+    assert dstatus == 0 and dm.max() < 1e-4 and dP.max() < 1e-4, (dm.max(), dP.max())
 
 
-def test_with_a_benign_prior_eif_and_ekf_agree_to_1e_7():
+def test_with_a_benign_prior_eif_and_ekf_agree_to_1e_10():
     s = far_parallel_scenario([100.0, 50.0, 100.0, 50.0], duration=300.0)
     dm, dP, dstatus = replay_with_ekf(fly(s), s)
-    assert dstatus == 0 and dm.max() < 1e-7 and dP.max() < 1e-9, (dm.max(), dP.max())
+    assert dstatus == 0 and dm.max() < 1e-10 and dP.max() < 1e-10, (dm.max(), dP.max())
+
+
+def test_the_eif_mean_is_carried_not_recovered_from_y_at_large_coordinates():
+    """With positions of 5e5 m and cond(Y) ~ 1e12, x = Y^-1 y loses digits; the carried mean does not."""
+    s = far_parallel_scenario([1e-8, 1e8, 1e-8, 1e8], duration=50.0)
+    r = fly(s)
+    dm, _, _ = replay_with_ekf(r, s)
+    eif = make_filter(s)
+    prior = Plant(s, r.meta["seed"]).initial_estimate
+    est = InformationEstimate.from_moments(prior, s.filter.P0)
+    recovered = []
+    for k in range(r["measurement"].shape[0]):
+        if k:
+            est = eif.predict(est)
+        est, _ = eif.update(est, r["measurement"][k], r["uav_state"][k, :, :2])
+        bare = InformationEstimate(y=est.y, Y=est.Y)           # no carried mean: x = Y^-1 y
+        sd = np.sqrt(np.diag(r["target_covariance"][k]))
+        recovered.append(np.max(np.abs(bare.mean - r["target_estimate"][k]) / sd))
+    assert np.max(recovered) > 10 * np.max(dm)               # recovering from y is visibly worse
+    assert np.max(dm) < 1e-4
 
 
 @pytest.mark.filterwarnings("error")
