@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 
 from ocp.validation import ConfigError
-from sim.results import ResultsError
+from sim.results import ResultsError, check_replaceable
 
 # Modules providing further sub-commands via ``add_parser(subparsers)``.
 _COMMAND_MODULES: tuple[str, ...] = ()
@@ -78,10 +78,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
 def _check_output(out: Path, force: bool) -> None:
     if out.exists() and not force:
         raise UserError(f"{out}: already exists; use --force to overwrite it, or choose another --out")
+    check_replaceable(out)
     parent = out.parent if str(out.parent) else Path(".")
     probe = parent
     while not probe.exists():
         probe = probe.parent
+    if not probe.is_dir():
+        raise UserError(f"{out}: cannot be created, {probe} is not a directory")
     import os
     if not os.access(probe, os.W_OK):
         raise UserError(f"{out}: cannot write to {probe}")

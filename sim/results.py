@@ -63,13 +63,15 @@ class RunResult:
     def save(self, directory: str | Path, force: bool = False) -> Path:
         """Write the run to ``directory`` atomically.
 
-        Refuses (ResultsError) to replace an existing directory unless ``force``.
+        Refuses (ResultsError) to replace an existing directory unless ``force``,
+        and even with ``force`` refuses to replace a non-empty directory that
+        is not a results directory (see :func:`check_replaceable`). The old
+        run is only removed once the new one is complete and in place.
         """
         out = Path(directory)
         if out.exists() and not force:
             raise ResultsError(f"{out}: already exists; pass --force (force=True) to overwrite it")
-        if out.exists() and not out.is_dir():
-            raise ResultsError(f"{out}: exists and is not a directory")
+        check_replaceable(out)
         parent = out.parent if str(out.parent) else Path(".")
         try:
             parent.mkdir(parents=True, exist_ok=True)
@@ -85,8 +87,16 @@ class RunResult:
             meta["schema_version"] = SCHEMA_VERSION
             (tmp / META_FILE).write_text(json.dumps(meta, indent=2, sort_keys=True, default=_json_default) + "\n")
             if out.exists():
-                shutil.rmtree(out)
-            os.replace(tmp, out)
+                old = tmp.with_name(tmp.name + "-old")
+                os.replace(out, old)
+                try:
+                    os.replace(tmp, out)
+                except BaseException:
+                    os.replace(old, out)
+                    raise
+                shutil.rmtree(old, ignore_errors=True)
+            else:
+                os.replace(tmp, out)
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
@@ -105,7 +115,12 @@ class RunResult:
             raise ResultsError(f"{d}: {META_FILE} is missing; not a complete run directory") from None
         except (json.JSONDecodeError, UnicodeDecodeError) as err:
             raise ResultsError(f"{meta_path}: not valid JSON ({err})") from None
-        version = meta.get("schema_version")
+        if not isinstance(meta, dict):
+            raise ResultsError(f"{meta_path}: must hold a JSON object, got a {type(meta).__name__}")
+        if "schema_version" not in meta:
+            raise ResultsError(f"{meta_path}: has no schema_version, so it was not written by uavtrack "
+                               f"(this version reads schema_version {SCHEMA_VERSION})")
+        version = meta["schema_version"]
         if version != SCHEMA_VERSION:
             raise ResultsError(f"{meta_path}: schema_version {version!r} is not supported "
                                f"(this version reads {SCHEMA_VERSION})")
@@ -116,6 +131,21 @@ class RunResult:
         if missing:
             raise ResultsError(f"{d / RESULTS_FILE}: missing arrays {', '.join(missing)}")
         return cls(arrays=arrays, meta=meta)
+
+
+def check_replaceable(out: Path) -> None:
+    """ResultsError unless ``out`` is absent, an empty directory or a results directory.
+
+    Guards ``--force``: it may replace an earlier run, never an unrelated
+    directory (``--out . --force`` must not delete the working directory).
+    """
+    if not out.exists():
+        return
+    if not out.is_dir():
+        raise ResultsError(f"{out}: exists and is not a directory")
+    if any(out.iterdir()) and not (out / META_FILE).is_file():
+        raise ResultsError(f"{out}: is a non-empty directory without {META_FILE}, not a results directory; "
+                           "refusing to replace it even with --force")
 
 
 def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:

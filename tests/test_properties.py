@@ -298,12 +298,11 @@ MUTATIONS = [
 
 
 @st.composite
-def invalid_scenarios(draw):
+def invalid_scenarios(draw, index: int):
+    """A random valid scenario with mutation ``MUTATIONS[index]`` applied; returns (dict, words)."""
     d = copy.deepcopy(draw(valid_scenario_dicts()))
-    index = draw(st.integers(0, len(MUTATIONS) - 1))
     mutate, values, words = MUTATIONS[index]
-    value = draw(st.sampled_from(values))
-    mutate(d, copy.deepcopy(value))
+    mutate(d, copy.deepcopy(draw(st.sampled_from(values))))
     return d, words
 
 
@@ -316,10 +315,15 @@ def _toml_safe(d) -> bool:
         return False
 
 
-@PROPERTY
-@given(case=invalid_scenarios())
-def test_an_invalid_scenario_gives_one_line_naming_the_field_in_the_api_and_the_cli(case):
-    d, words = case
+def _mutation_id(index: int) -> str:
+    return MUTATIONS[index][2][-1].replace(" ", "_")
+
+
+@pytest.mark.parametrize("index", range(len(MUTATIONS)), ids=_mutation_id)
+@settings(PROPERTY, max_examples=5)
+@given(data=st.data())
+def test_an_invalid_scenario_gives_one_line_naming_the_field_in_the_api_and_the_cli(index, data):
+    d, words = data.draw(invalid_scenarios(index))
     with pytest.raises(ConfigError) as err:
         Scenario.from_dict(d)
     msg = str(err.value)
