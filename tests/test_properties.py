@@ -261,38 +261,38 @@ def _append_fault(d, value):
     d.setdefault("fault", []).append(value)
 
 
-# (mutation, bad values, words the one-line message must contain)
+# (id, mutation, bad values, words the one-line message must contain)
 MUTATIONS = [
-    (_set(["Ts"]), [-0.5, 0.0, "fast", math.inf, True], ["Ts"]),
-    (_set(["duration"]), [-1.0, "long", math.nan], ["duration"]),
-    (_set(["seed"]), [-1, 1.5, "x"], ["seed"]),
-    (_set(["Tss"]), [0.5], ["unknown key 'Tss'"]),
-    (_set(["name"]), ["", 3], ["name"]),
-    (_set(["target", "position"]), [[1.0], [1.0, "a"], "here", [1.0, math.nan]], ["[target]", "position"]),
-    (_set(["target", "speed"]), [-1.0, "fast"], ["[target]", "speed"]),
-    (_set(["target", "process_noise_q"]), [0.0, -1.0], ["[target]", "process_noise_q"]),
-    (_set(["target", "heading"]), [0.0], ["[target]", "unknown key 'heading'"]),
-    (_set(["filter", "P0_diag"]), [[1.0, -1.0, 1.0, 1.0], [1.0, 1.0], [1.0, 1.0, 1.0, "x"]], ["[filter]", "P0"]),
-    (_set(["filter", "P0"]), [[[1.0, 2.0, 0.0, 0.0], [2.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0],
+    ("Ts", _set(["Ts"]), [-0.5, 0.0, "fast", math.inf, True], ["Ts"]),
+    ("duration", _set(["duration"]), [-1.0, "long", math.nan], ["duration"]),
+    ("seed", _set(["seed"]), [-1, 1.5, "x"], ["seed"]),
+    ("unknown_top_key", _set(["Tss"]), [0.5], ["unknown key 'Tss'"]),
+    ("name", _set(["name"]), ["", 3], ["name"]),
+    ("target_position", _set(["target", "position"]), [[1.0], [1.0, "a"], "here", [1.0, math.nan]], ["[target]", "position"]),
+    ("target_speed", _set(["target", "speed"]), [-1.0, "fast"], ["[target]", "speed"]),
+    ("target_q", _set(["target", "process_noise_q"]), [0.0, -1.0], ["[target]", "process_noise_q"]),
+    ("target_unknown_key", _set(["target", "heading"]), [0.0], ["[target]", "unknown key 'heading'"]),
+    ("P0_diag", _set(["filter", "P0_diag"]), [[1.0, -1.0, 1.0, 1.0], [1.0, 1.0], [1.0, 1.0, 1.0, "x"]], ["[filter]", "P0"]),
+    ("P0", _set(["filter", "P0"]), [[[1.0, 2.0, 0.0, 0.0], [2.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0],
                                [0.0, 0.0, 0.0, 1.0]], [[1.0]]], ["[filter]", "P0"]),
-    (_set(["filter", "gate_probability"]), [0.0, 1.0, 1.5], ["[filter]", "gate_probability"]),
-    (_set(["filter", "gating"]), ["yes", 1], ["[filter]", "gating"]),
-    (_set(["filter", "initial_estimate"]), ["guess"], ["[filter]", "initial_estimate", "sampled, truth"]),
-    (_set(["sensor", "kind"]), ["lidar", 1], ["[sensor]", "kind", "range_bearing"]),
-    (_set(["sensor", "sigma_range"]), [0.0, -20.0], ["[sensor]", "sigma_range"]),
-    (_set(["sensor", "sigma_bearing_deg"]), [0.0, 200.0], ["[sensor]", "sigma_bearing_deg"]),
-    (_set(["sensor", "min_range"]), [-1.0], ["[sensor]", "min_range"]),
-    (_set(["fleet", "v0"]), [-5.0, 0.0], ["[fleet]", "v0"]),
-    (_set(["fleet", "dropout_probability"]), [1.5, -0.1], ["[fleet]", "dropout_probability"]),
-    (_set(["fleet", "w_max"]), [0.0, math.nan], ["[fleet]", "w_max"]),
-    (_set(["fleet", "wmax"]), [0.3], ["[fleet]", "unknown key 'wmax'"]),
-    (_first_uav("initial_state"), [[0.0, 0.0, 0.0, 100.0], [0.0, 0.0, 0.0, 0.0, 0.0]], ["[uav.1]", "initial_state"]),
-    (_first_uav("tau_v"), [0.0, "slow"], ["[uav.1]", "tau_v"]),
-    (_first_uav("colour"), ["red"], ["[uav.1]", "unknown key 'colour'"]),
-    (_first_uav("sensor"), [{"kind": "sonar"}, {"sigma_range": -1.0}], ["[uav.1].sensor"]),
-    (_set(["uav"]), [[], "drone"], ["uav"]),
-    (_set(["controller", "name"]), ["warp_drive"], ["[controller]", "name", "cruise"]),
-    (_append_fault, [{"kind": "jam"}, {"kind": "dropout", "uavs": [99], "start": 0.0, "end": 1.0},
+    ("gate_probability", _set(["filter", "gate_probability"]), [0.0, 1.0, 1.5], ["[filter]", "gate_probability"]),
+    ("gating", _set(["filter", "gating"]), ["yes", 1], ["[filter]", "gating"]),
+    ("initial_estimate", _set(["filter", "initial_estimate"]), ["guess"], ["[filter]", "initial_estimate", "sampled, truth"]),
+    ("sensor_kind", _set(["sensor", "kind"]), ["lidar", 1], ["[sensor]", "kind", "range_bearing"]),
+    ("sigma_range", _set(["sensor", "sigma_range"]), [0.0, -20.0], ["[sensor]", "sigma_range"]),
+    ("sigma_bearing_deg", _set(["sensor", "sigma_bearing_deg"]), [0.0, 200.0], ["[sensor]", "sigma_bearing_deg"]),
+    ("min_range", _set(["sensor", "min_range"]), [-1.0], ["[sensor]", "min_range"]),
+    ("fleet_v0", _set(["fleet", "v0"]), [-5.0, 0.0], ["[fleet]", "v0"]),
+    ("dropout_probability", _set(["fleet", "dropout_probability"]), [1.5, -0.1], ["[fleet]", "dropout_probability"]),
+    ("w_max", _set(["fleet", "w_max"]), [0.0, math.nan], ["[fleet]", "w_max"]),
+    ("fleet_unknown_key", _set(["fleet", "wmax"]), [0.3], ["[fleet]", "unknown key 'wmax'"]),
+    ("uav_initial_state", _first_uav("initial_state"), [[0.0, 0.0, 0.0, 100.0], [0.0, 0.0, 0.0, 0.0, 0.0]], ["[uav.1]", "initial_state"]),
+    ("uav_tau_v", _first_uav("tau_v"), [0.0, "slow"], ["[uav.1]", "tau_v"]),
+    ("uav_unknown_key", _first_uav("colour"), ["red"], ["[uav.1]", "unknown key 'colour'"]),
+    ("uav_sensor", _first_uav("sensor"), [{"kind": "sonar"}, {"sigma_range": -1.0}], ["[uav.1].sensor"]),
+    ("uav_list", _set(["uav"]), [[], "drone"], ["uav"]),
+    ("controller_name", _set(["controller", "name"]), ["warp_drive"], ["[controller]", "name", "cruise"]),
+    ("fault", _append_fault, [{"kind": "jam"}, {"kind": "dropout", "uavs": [99], "start": 0.0, "end": 1.0},
                      {"kind": "outlier", "uav": 1, "time": -5.0, "range_offset_sigma": 1.0}], ["[fault."]),
 ]
 
@@ -301,7 +301,7 @@ MUTATIONS = [
 def invalid_scenarios(draw, index: int):
     """A random valid scenario with mutation ``MUTATIONS[index]`` applied; returns (dict, words)."""
     d = copy.deepcopy(draw(valid_scenario_dicts()))
-    mutate, values, words = MUTATIONS[index]
+    _, mutate, values, words = MUTATIONS[index]
     mutate(d, copy.deepcopy(draw(st.sampled_from(values))))
     return d, words
 
@@ -316,7 +316,7 @@ def _toml_safe(d) -> bool:
 
 
 def _mutation_id(index: int) -> str:
-    return MUTATIONS[index][2][-1].replace(" ", "_")
+    return MUTATIONS[index][0]
 
 
 @pytest.mark.parametrize("index", range(len(MUTATIONS)), ids=_mutation_id)
