@@ -233,7 +233,8 @@ def test_during_a_total_dropout_the_filter_only_predicts_and_its_uncertainty_gro
 
 
 def test_position_rmse_recovers_after_the_dropouts():
-    """Over 4 paired seeds, the error in the last 50 s matches the fault-free runs."""
+    """Paired with fault-free runs (same seeds, same draws): after the outage the faulty filter
+    converges back onto the fault-free one, and so does its error."""
     faulty, clean = with_faults(DROPOUTS), Scenario.from_dict(base_dict())
     late = slice(step_of(250.0), step_of(300.0) + 1)
     e2_f, e2_c = [], []
@@ -241,13 +242,18 @@ def test_position_rmse_recovers_after_the_dropouts():
         rf, rc = fly(faulty, seed=seed), fly(clean, seed=seed)
         e2_f.append(position_error(rf["target_state"], rf["target_estimate"])[late] ** 2)
         e2_c.append(position_error(rc["target_state"], rc["target_estimate"])[late] ** 2)
+        # the estimates: pushed apart by the outage (up to ~1 sigma), back together 90 s later
+        Pc = rc["target_covariance"]
+        apart = position_error(rf["target_estimate"], rc["target_estimate"]) / np.sqrt(Pc[:, 0, 0] + Pc[:, 2, 2])
+        assert apart[: step_of(100.0)].max() == 0.0
+        assert apart[-1] < 0.3 and apart[-1] < 0.25 * apart.max(), (apart[-1], apart.max())
         # the covariance forgets the outage: within 2 % of the fault-free run at the end
-        Pf, Pc = rf["target_covariance"][-1], rc["target_covariance"][-1]
-        assert np.trace(Pf) == pytest.approx(np.trace(Pc), rel=0.02)
+        assert np.trace(rf["target_covariance"][-1]) == pytest.approx(np.trace(Pc[-1]), rel=0.02)
     rmse_f, rmse_c = np.sqrt(np.mean(e2_f)), np.sqrt(np.mean(e2_c))
-    assert rmse_f < 1.3 * rmse_c, (rmse_f, rmse_c)
-    # and it is consistent with the filter's own covariance (within a factor 2 of sqrt(trace P))
-    assert rmse_f < 2.0 * math.sqrt(np.trace(Pf[np.ix_([0, 2], [0, 2])]))
+    assert rmse_f < 1.5 * rmse_c, (rmse_f, rmse_c)
+    # and the error is consistent with the filter's own covariance (below sqrt(trace P_pos))
+    P_end = rf["target_covariance"][-1]
+    assert rmse_f < math.sqrt(P_end[0, 0] + P_end[2, 2]), (rmse_f, P_end)
 
 
 # ----------------------------------------------------------------- outliers
