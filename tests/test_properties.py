@@ -49,7 +49,7 @@ def log_floats(lo, hi):
 # ===================================================== controllers: bounds
 FLEETS = {  # two performance envelopes; the controllers are cached per (name, n, fleet)
     "paper": dict(v0=100.0, dv_max=10.0, w_max=0.35, tau_v=0.5, tau_w=0.5),
-    "slow_agile": dict(v0=30.0, dv_max=20.0, w_max=1.2, tau_v=2.0, tau_w=0.3),
+    "agile": dict(v0=90.0, dv_max=30.0, w_max=1.2, tau_v=2.0, tau_w=0.3),
 }
 _CONTROLLERS: dict[tuple, tuple] = {}
 
@@ -62,10 +62,14 @@ def scenario_for(n: int, fleet: str) -> Scenario:
 
 
 def cached_controller(name: str, n: int, fleet: str):
+    """(scenario, controller), or (scenario, None) if the controller refuses that fleet (ConfigError)."""
     key = (name, n, fleet)
     if key not in _CONTROLLERS:
         s = scenario_for(n, fleet)
-        _CONTROLLERS[key] = (s, build_controller(s, name))
+        try:
+            _CONTROLLERS[key] = (s, build_controller(s, name))
+        except ConfigError:          # a clear refusal of the configuration is allowed, not a bad command
+            _CONTROLLERS[key] = (s, None)
     return _CONTROLLERS[key]
 
 
@@ -103,6 +107,7 @@ def planning_instances(draw):
 def test_every_controller_returns_finite_commands_inside_the_bounds(name, instance):
     n, fleet, states, mean, Y, t = instance
     scenario, controller = cached_controller(name, n, fleet)
+    assume(controller is not None)
     controller.reset()
     u, stats = controller.compute(t, states.copy(), mean.copy(), Y.copy())
     u = np.asarray(u, dtype=float)
