@@ -133,6 +133,12 @@ class TestFaultTables:
         with pytest.raises(ConfigError, match=r"\[fault\.2\] kind"):
             with_faults([good, {"kind": "nope"}])
 
+    def test_shortening_the_duration_past_a_fault_is_refused_by_name(self):
+        s = with_faults([{"kind": "outlier", "uav": 1, "time": 250.0, "range_offset_sigma": 50.0}])
+        with pytest.raises(ConfigError, match=r"\[fault\.1\] time = 250.0: must be a finite number >= 0 and <= 200"):
+            s.replace(duration=200.0)
+        assert s.replace(duration=250.0).faults == s.faults
+
     def test_fault_must_be_an_array_of_tables(self):
         with pytest.raises(ConfigError, match="fault must be an array of tables"):
             with_faults({"kind": "dropout"})                       # type: ignore[arg-type]
@@ -411,6 +417,20 @@ def test_the_eif_mean_is_carried_not_recovered_from_y_at_large_coordinates():
         recovered.append(np.max(np.abs(bare.mean - r["target_estimate"][k]) / sd))
     assert np.max(recovered) > 10 * np.max(dm)               # recovering from y is visibly worse
     assert np.max(dm) < 1e-4
+
+
+@pytest.mark.filterwarnings("error")
+@pytest.mark.parametrize("name", controller_names())
+def test_every_controller_flies_the_ill_conditioned_scenario_with_finite_commands_and_objective(name):
+    s = far_parallel_scenario([1e-8, 1e8, 1e-8, 1e8], duration=100.0)
+    r = fly(s, name)
+    assert np.all(np.isfinite(r["control_cmd"]))
+    assert np.all(r["control_cmd"] >= s.control_lower - 1e-9) and np.all(r["control_cmd"] <= s.control_upper + 1e-9)
+    assert "invalid_command" not in set(r["solver_status"])
+    assert np.all(np.isfinite(r["target_estimate"])) and np.all(np.isfinite(r["entropy"]))
+    objective = r["objective"]
+    if np.any(np.isfinite(objective)):          # controllers that report an objective
+        assert np.all(np.isfinite(objective[r["solver_success"]]))
 
 
 @pytest.mark.filterwarnings("error")
