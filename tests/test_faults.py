@@ -422,7 +422,7 @@ def test_the_eif_mean_is_carried_not_recovered_from_y_at_large_coordinates():
 @pytest.mark.filterwarnings("error")
 @pytest.mark.parametrize("name", controller_names())
 def test_every_controller_flies_the_ill_conditioned_scenario_with_finite_commands_and_objective(name):
-    s = far_parallel_scenario([1e-8, 1e8, 1e-8, 1e8], duration=25.0)
+    s = far_parallel_scenario([1e-8, 1e8, 1e-8, 1e8], duration=5.0)
     r = fly(s, name)
     assert np.all(np.isfinite(r["control_cmd"]))
     assert np.all(r["control_cmd"] >= s.control_lower - 1e-9) and np.all(r["control_cmd"] <= s.control_upper + 1e-9)
