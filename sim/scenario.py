@@ -3,7 +3,8 @@
 A scenario fixes everything about one closed-loop experiment except the seed:
 the sample time and duration, the true target, the filter's prior, the UAV
 fleet with its sensors, and which controller flies it (with the settings of
-every controller family in their own tables). See ``examples/two_uavs.toml``
+every controller family in their own tables), and optionally scheduled
+sensor faults (``[[fault]]`` tables, see :mod:`sim.faults`). See ``examples/two_uavs.toml``
 for an annotated file. Every value is checked at load time; a bad one is
 refused with one line naming the file, the field, the value and what is
 allowed (:class:`ocp.validation.ConfigError`).
@@ -25,9 +26,10 @@ from estimation.target_model import TargetModel
 from ocp.uav_model import UAVParams
 from ocp.validation import (ConfigError, as_bool, as_choice, as_float, as_int, as_vector,
                             check_keys, where_prefix)
+from sim.faults import FaultSchedule, parse_faults
 
 _TOP_KEYS = ("name", "description", "Ts", "duration", "seed", "target", "filter", "sensor",
-             "fleet", "uav", "controller")
+             "fleet", "uav", "controller", "fault")
 _FLEET_KEYS = ("v0", "dv_max", "w_max", "tau_v", "tau_w", "dropout_probability")
 _SENSOR_KEYS = ("kind", "sigma_range", "sigma_bearing_deg", "min_range")
 
@@ -103,6 +105,7 @@ class Scenario:
     controller: str
     raw: dict[str, Any] = field(repr=False, compare=False)
     source: str = field(default="", compare=False)   # provenance only, not content
+    faults: FaultSchedule = FaultSchedule()     # scheduled sensor faults, see sim.faults
 
     # -------------------------------------------------------------- derived
     @property
@@ -146,12 +149,20 @@ class Scenario:
         return copy.deepcopy(self.raw.get(name, {}))
 
     def to_dict(self) -> dict[str, Any]:
-        """The scenario as plain data; ``Scenario.from_dict(s.to_dict()) == s``."""
-        return copy.deepcopy(self.raw)
+        """The scenario as plain data; ``Scenario.from_dict(s.to_dict()) == s``.
+
+        The resolved ``name`` is included even when the source left it to
+        default (to the file's stem), so a copy saved elsewhere keeps it.
+        """
+        raw = copy.deepcopy(self.raw)
+        if "name" not in raw:
+            raw = {"name": self.name, **raw}
+        return raw
 
     def to_toml(self) -> str:
+        """The scenario as a TOML document; :func:`load_scenario` on it gives this scenario back."""
         import tomli_w
-        return tomli_w.dumps(self.raw)
+        return tomli_w.dumps(self.to_dict())
 
     def replace(self, **changes: Any) -> "Scenario":
         """A new validated scenario with top-level keys changed (e.g. ``duration=200.0``).
@@ -309,8 +320,11 @@ def _parse(raw: dict, source: str) -> Scenario:
     check_keys(ct, "[controller]", optional=("name",))
     controller = as_choice(ct.get("name", "cruise"), "name", known_controllers(), "[controller]")
 
+    faults = parse_faults(raw["fault"], [u.sensor for u in uavs], Ts, duration) if "fault" in raw \
+        else FaultSchedule()
+
     scenario = Scenario(name=name, Ts=Ts, duration=duration, seed=seed, target=target, filter=filt,
-                        uavs=tuple(uavs), controller=controller, raw=raw, source=source)
+                        uavs=tuple(uavs), controller=controller, raw=raw, source=source, faults=faults)
     for sec in sections:
         if sec in raw:
             tab = raw[sec]
