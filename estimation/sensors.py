@@ -26,6 +26,12 @@ RANGE_FLOOR = 1e-9
 """m: the smallest range at which the geometry counts as defined, whatever
 ``min_range`` says (``min_range = 0`` means "measure down to this floor")."""
 
+PLANNING_RANGE_FLOOR = 1.0
+"""m: the planner never predicts information from closer than this. The
+bearing information grows like 1/r^2; floored at 1e-9 m it reaches 1e22 m^-2,
+the predicted covariance becomes numerically singular and log det Y turns
+into NaN inside the solvers (fatrop then never returns)."""
+
 
 def _geometry(tx, ty, ux, uy):
     ns = namespace(tx, ty, ux, uy)
@@ -70,6 +76,11 @@ class SensorModel:
     def effective_min_range(self) -> float:
         """``max(min_range, RANGE_FLOOR)`` (m): the range below which nothing is measured."""
         return max(self.min_range, RANGE_FLOOR)
+
+    @property
+    def planning_min_range(self) -> float:
+        """``max(min_range, PLANNING_RANGE_FLOOR)`` (m): the floor of the predicted geometry."""
+        return max(self.min_range, PLANNING_RANGE_FLOOR)
 
     @property
     def has_range(self) -> bool:
@@ -128,12 +139,12 @@ class SensorModel:
 
         The contribution lives entirely in the position sub-space of the
         target state; these three numbers are its 2x2 symmetric block.
-        For planning, the squared range is floored at ``effective_min_range**2``
+        For planning, the squared range is floored at ``planning_min_range**2``
         so the expression stays finite (and smooth away from the floor) when a
         predicted UAV position passes over the target.
         """
         ns, dx, dy, r2, _ = _geometry(tx, ty, ux, uy)
-        r2 = ns.fmax(r2, self.effective_min_range**2)
+        r2 = ns.fmax(r2, self.planning_min_range**2)
         ixx = ixy = iyy = 0.0
         if self.has_range:
             a = 1.0 / (self.sigma_range**2 * r2)

@@ -40,13 +40,9 @@ def position_information_gradient(sensor: SensorModel, tx, ty, ux, uy) -> np.nda
     dx = tx - ux
     dy = ty - uy
     r2 = dx * dx + dy * dy
-    if sensor.min_range > 0:
-        floor = sensor.min_range**2
-        active = r2 > floor          # fmax(r2, floor) passes the derivative where r2 wins
-        q = np.maximum(r2, floor)
-    else:
-        active = np.ones_like(r2, dtype=bool)
-        q = r2
+    floor = sensor.planning_min_range**2   # the floor of SensorModel.position_information
+    active = r2 > floor          # fmax(r2, floor) passes the derivative where r2 wins
+    q = np.maximum(r2, floor)
     q_dx = np.where(active, 2.0 * dx, 0.0)
     q_dy = np.where(active, 2.0 * dy, 0.0)
     # derivatives with respect to (dx, dy): d[quantity][variable]

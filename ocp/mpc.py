@@ -75,6 +75,13 @@ class NMPCController:
             plan, data = shift_plan(plan), self.backend.shift_warm(data)
         return plan, data
 
+    def _uavs_over_target(self, inst: PlanningInstance) -> list[int]:
+        """Indices of UAVs within their sensor's planning floor of the estimated target."""
+        d = inst.uav_state[:, :2] - inst.target_mean[[0, 2]]
+        r = np.hypot(d[:, 0], d[:, 1])
+        floors = np.array([s.planning_min_range for s in self.problem.sensors])
+        return [int(i) for i in np.flatnonzero(r < floors)]
+
     def _fallback_plan(self, guess: np.ndarray | None) -> np.ndarray:
         plan = guess if guess is not None else self.problem.cruise_plan()
         return np.clip(plan, self._lower, self._upper)
@@ -89,6 +96,14 @@ class NMPCController:
         self._age += 1
         guess, data = self._next_guess()
         extra: dict[str, float] = {}
+        over = self._uavs_over_target(inst)
+        if over:
+            # Below the planning floor the predicted geometry is degenerate (the
+            # information saturates, the covariance is nearly singular and the
+            # interior-point solvers can stall on NaN trial points, fatrop without
+            # returning): fly the previous plan until the UAV has passed over.
+            return self._fail(guess, f"UAV {over[0] + 1} over the target estimate; previous plan flown",
+                              0.0, 0, extra)
         try:
             norm = self.backend.normalization(inst)
             inst = PlanningInstance(inst.uav_state, inst.target_mean, inst.target_information, norm)

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -114,3 +115,22 @@ def test_real_iteration_limit_is_reported_as_a_fallback(setup):
     u, stats = ctrl.compute(0.0, instances[0].uav_state, instances[0].target_mean, instances[0].target_information)
     assert not stats.success and stats.fallback and stats.status == "Maximum_Iterations_Exceeded"
     np.testing.assert_array_equal(u, problem.cruise_plan()[0])
+
+
+@pytest.mark.parametrize("backend", ["fatrop", "ipopt", "gradient"])
+def test_uav_over_the_target_estimate_flies_the_previous_plan_without_calling_the_solver(backend):
+    """A UAV within the planning floor (1 m) of the estimate: a degenerate instance on which fatrop
+    once never returned. The controller flies the shifted previous plan (cruise at first), clipped,
+    and records why; the next ordinary instance is planned normally."""
+    scenario = load_scenario(Path(__file__).resolve().parent.parent / "examples" / "two_uavs.toml")
+    problem = build_problem(scenario)
+    ctrl = NMPCController(problem, make_backend(backend, problem, problem.settings.backend_options(backend)))
+    x = scenario.initial_uav_state.copy()
+    mean = np.array([x[0, 0] + 0.3, 8.5, x[0, 1] - 0.2, 0.0])       # 0.36 m from UAV 1
+    u, stats = ctrl.compute(0.0, x, mean, np.eye(4))
+    assert stats.fallback and not stats.success and "UAV 1 over the target" in stats.status
+    assert stats.iterations == 0
+    assert np.array_equal(u, np.clip(problem.cruise_plan()[0], problem.control_lower, problem.control_upper))
+    far = scenario.target.initial_state
+    u2, stats2 = ctrl.compute(0.5, x, far, np.linalg.inv(scenario.filter.P0))
+    assert stats2.success and not stats2.fallback and problem.plan_in_bounds(u2[None])

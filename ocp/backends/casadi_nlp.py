@@ -329,6 +329,9 @@ class IpoptBackend(CasadiNLPBackend):
             "ipopt.mu_init": 1e-5,
             "ipopt.mu_strategy": "adaptive",
             "ipopt.tol": 1e-8,
+            # a warm-started step converges in 4-15 iterations; a real-time planner
+            # must not spend IPOPT's default 3000 on a degenerate instance
+            "ipopt.max_iter": 200,
         }
         if self.problem.settings.time_limit > 0:
             o["ipopt.max_wall_time"] = self.problem.settings.time_limit
@@ -395,7 +398,7 @@ class FatropBackend(CasadiNLPBackend):
     _STATUS = {0: "Solve_Succeeded", 1: "Maximum_Iterations_Exceeded"}
 
     def _solver_options(self, user: dict) -> dict:
-        fat = {"print_level": 5 if self.verbose else 0, "tol": 1e-8, "mu_init": 1e-7}
+        fat = {"print_level": 5 if self.verbose else 0, "tol": 1e-8, "mu_init": 1e-7, "max_iter": 200}
         given = dict(user.pop("fatrop", {}))
         for key in [k for k in user if k.startswith("fatrop.")]:
             given[key[len("fatrop."):]] = user.pop(key)
