@@ -55,23 +55,9 @@ def cruise_instances(scenario, times) -> list[PlanningInstance]:
 
 def reference_phi(problem, inst) -> float:
     """Phi at a bound-constrained L-BFGS-B optimum from the cruise plan (exact costate gradient)."""
-    from scipy.optimize import minimize
+    from ocp.reference import lbfgsb_reference
 
-    from ocp.backends.gradient import GradientBackend, PenalizedCost
-
-    ev = PenalizedCost(GradientBackend(problem, {"penalty": 0.0}), inst)
-    shape = (problem.horizon, problem.n_uavs, 2)
-
-    def fg(z):
-        u = z.reshape(shape)
-        c, fwd = ev.cost(u)
-        return c, ev.gradient(u, fwd).ravel()
-
-    lo = np.broadcast_to(problem.control_lower, shape).ravel()
-    hi = np.broadcast_to(problem.control_upper, shape).ravel()
-    r = minimize(fg, problem.cruise_plan().ravel(), jac=True, method="L-BFGS-B", bounds=list(zip(lo, hi)),
-                 options={"ftol": 1e-15, "gtol": 1e-12, "maxiter": 3000})
-    return float(r.fun)
+    return lbfgsb_reference(problem, inst)[0]
 
 
 def parse_options(text: str) -> dict:

@@ -70,24 +70,9 @@ def problem_for(scenario) -> TrackingProblem:
 
 def reference_solution(problem: TrackingProblem, inst: PlanningInstance) -> float:
     """Phi at the bound-constrained L-BFGS-B optimum from U0 (gradient: exact costates)."""
-    from scipy.optimize import minimize
+    from ocp.reference import lbfgsb_reference
 
-    from ocp.backends.gradient import GradientBackend, PenalizedCost
-
-    ev = PenalizedCost(GradientBackend(problem, {"penalty": 0.0}), inst)
-    shape = (problem.horizon, problem.n_uavs, 2)
-
-    def fg(z):
-        u = z.reshape(shape)
-        c, fwd = ev.cost(u)
-        return c, ev.gradient(u, fwd).ravel()
-
-    lo = np.broadcast_to(problem.control_lower, shape).ravel()
-    hi = np.broadcast_to(problem.control_upper, shape).ravel()
-    r = minimize(fg, problem.cruise_plan().ravel(), jac=True, method="L-BFGS-B", bounds=list(zip(lo, hi)),
-                 options={"ftol": 1e-15, "gtol": 1e-12, "maxiter": 3000})
-    return normalized_objective(problem, inst.uav_state, r.x.reshape(shape), inst.target_mean,
-                                inst.target_information)
+    return lbfgsb_reference(problem, inst)[0]
 
 
 def instance_comparison(scenario, problem, specs, times, repeat, reference):

@@ -1,13 +1,11 @@
 """The paper's penalty-gradient backend: costate gradients, step rule, options, optimality, closed loop."""
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import casadi as ca
 import numpy as np
 import pytest
-from scipy.optimize import minimize
 
 from estimation.sensors import SensorModel
 from ocp import prediction
@@ -17,6 +15,7 @@ from ocp.controller import ControlStats
 from ocp.costate import CostateModel
 from ocp.information_gradient import position_information_gradient
 from ocp.problem import NMPCSettings, TrackingProblem
+from ocp.reference import lbfgsb_reference
 from ocp.uav_model import euler_step
 from ocp.validation import ConfigError
 from sim.controllers import build_controller
@@ -115,33 +114,9 @@ def rel_err(a, b) -> float:
 
 
 def reference_optimum(problem, inst, starts) -> float:
-    """Phi at the best bound-constrained L-BFGS-B solution from several starts.
-
-    The search uses the vectorized prediction and the exact costate gradient (both checked against
-    the reference prediction and CasADi AD above); the value returned is re-evaluated with the
-    reference :func:`ocp.prediction.normalized_objective`."""
-    ev = PenalizedCost(GradientBackend(problem, {"penalty": 0.0}), inst)
-    shape = (problem.horizon, problem.n_uavs, 2)
-
-    def fg(z):
-        u = z.reshape(shape)
-        c, fwd = ev.cost(u)
-        return c, ev.gradient(u, fwd).ravel()
-
-    lo = np.broadcast_to(problem.control_lower, shape).ravel()
-    hi = np.broadcast_to(problem.control_upper, shape).ravel()
-    best, best_x = math.inf, None
-    for x0 in starts:
-        r = minimize(fg, np.clip(x0, problem.control_lower, problem.control_upper).ravel(), jac=True,
-                     method="L-BFGS-B", bounds=list(zip(lo, hi)),
-                     options={"ftol": 1e-15, "gtol": 1e-12, "maxiter": 3000})
-        if r.fun < best:
-            best, best_x = float(r.fun), r.x.reshape(shape)
-    ref = prediction.normalized_objective(problem, inst.uav_state, best_x, inst.target_mean,
-                                          inst.target_information, ev.norm)
-    # Phi amplifies J round-off by 1/sigma: allow 1e-13 of |J| in Phi units
-    assert ref == pytest.approx(best, rel=1e-9, abs=1e-13 * max(1.0, abs(ev.norm.J_hold)) / ev.norm.sigma)
-    return ref
+    """Phi at the best bound-constrained L-BFGS-B solution from several starts (independent of the
+    backend's iteration; it shares only the checked costate gradient)."""
+    return lbfgsb_reference(problem, inst, starts)[0]
 
 
 # ------------------------------------------------------- hand derivatives

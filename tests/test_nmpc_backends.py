@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from ocp import prediction as pr
-from ocp.backends import Backend, make_backend, register_backend
+from ocp.backends import Backend, make_backend
 from ocp.backends.base import PlanningInstance, WarmStart
 from ocp.mpc import NMPCController
 from ocp.problem import NMPCSettings, TrackingProblem

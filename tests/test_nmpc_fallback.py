@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from ocp.backends import make_backend
-from ocp.backends.base import Backend, BackendSolution
+from ocp.backends.base import Backend
 from ocp.mpc import NMPCController, shift_plan
 from sim.nmpc import build_problem
 from sim.nmpc_instances import closed_loop_instances
