@@ -26,6 +26,7 @@ construction with one line naming it.
 from __future__ import annotations
 
 import abc
+import weakref
 
 import contextlib
 import os
@@ -214,7 +215,9 @@ class CasadiNLPBackend(Backend):
             args["lam_g0"] = warm.data["lam_g"]
         t0 = time.perf_counter()
         if self._sink is None and not self.verbose:
+            # where the solver's C-level output goes; closed with the backend
             self._sink = tempfile.TemporaryFile(mode="w+b")
+            weakref.finalize(self, self._sink.close)
         with _silenced(not self.verbose, self._sink):
             try:
                 out = self.solver(**args)
