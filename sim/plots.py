@@ -30,6 +30,7 @@ from matplotlib.figure import Figure
 
 from estimation.metrics import position_error
 from estimation.target_model import POSITION_INDEX
+from sim.geometry import unsigned_angle
 
 FIGURE_NAMES = ("trajectories", "los_angles", "speed_yaw_rate", "error_entropy")
 """Stem of each PNG :func:`plot_run` writes, in order."""
@@ -101,11 +102,7 @@ def separation_angles(uav_xy: np.ndarray, target_xy: np.ndarray) -> np.ndarray:
     (about 90 deg for two UAVs, 60/120 deg for three).
     """
     d = np.asarray(uav_xy, dtype=float) - np.asarray(target_xy, dtype=float)[:, None, :]
-    ref = d[:, :1, :]
-    other = d[:, 1:, :]
-    cross = ref[..., 0] * other[..., 1] - ref[..., 1] * other[..., 0]
-    dot = np.sum(ref * other, axis=-1)
-    return np.arctan2(np.abs(cross), dot)
+    return unsigned_angle(d[:, :1, :], d[:, 1:, :])
 
 
 def continuous_bearings_deg(bearings: np.ndarray) -> np.ndarray:

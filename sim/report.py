@@ -35,6 +35,7 @@ import numpy as np
 from estimation.target_model import POSITION_INDEX
 from sim.campaign import load_verified_run, manifest_tasks, read_manifest
 from sim.results import ResultsError
+from sim.geometry import unsigned_angle
 
 SUMMARY_FILE = "summary.json"
 TIMESERIES_FILE = "timeseries.csv"
@@ -58,9 +59,7 @@ def line_of_sight_angles(uav_positions: np.ndarray, target_position: np.ndarray)
     """
     v = np.asarray(uav_positions, dtype=float) - np.asarray(target_position, dtype=float)
     i, j = np.triu_indices(v.shape[0], k=1)
-    cross = v[i, 0] * v[j, 1] - v[i, 1] * v[j, 0]
-    dot = np.sum(v[i] * v[j], axis=1)
-    return np.degrees(np.arctan2(np.abs(cross), dot))
+    return np.degrees(unsigned_angle(v[i], v[j]))
 
 
 @dataclass
