@@ -38,9 +38,9 @@ sys.path.insert(0, str(ROOT))
 
 
 def serial_time(scenario_path: str, controller: str, runs: int, duration: float | None) -> list[float]:
-    from sim.controllers import build_controller
-    from sim.runner import run_closed_loop
-    from sim.scenario import load_scenario
+    from uavtrack.sim.planners.registry import build_controller
+    from uavtrack.sim.closed_loop.runner import run_closed_loop
+    from uavtrack.sim.config.scenario import load_scenario
 
     scenario = load_scenario(scenario_path).replace(controller=controller)
     times = []
@@ -53,8 +53,8 @@ def serial_time(scenario_path: str, controller: str, runs: int, duration: float 
 
 def campaign_child(args: argparse.Namespace) -> None:
     """Run the campaign in this process and print wall time and peak memory as JSON."""
-    from sim.campaign import plan_campaign, run_campaign
-    from sim.scenario import load_scenario
+    from uavtrack.sim.campaign.execute import plan_campaign, run_campaign
+    from uavtrack.sim.config.scenario import load_scenario
 
     plan = plan_campaign(load_scenario(args.scenario), args.runs, [args.controller], args.duration)
     t0 = time.perf_counter()

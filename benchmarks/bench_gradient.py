@@ -27,12 +27,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from ocp.backends import PlanningInstance, WarmStart, make_backend   # noqa: E402
-from ocp.problem import NMPCSettings, TrackingProblem                # noqa: E402
-from ocp.validation import ConfigError                               # noqa: E402
-from sim.controllers import build_controller                         # noqa: E402
-from sim.runner import run_closed_loop                               # noqa: E402
-from sim.scenario import load_scenario                               # noqa: E402
+from uavtrack.ocp.backends import PlanningInstance, WarmStart, make_backend   # noqa: E402
+from uavtrack.ocp.problem import NMPCSettings, TrackingProblem                # noqa: E402
+from uavtrack.ocp.config import ConfigError                               # noqa: E402
+from uavtrack.sim.planners.registry import build_controller                         # noqa: E402
+from uavtrack.sim.closed_loop.runner import run_closed_loop                               # noqa: E402
+from uavtrack.sim.config.scenario import load_scenario                               # noqa: E402
 
 SCENARIOS = {2: "two_uavs", 3: "three_uavs", 4: "four_uavs", 5: "five_uavs"}
 PAPER_TABLE4 = "optimizer 32-48 ms, whole algorithm step 62-242 ms (MATLAB, i7 1.6 GHz, 2-5 UAVs)"
@@ -55,7 +55,7 @@ def cruise_instances(scenario, times) -> list[PlanningInstance]:
 
 def reference_phi(problem, inst) -> float:
     """Phi at a bound-constrained L-BFGS-B optimum from the cruise plan (exact costate gradient)."""
-    from ocp.reference import lbfgsb_reference
+    from uavtrack.ocp.reference import lbfgsb_reference
 
     return lbfgsb_reference(problem, inst)[0]
 
@@ -122,7 +122,7 @@ def main(argv=None) -> int:
             statuses[sol.status] = statuses.get(sol.status, 0) + 1
             if args.reference:
                 clipped = np.clip(sol.plan, problem.control_lower, problem.control_upper)
-                from ocp.prediction import normalized_objective
+                from uavtrack.ocp.prediction import normalized_objective
                 phi = normalized_objective(problem, inst.uav_state, clipped, inst.target_mean,
                                            inst.target_information)
                 fracs.append(phi / reference_phi(problem, inst))

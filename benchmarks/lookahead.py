@@ -18,10 +18,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from sim.controllers import build_controller  # noqa: E402
-from sim.nmpc_instances import line_of_sight_angle  # noqa: E402
-from sim.runner import run_closed_loop  # noqa: E402
-from sim.scenario import Scenario, load_scenario  # noqa: E402
+from uavtrack.sim.planners.registry import build_controller  # noqa: E402
+from uavtrack.sim.closed_loop.instances import line_of_sight_angle  # noqa: E402
+from uavtrack.sim.closed_loop.runner import run_closed_loop  # noqa: E402
+from uavtrack.sim.config.scenario import Scenario, load_scenario  # noqa: E402
 
 
 def main(argv=None) -> int:

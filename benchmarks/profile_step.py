@@ -19,11 +19,11 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from ocp.backends import make_backend  # noqa: E402
-from ocp.mpc import NMPCController  # noqa: E402
-from sim.nmpc import build_problem  # noqa: E402
-from sim.nmpc_instances import closed_loop_instances  # noqa: E402
-from sim.scenario import load_scenario  # noqa: E402
+from uavtrack.ocp.backends import make_backend  # noqa: E402
+from uavtrack.ocp.nmpc_controller import NMPCController  # noqa: E402
+from uavtrack.sim.planners.nmpc import build_problem  # noqa: E402
+from uavtrack.sim.closed_loop.instances import closed_loop_instances  # noqa: E402
+from uavtrack.sim.config.scenario import load_scenario  # noqa: E402
 
 _FILES = {2: "two", 3: "three", 4: "four", 5: "five"}
 

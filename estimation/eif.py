@@ -12,10 +12,10 @@ from typing import Sequence
 
 import numpy as np
 
-from estimation.innovations import linearize_measurements
-from estimation.linalg import spd_inverse, spd_solve, symmetrize
-from estimation.sensors import SensorModel
-from estimation.target_model import TargetModel
+from uavtrack.estimation.innovations import linearize_measurements
+from uavtrack.estimation.linalg import spd_inverse, spd_solve, symmetrize
+from uavtrack.estimation.sensors import SensorModel
+from uavtrack.estimation.target_model import TargetModel
 
 
 @dataclass(frozen=True)

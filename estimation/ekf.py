@@ -11,10 +11,10 @@ from typing import Sequence
 import numpy as np
 from scipy.linalg import block_diag
 
-from estimation.innovations import linearize_measurements
-from estimation.linalg import symmetrize
-from estimation.sensors import SensorModel
-from estimation.target_model import TargetModel
+from uavtrack.estimation.innovations import linearize_measurements
+from uavtrack.estimation.linalg import symmetrize
+from uavtrack.estimation.sensors import SensorModel
+from uavtrack.estimation.target_model import TargetModel
 
 
 @dataclass(frozen=True)

@@ -13,8 +13,8 @@ from typing import Sequence
 import numpy as np
 from scipy.stats import chi2
 
-from estimation.sensors import SensorModel
-from estimation.target_model import POSITION_INDEX
+from uavtrack.estimation.sensors import SensorModel
+from uavtrack.estimation.target_model import POSITION_INDEX
 
 
 class MeasurementStatus(IntEnum):

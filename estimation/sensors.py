@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from estimation.mathns import components, namespace, wrap_angle
+from uavtrack.estimation.mathns import components, namespace, wrap_angle
 
 SENSOR_KINDS = ("range_bearing", "range", "bearing")
 

@@ -37,13 +37,13 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from ocp.backends import PlanningInstance, WarmStart, make_backend   # noqa: E402
-from ocp.prediction import normalized_objective                      # noqa: E402
-from ocp.problem import NMPCSettings, TrackingProblem                # noqa: E402
-from ocp.validation import ConfigError                               # noqa: E402
-from sim.controllers import build_controller                         # noqa: E402
-from sim.runner import run_closed_loop                               # noqa: E402
-from sim.scenario import load_scenario                               # noqa: E402
+from uavtrack.ocp.backends import PlanningInstance, WarmStart, make_backend   # noqa: E402
+from uavtrack.ocp.prediction import normalized_objective                      # noqa: E402
+from uavtrack.ocp.problem import NMPCSettings, TrackingProblem                # noqa: E402
+from uavtrack.ocp.config import ConfigError                               # noqa: E402
+from uavtrack.sim.planners.registry import build_controller                         # noqa: E402
+from uavtrack.sim.closed_loop.runner import run_closed_loop                               # noqa: E402
+from uavtrack.sim.config.scenario import load_scenario                               # noqa: E402
 
 
 def parse_backend_spec(spec: str) -> tuple[str, str, dict]:
@@ -70,7 +70,7 @@ def problem_for(scenario) -> TrackingProblem:
 
 def reference_solution(problem: TrackingProblem, inst: PlanningInstance) -> float:
     """Phi at the bound-constrained L-BFGS-B optimum from U0 (gradient: exact costates)."""
-    from ocp.reference import lbfgsb_reference
+    from uavtrack.ocp.reference import lbfgsb_reference
 
     return lbfgsb_reference(problem, inst)[0]
 
@@ -110,7 +110,7 @@ def instance_comparison(scenario, problem, specs, times, repeat, reference):
 
 def nmpc_controller_class():
     try:
-        from ocp.mpc import NMPCController
+        from uavtrack.ocp.nmpc_controller import NMPCController
     except ImportError:
         raise ConfigError("the closed-loop comparison needs ocp.mpc.NMPCController, which is not in "
                           "this checkout; run with --no-closed-loop") from None
@@ -118,7 +118,7 @@ def nmpc_controller_class():
 
 
 def closed_loop_comparison(scenario, problem, specs, duration, runs, seed):
-    from estimation.metrics import position_error
+    from uavtrack.estimation.metrics import position_error
 
     NMPCController = nmpc_controller_class()
 

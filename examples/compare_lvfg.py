@@ -36,9 +36,9 @@ REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
-from estimation.metrics import position_error, position_rmse  # noqa: E402
-from ocp.validation import ConfigError  # noqa: E402
-from sim.results import ResultsError  # noqa: E402
+from uavtrack.estimation.metrics import position_error, position_rmse  # noqa: E402
+from uavtrack.ocp.config import ConfigError  # noqa: E402
+from uavtrack.sim.results.run_result import ResultsError  # noqa: E402
 
 DEFAULT_SCENARIO = REPO / "examples" / "two_uavs.toml"
 DEFAULT_CONTROLLERS = "ipopt,lvfg"
@@ -103,9 +103,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 # ------------------------------------------------------------------ running
 def _run_one(scenario_path: str, controller: str, seed: int, duration: float | None):
-    from sim.controllers import build_controller
-    from sim.runner import run_closed_loop
-    from sim.scenario import load_scenario
+    from uavtrack.sim.planners.registry import build_controller
+    from uavtrack.sim.closed_loop.runner import run_closed_loop
+    from uavtrack.sim.config.scenario import load_scenario
 
     scenario = load_scenario(scenario_path).replace(controller=controller)
     return run_closed_loop(scenario, build_controller(scenario), seed=seed, duration=duration,
@@ -242,8 +242,8 @@ def _prepare_output(out: Path, force: bool) -> Path:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        from sim.controllers import known_controllers
-        from sim.scenario import load_scenario
+        from uavtrack.sim.planners.registry import known_controllers
+        from uavtrack.sim.config.scenario import load_scenario
 
         scenario = load_scenario(args.scenario)
         controllers = parse_controllers(args.controllers, known_controllers())

@@ -29,10 +29,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent
 sys.path.insert(0, str(ROOT.parent))
 
-from sim.campaign import plan_campaign, run_campaign  # noqa: E402
-from sim.controllers import build_controller  # noqa: E402
-from sim.report import aggregate_campaign, write_comparison, write_report  # noqa: E402
-from sim.scenario import Scenario, load_scenario  # noqa: E402
+from uavtrack.sim.campaign.execute import plan_campaign, run_campaign  # noqa: E402
+from uavtrack.sim.planners.registry import build_controller  # noqa: E402
+from uavtrack.sim.report.campaign_report import aggregate_campaign, write_comparison, write_report  # noqa: E402
+from uavtrack.sim.config.scenario import Scenario, load_scenario  # noqa: E402
 
 SCENARIOS = {2: "two_uavs.toml", 3: "three_uavs.toml", 4: "four_uavs.toml", 5: "five_uavs.toml"}
 

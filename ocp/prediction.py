@@ -13,9 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from estimation.linalg import logdet_spd, spd_inverse, symmetrize
-from ocp.problem import TrackingProblem
-from ocp.uav_model import euler_step
+from uavtrack.estimation.linalg import logdet_spd, spd_inverse, symmetrize
+from uavtrack.ocp.problem import TrackingProblem
+from uavtrack.ocp.uav_model import euler_step
 
 _TINY = 1e-300
 

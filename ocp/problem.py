@@ -51,10 +51,10 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from estimation.sensors import SensorModel
-from estimation.target_model import TargetModel
-from ocp.uav_model import UAVParams
-from ocp.validation import ConfigError, as_bool, as_choice, as_float, as_int, check_keys
+from uavtrack.estimation.sensors import SensorModel
+from uavtrack.estimation.target_model import TargetModel
+from uavtrack.ocp.uav_model import UAVParams
+from uavtrack.ocp.config import ConfigError, as_bool, as_choice, as_float, as_int, check_keys
 
 OBJECTIVES = ("logdet", "det", "trace")
 
@@ -230,7 +230,7 @@ class TrackingProblem:
     def check_instance(self, uav_state: np.ndarray, target_mean: np.ndarray,
                        target_information: np.ndarray) -> None:
         """Refuse a planning instance with wrong shapes or non-finite / non-SPD data (ConfigError)."""
-        from estimation.linalg import is_spd
+        from uavtrack.estimation.linalg import is_spd
 
         n = self.n_uavs
         x = np.asarray(uav_state, dtype=float)

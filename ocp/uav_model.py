@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from estimation.mathns import components, namespace
+from uavtrack.estimation.mathns import components, namespace
 
 UAV_STATE_LABELS = ("x", "y", "psi", "v", "omega")
 UAV_STATE_UNITS = ("m", "m", "rad", "m/s", "rad/s")

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import tomli_w
 
-from ocp.controller import ControlStats
+from uavtrack.ocp.protocol import ControlStats
 
 
 def close_range_raw(n_uavs: int = 3, *, duration: float = 25.0, seed: int = 7) -> dict:

@@ -10,12 +10,12 @@ from __future__ import annotations
 import importlib
 from typing import Any, Mapping
 
-from ocp.backends.base import Backend, BackendSolution, PlanningInstance, WarmStart
-from ocp.problem import TrackingProblem
-from ocp.validation import ConfigError
+from uavtrack.ocp.backends.base import Backend, BackendSolution, PlanningInstance, WarmStart
+from uavtrack.ocp.problem import TrackingProblem
+from uavtrack.ocp.config import ConfigError
 
 _BACKENDS: dict[str, type[Backend]] = {}
-_BACKEND_MODULES: tuple[str, ...] = ("ocp.backends.casadi_nlp", "ocp.backends.gradient")
+_BACKEND_MODULES: tuple[str, ...] = ("uavtrack.ocp.backends.casadi.solvers", "uavtrack.ocp.backends.gradient.solver")
 _loaded = False
 
 

@@ -13,8 +13,8 @@ from typing import Any, ClassVar, Mapping
 
 import numpy as np
 
-from ocp.prediction import Normalization, normalization_from_values, probe_plans, raw_objective
-from ocp.problem import TrackingProblem
+from uavtrack.ocp.prediction import Normalization, normalization_from_values, probe_plans, raw_objective
+from uavtrack.ocp.problem import TrackingProblem
 
 
 @dataclass(frozen=True)
@@ -89,7 +89,7 @@ class Backend(abc.ABC):
     hard_bounds: ClassVar[bool] = True   # the returned plan satisfies eq. (2) exactly
 
     def __init__(self, problem: TrackingProblem, options: Mapping[str, Any] | None = None):
-        from ocp.validation import ConfigError
+        from uavtrack.ocp.config import ConfigError
 
         self.problem = problem
         self.options = dict(options or {})
@@ -111,7 +111,7 @@ class Backend(abc.ABC):
 
     def check_warm_start(self, warm: WarmStart) -> np.ndarray:
         """The warm-start plan as a float array, or a ConfigError naming its wrong shape / values."""
-        from ocp.validation import ConfigError
+        from uavtrack.ocp.config import ConfigError
 
         plan = np.asarray(warm.plan, dtype=float)
         expected = (self.problem.horizon, self.problem.n_uavs, 2)

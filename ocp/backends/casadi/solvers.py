@@ -1,0 +1,424 @@
+"""CasADi NLP backends on the lifted multiple-shooting transcription: ``ipopt``, ``sqpmethod``, ``fatrop``.
+
+All three solve the same NLP (:class:`ocp.transcription.LiftedTranscription`,
+built once per problem; the instance enters as parameters) with the command
+bounds of eq. (2) as simple bounds, so their plans satisfy them exactly.
+They differ only in the solver:
+
+``ipopt``
+    interior point with the exact Hessian and MUMPS; warm started from the
+    shifted primal and dual solution (``warm_start_init_point``).
+``sqpmethod``
+    CasADi's SQP with the exact Hessian (convexified) and a QP solver shipped
+    with CasADi (``qrqp`` by default, or ``osqp``).
+``fatrop``
+    the structure-exploiting interior-point OCP solver; the stage variables
+    are interleaved (``s_0, u_0, s_1, ...``) so its automatic structure
+    detection finds the Riccati structure.
+
+Options (``[nmpc.options.<backend>]``): ``verbose`` (bool, solver output on),
+``jit`` (bool, compile the NLP functions to C once per problem; pays back
+only in long runs), and any option of ``casadi.nlpsol`` for that solver, e.g.
+``"ipopt.max_iter" = 200``, ``"max_iter" = 50`` (sqpmethod),
+``"fatrop.tol" = 1e-8``. An option the solver does not know is refused at
+construction with one line naming it.
+"""
+from __future__ import annotations
+
+import abc
+import weakref
+
+import contextlib
+import os
+from pathlib import Path
+import sys
+import tempfile
+import time
+from typing import Any, ClassVar, Mapping
+
+import casadi as ca
+import numpy as np
+
+from uavtrack.ocp.backends import register_backend
+from uavtrack.ocp.backends.base import Backend, BackendSolution, PlanningInstance, WarmStart
+from uavtrack.ocp.prediction import probe_plans
+from uavtrack.ocp.problem import TrackingProblem
+from uavtrack.ocp.backends.casadi.transcription import LiftedTranscription
+from uavtrack.ocp.config import ConfigError
+
+_OWN_OPTIONS = ("verbose", "jit", "codegen")
+_ALL_CONSTRAINTS = frozenset({"min_standoff", "min_separation", "state_bounds"})
+
+
+class CasadiNLPBackend(Backend):
+    """Shared machinery: build the transcription and the solver, warm start, read the result."""
+
+    solver_plugin: ClassVar[str] = ""
+    fatrop_layout: ClassVar[bool] = False
+    lift_covariance: ClassVar[bool] = True
+    option_names = None           # validated against the solver itself
+    supported_constraints = _ALL_CONSTRAINTS
+    hard_bounds = True
+
+    def __init__(self, problem: TrackingProblem, options: Mapping[str, Any] | None = None):
+        super().__init__(problem, options)
+        opts = dict(self.options)
+        self.verbose = self._bool_option(opts.pop("verbose", False), "verbose")
+        self.jit = self._bool_option(opts.pop("jit", False), "jit")
+        self.codegen = self._bool_option(opts.pop("codegen", False), "codegen")
+        self.user_solver_options = opts
+        self.tr = LiftedTranscription(problem, fatrop_layout=self.fatrop_layout,
+                                      lift_covariance=self.lift_covariance)
+        solver_opts = self._solver_options(opts)
+        if self.jit:
+            solver_opts.update({"jit": True, "compiler": "shell",
+                                "jit_options": {"flags": ["-O1"], "verbose": False}})
+        try:
+            with _silenced(not self.verbose):
+                self.solver = ca.nlpsol(f"{self.solver_plugin}_nlp", self.solver_plugin, self.tr.nlp, solver_opts)
+        except RuntimeError as err:
+            raise ConfigError(f"backend {self.name!r}: solver refused the options "
+                              f"{sorted(opts)!r}: {_first_line(err)}") from None
+        if self.codegen:
+            self.solver = self._compiled_solver(solver_opts)
+        self._probe_cache = None
+        self._sink = None
+        with _silenced(not self.verbose):
+            self._check_options_by_dry_run()
+
+    def _compiled_solver(self, solver_opts: dict):
+        """The same solver on C code of the NLP functions, compiled once and cached on disk.
+
+        The C source is generated from the solver (``generate_dependencies``), and the
+        shared library is keyed by its hash, so a later run with the same problem
+        structure loads it without compiling (the first compile takes tens of seconds).
+        The rollout functions (initial guess, normalization probes) are compiled alike.
+        """
+        with tempfile.TemporaryDirectory() as tmp:
+            cwd = os.getcwd()
+            try:
+                os.chdir(tmp)
+                self.solver.generate_dependencies("nlp.c")
+                cg = ca.CodeGenerator("rollout.c")
+                cg.add(self.tr.rollout)
+                cg.add(self.tr.rollout_probes)
+                cg.generate()
+            finally:
+                os.chdir(cwd)
+            lib = self._compile_cached(Path(tmp, "nlp.c"), self.solver_plugin)
+            roll = self._compile_cached(Path(tmp, "rollout.c"), "rollout")
+        self.tr.rollout = ca.external(self.tr.rollout.name(), str(roll))
+        self.tr.rollout_probes = ca.external(self.tr.rollout_probes.name(), str(roll))
+        with _silenced(not self.verbose):
+            return ca.nlpsol(f"{self.solver_plugin}_nlp", self.solver_plugin, str(lib), solver_opts)
+
+    def _compile_cached(self, source: Path, prefix: str) -> Path:
+        """``source`` compiled into a shared library in the cache, named by the hash of the source."""
+        import hashlib
+        import shutil
+        import subprocess
+
+        cache = Path(os.environ.get("UAVTRACK_CACHE", Path.home() / ".cache" / "uavtrack")) / "codegen"
+        src = source.read_bytes()
+        key = hashlib.sha256(src + ca.__version__.encode()).hexdigest()[:20]
+        lib = cache / f"{prefix}_{key}.so"
+        if lib.exists():
+            return lib
+        compiler = shutil.which(os.environ.get("CC", "gcc")) or shutil.which("cc")
+        if compiler is None:
+            raise ConfigError(f"backend {self.name!r}: codegen = true needs a C compiler (gcc or cc) on PATH")
+        cache.mkdir(parents=True, exist_ok=True)
+        part = cache / f".{lib.name}.{os.getpid()}.part"
+        run = subprocess.run([compiler, "-fPIC", "-shared", "-O1", str(source), "-o", str(part)],
+                             capture_output=True, text=True)
+        if run.returncode != 0:
+            part.unlink(missing_ok=True)
+            raise ConfigError(f"backend {self.name!r}: compiling the NLP failed: "
+                              f"{(run.stderr.strip().splitlines() or ['?'])[-1]}")
+        os.replace(part, lib)
+        return lib
+
+    # ----------------------------------------------------------- options
+    def _bool_option(self, value, name):
+        if not isinstance(value, bool):
+            raise ConfigError(f"backend {self.name!r}: option {name} = {value!r}: must be true or false")
+        return value
+
+    @abc.abstractmethod
+    def _solver_options(self, user: dict) -> dict:
+        """Defaults (silent unless verbose) updated by the user's options."""
+
+    def _check_options_by_dry_run(self) -> None:
+        """IPOPT and fatrop read some options only when solving: try one solve if options were given."""
+        if not self.user_solver_options:
+            return
+        tr = self.tr
+        x = np.tile([0.0, 0.0, 0.0, 100.0, 0.0], (tr.n, 1))
+        x[:, 1] = 1e3 * np.arange(tr.n)
+        p = tr.parameters(x, np.array([1e4, 0.0, 1e4, 0.0]), np.eye(4), 0.0, 1.0)
+        lbx, ubx = tr.bounds(p)
+        names = ", ".join(sorted(self.user_solver_options))
+        try:
+            self.solver(x0=tr.initial_guess(p, self.problem.hold_plan(x)), p=p, lbx=lbx, ubx=ubx,
+                        lbg=tr.lbg, ubg=tr.ubg)
+        except RuntimeError as err:
+            if "option" in str(err).lower():
+                raise ConfigError(f"backend {self.name!r}: the solver refused the options {names}: "
+                                  f"{_first_line(err)}") from None
+        try:
+            status = self.solver.stats().get("return_status")
+        except RuntimeError:
+            status = None
+        if status == "Invalid_Option":
+            raise ConfigError(f"backend {self.name!r}: the solver refused one of the options {names} "
+                              "(unknown name or bad value)")
+
+    # ------------------------------------------------------------ solving
+    def _probe(self, instance: PlanningInstance):
+        """Raw rollouts of the 5 probe plans: J (5,) and the lifted covariances (5, N+1, 10).
+
+        Cached for the last instance, since the controller asks for the
+        normalization first and then solves the same instance.
+        """
+        key = (instance.uav_state.tobytes(), instance.target_mean.tobytes(),
+               instance.target_information.tobytes())
+        if self._probe_cache is not None and self._probe_cache[0] == key:
+            return self._probe_cache[1]
+        tr = self.tr
+        p = tr.base_parameters(instance.uav_state, instance.target_mean, instance.target_information)
+        U = np.clip((probe_plans(self.problem, instance.uav_state) - tr.u_centre) / tr.u_half,
+                    -1.0, 1.0).reshape(5, -1).T
+        J, W = tr.rollout_probes(p, U)       # p is broadcast over the 5 plans
+        J = np.asarray(J).ravel()
+        covs = None
+        if tr.lift_covariance:
+            covs = np.asarray(W)[tr.layout.cov.ravel()].T.reshape(5, tr.N + 1, -1)
+        result = (J, covs, p)
+        self._probe_cache = (key, result)
+        return result
+
+    def probe_objectives(self, instance: PlanningInstance) -> np.ndarray:
+        return self._probe(instance)[0]
+
+    def solve(self, instance: PlanningInstance, warm: WarmStart) -> BackendSolution:
+        guess = self.check_warm_start(warm)
+        norm = self.normalization(instance)
+        tr = self.tr
+        _, covs, base = self._probe(instance)
+        nominal = tr.deviation_scaling(covs) if tr.lift_covariance else None
+        p = tr.with_normalization(base, norm.J_hold, norm.sigma, nominal)
+        w0 = tr.initial_guess(p, guess)
+        lbx, ubx = tr.bounds(p)
+        args = dict(x0=w0, p=p, lbx=lbx, ubx=ubx, lbg=tr.lbg, ubg=tr.ubg)
+        if isinstance(warm.data, dict):
+            args["lam_x0"] = warm.data["lam_x"]
+            args["lam_g0"] = warm.data["lam_g"]
+        t0 = time.perf_counter()
+        if self._sink is None and not self.verbose:
+            # where the solver's C-level output goes; closed with the backend
+            self._sink = tempfile.TemporaryFile(mode="w+b")
+            weakref.finalize(self, self._sink.close)
+        with _silenced(not self.verbose, self._sink):
+            try:
+                out = self.solver(**args)
+                error = None
+            except RuntimeError as err:      # e.g. NaN in a function evaluation
+                out, error = None, _first_line(err)
+        solve_time = time.perf_counter() - t0
+        try:
+            stats = self.solver.stats()
+        except RuntimeError:
+            stats = {}
+        iterations = int(stats.get("iter_count", 0) or 0)
+        if out is None:
+            return BackendSolution(plan=np.full_like(warm.plan, np.nan), objective=float("nan"), success=False,
+                                   status=f"error: {error}"[:200], iterations=iterations,
+                                   solve_time=solve_time)
+        w = np.asarray(out["x"]).ravel()
+        status = self._status_text(stats.get("return_status", "unknown"))
+        finite = bool(np.all(np.isfinite(w)))
+        g = np.asarray(out["g"]).ravel()
+        success = finite and self._success(stats, status, w, g)
+        plan = tr.plan_from_w(w) if finite else np.full_like(warm.plan, np.nan)
+        warm_out = None
+        if finite:
+            warm_out = {"lam_x": np.asarray(out["lam_x"]).ravel(), "lam_g": np.asarray(out["lam_g"]).ravel()}
+        return BackendSolution(plan=plan, objective=float(out["f"]), success=success, status=status,
+                               iterations=iterations, solve_time=solve_time, warm=warm_out,
+                               extra={"lifted_gap": float(np.max(np.abs(g[tr.equality]), initial=0.0))})
+
+    def _success(self, stats: dict, status: str, w: np.ndarray, g: np.ndarray) -> bool:
+        return bool(stats.get("success", False))
+
+    def _status_text(self, status: Any) -> str:
+        return str(status)
+
+    def shift_warm(self, data: Any) -> Any:
+        """Shift the multipliers one stage (the last stage keeps its own)."""
+        if not isinstance(data, dict):
+            return None
+        lay = self.tr.layout
+        lam_x = np.array(data["lam_x"], copy=True)
+        lam_x = self.tr.shift_stages(lam_x, lay.u)
+        rows = lay.s[1:] if not self.fatrop_layout else lay.s[1:]
+        lam_x = self.tr.shift_stages(lam_x, rows)
+        lam_g = np.asarray(data["lam_g"])[self.tr.g_shift_source]
+        return {"lam_x": lam_x, "lam_g": lam_g}
+
+    def describe(self) -> dict[str, Any]:
+        d = super().describe()
+        d.update({"solver": self.solver_plugin, "n_variables": self.tr.layout.n_w,
+                  "n_constraints": self.tr.layout.n_g})
+        return d
+
+
+@contextlib.contextmanager
+def _silenced(active: bool, sink=None):
+    """Send what C/C++ code writes to stdout/stderr (IPOPT, fatrop, CasADi warnings) to a
+    scratch file (``sink``, or a new temporary file) while ``active``."""
+    if not active:
+        yield
+        return
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (AttributeError, ValueError):
+            pass
+    own = sink is None
+    if own:
+        sink = tempfile.TemporaryFile(mode="w+b")
+    saved = [os.dup(1), os.dup(2)]
+    try:
+        os.dup2(sink.fileno(), 1)
+        os.dup2(sink.fileno(), 2)
+        yield
+    finally:
+        os.dup2(saved[0], 1)
+        os.dup2(saved[1], 2)
+        os.close(saved[0])
+        os.close(saved[1])
+        if own:
+            sink.close()
+        else:
+            sink.seek(0)
+            sink.truncate()
+
+
+def _first_line(err: Exception) -> str:
+    """The informative line of a CasADi error message."""
+    lines = [ln.strip() for ln in str(err).splitlines() if ln.strip()]
+    for key in ("Unknown option", "No such", "not supported", "Invalid", "NaN"):
+        for ln in lines:
+            if key in ln:
+                return ln[ln.find(key):] if key != "NaN" else ln
+    return lines[-1] if lines else type(err).__name__
+
+
+@register_backend
+class IpoptBackend(CasadiNLPBackend):
+    """IPOPT on the lifted NLP (exact Hessian, MUMPS), warm started primal-dual."""
+
+    name = "ipopt"
+    solver_plugin = "ipopt"
+
+    def _solver_options(self, user: dict) -> dict:
+        o: dict[str, Any] = {
+            "print_time": self.verbose,
+            "ipopt.print_level": 5 if self.verbose else 0,
+            "ipopt.sb": "yes",
+            "ipopt.warm_start_init_point": "yes",
+            "ipopt.warm_start_bound_push": 1e-6,
+            "ipopt.warm_start_mult_bound_push": 1e-6,
+            "ipopt.mu_init": 1e-5,
+            "ipopt.mu_strategy": "adaptive",
+            "ipopt.tol": 1e-8,
+            # a warm-started step converges in 4-15 iterations; a real-time planner
+            # must not spend IPOPT's default 3000 on a degenerate instance
+            "ipopt.max_iter": 200,
+        }
+        if self.problem.settings.time_limit > 0:
+            o["ipopt.max_wall_time"] = self.problem.settings.time_limit
+        o.update(user)
+        return o
+
+    def _success(self, stats: dict, status: str, w: np.ndarray, g: np.ndarray) -> bool:
+        return status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+
+
+@register_backend
+class SqpMethodBackend(CasadiNLPBackend):
+    """CasADi's sqpmethod (exact, convexified Hessian) with a QP solver shipped with CasADi."""
+
+    name = "sqpmethod"
+    solver_plugin = "sqpmethod"
+    # The Lagrangian Hessian is indefinite (the reduced Hessian too: the optimum is mostly
+    # bang-bang); eigen-clip convexifies it stage block by stage block. Its eigen-solver
+    # needs many sweeps on these blocks: with casadi's default max_iter_eig = 50 it fails
+    # silently at the first iteration.
+
+    def _solver_options(self, user: dict) -> dict:
+        qpsol = user.pop("qpsol", "qrqp")
+        qp_user = dict(user.pop("qpsol_options", {}))
+        if qpsol == "qrqp":
+            qp = {"print_iter": self.verbose, "print_header": self.verbose, "print_info": self.verbose,
+                  "error_on_fail": False}
+        elif qpsol == "osqp":
+            qp = {"osqp": {"verbose": self.verbose, "eps_abs": 1e-9, "eps_rel": 1e-9, "polish": True},
+                  "error_on_fail": False}
+        else:
+            qp = {"error_on_fail": False}
+        qp.update(qp_user)
+        o: dict[str, Any] = {
+            "qpsol": qpsol, "qpsol_options": qp,
+            "print_time": self.verbose, "print_header": self.verbose, "print_iteration": self.verbose,
+            "print_status": self.verbose, "error_on_fail": False,
+            "convexify_strategy": "eigen-clip", "max_iter_eig": 100000, "max_iter": 200,
+            "tol_du": 1e-8, "tol_pr": 1e-9,
+        }
+        o.update(user)
+        return o
+
+    def _success(self, stats: dict, status: str, w: np.ndarray, g: np.ndarray) -> bool:
+        # sqpmethod stops with Search_Direction_Becomes_Too_Small when its step falls below
+        # min_step_size: at a feasible point that is a converged iterate (the agreement tests
+        # check the optimality of such plans).
+        if status == "Search_Direction_Becomes_Too_Small":
+            return bool(np.max(np.abs(g[self.tr.equality]), initial=0.0) < 1e-8)
+        return super()._success(stats, status, w, g)
+
+
+@register_backend
+class FatropBackend(CasadiNLPBackend):
+    """fatrop (structure-exploiting interior point) on the interleaved lifted NLP."""
+
+    name = "fatrop"
+    solver_plugin = "fatrop"
+    fatrop_layout = True
+
+    # fatrop options verified to be passed through and to act (casadi 3.7); fatrop ignores
+    # some unknown names silently, so only these are accepted.
+    FATROP_OPTIONS = ("max_iter", "tol", "mu_init", "print_level")
+    _STATUS = {0: "Solve_Succeeded", 1: "Maximum_Iterations_Exceeded"}
+
+    def _solver_options(self, user: dict) -> dict:
+        fat = {"print_level": 5 if self.verbose else 0, "tol": 1e-8, "mu_init": 1e-7, "max_iter": 200}
+        given = dict(user.pop("fatrop", {}))
+        for key in [k for k in user if k.startswith("fatrop.")]:
+            given[key[len("fatrop."):]] = user.pop(key)
+        unknown = sorted(set(given) - set(self.FATROP_OPTIONS))
+        if unknown:
+            raise ConfigError(f"backend 'fatrop': unknown option(s) {', '.join('fatrop.' + k for k in unknown)}; "
+                              f"accepted: {', '.join('fatrop.' + k for k in self.FATROP_OPTIONS)}, verbose, jit "
+                              "and the casadi nlpsol options")
+        fat.update(given)
+        # fatrop has no wall-time limit: the controller checks the time limit after the solve.
+        o: dict[str, Any] = {"structure_detection": "auto", "equality": self.tr.equality.tolist(),
+                             "print_time": self.verbose, "error_on_fail": False, "fatrop": fat}
+        o.update(user)
+        return o
+
+    def _status_text(self, status: Any) -> str:
+        try:
+            return self._STATUS.get(int(status), f"fatrop_status_{status}")
+        except (TypeError, ValueError):
+            return str(status)

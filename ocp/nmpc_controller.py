@@ -1,0 +1,158 @@
+"""The receding-horizon NMPC controller: one backend, warm starts, fallbacks (paper section 3.2).
+
+At every sample time :class:`NMPCController` validates the planning
+instance, computes the normalization of Phi once (so every backend minimizes
+the same function), warm starts the backend from the previous plan (and
+multipliers) shifted one stage, and applies the first command of the plan.
+
+A plan is applied only if the backend reports success, it is finite, inside
+the command bounds of eq. (2) (to 1e-9; backends without hard bounds are
+clipped and the violation recorded), and the solve respected the time limit.
+Otherwise the controller falls back to the previous plan shifted one stage
+(or cruise if there is none), clipped to the bounds, and records why in the
+step's :class:`ControlStats` (``success=False, fallback=True``, ``status``).
+"""
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import numpy as np
+
+from uavtrack.ocp.backends.base import Backend, PlanningInstance, WarmStart
+from uavtrack.ocp.protocol import ControlStats
+from uavtrack.ocp.problem import TrackingProblem
+
+BOUND_TOL = 1e-9
+
+
+def shift_plan(plan: np.ndarray) -> np.ndarray:
+    """The plan (N, n, 2) shifted one stage earlier, the last stage repeated."""
+    plan = np.asarray(plan, dtype=float)
+    return np.concatenate([plan[1:], plan[-1:]], axis=0)
+
+
+class NMPCController:
+    """The :class:`ocp.controller.Controller` that plans with an NMPC backend.
+
+    Parameters
+    ----------
+    problem : the frozen problem description (also the backend's).
+    backend : a constructed :class:`ocp.backends.base.Backend` for ``problem``.
+
+    The controller re-plans at every sample time, also with ``stage_span > 1``.
+    """
+
+    def __init__(self, problem: TrackingProblem, backend: Backend):
+        if backend.problem is not problem:
+            raise ValueError("the backend was built for a different problem")
+        self.problem = problem
+        self.backend = backend
+        self.name = backend.name
+        self._lower = problem.control_lower
+        self._upper = problem.control_upper
+        self._time_limit = problem.settings.time_limit
+        self.reset()
+
+    def reset(self) -> None:
+        self._plan: np.ndarray | None = None
+        self._warm_data: Any = None
+        self._age = 0          # sample times since the stored plan was made
+
+    # ----------------------------------------------------------- helpers
+    def _next_guess(self) -> tuple[np.ndarray | None, Any]:
+        """The stored plan advanced to the current sample time, and matching warm data.
+
+        The plan is shifted by the whole stages elapsed since it was made
+        (one per sample time for ``stage_span = 1``; with move blocking the
+        previous plan is reused as it is until a whole stage has elapsed).
+        """
+        if self._plan is None:
+            return None, None
+        plan, data = self._plan, self._warm_data
+        for _ in range(min(self._age // self.problem.stage_span, self.problem.horizon)):
+            plan, data = shift_plan(plan), self.backend.shift_warm(data)
+        return plan, data
+
+    def _uavs_over_target(self, inst: PlanningInstance) -> list[int]:
+        """Indices of UAVs within their sensor's planning floor of the estimated target."""
+        d = inst.uav_state[:, :2] - inst.target_mean[[0, 2]]
+        r = np.hypot(d[:, 0], d[:, 1])
+        floors = np.array([s.planning_min_range for s in self.problem.sensors])
+        return [int(i) for i in np.flatnonzero(r < floors)]
+
+    def _fallback_plan(self, guess: np.ndarray | None) -> np.ndarray:
+        plan = guess if guess is not None else self.problem.cruise_plan()
+        return np.clip(plan, self._lower, self._upper)
+
+    # ----------------------------------------------------------- protocol
+    def compute(self, t: float, uav_state: np.ndarray, target_mean: np.ndarray,
+                target_information: np.ndarray) -> tuple[np.ndarray, ControlStats]:
+        """Plan at time ``t`` (s); returns the (n, 2) commands and the step's stats."""
+        self.problem.check_instance(uav_state, target_mean, target_information)
+        inst = PlanningInstance(np.array(uav_state, dtype=float), np.array(target_mean, dtype=float),
+                                np.array(target_information, dtype=float))
+        self._age += 1
+        guess, data = self._next_guess()
+        extra: dict[str, float] = {}
+        over = self._uavs_over_target(inst)
+        if over:
+            # Below the planning floor the predicted geometry is degenerate (the
+            # information saturates, the covariance is nearly singular and the
+            # interior-point solvers can stall on NaN trial points, fatrop without
+            # returning): fly the previous plan until the UAV has passed over.
+            return self._fail(guess, f"UAV {over[0] + 1} over the target estimate; previous plan flown",
+                              0.0, 0, extra)
+        try:
+            norm = self.backend.normalization(inst)
+            inst = PlanningInstance(inst.uav_state, inst.target_mean, inst.target_information, norm)
+            extra.update(J_hold=norm.J_hold, sigma=norm.sigma)
+        except (ValueError, ArithmeticError) as err:
+            return self._fail(guess, f"normalization failed: {err}", 0.0, 0, extra)
+        warm_plan = guess if guess is not None else self.problem.hold_plan(inst.uav_state)
+        t0 = time.perf_counter()
+        try:
+            sol = self.backend.solve(inst, WarmStart(plan=np.clip(warm_plan, self._lower, self._upper),
+                                                     data=data))
+        except Exception as err:   # a backend bug must not reach the plant
+            return self._fail(guess, f"error: {type(err).__name__}: {err}", time.perf_counter() - t0, 0, extra)
+        extra.update(sol.extra)
+        plan = np.asarray(sol.plan, dtype=float)
+        reason = None
+        if not sol.success:
+            reason = sol.status or "failed"
+        elif plan.shape != (self.problem.horizon, self.problem.n_uavs, 2) or not np.all(np.isfinite(plan)):
+            reason = "non-finite plan"
+        elif self._time_limit > 0 and sol.solve_time > self._time_limit:
+            reason = "time_limit"
+        else:
+            violation = float(max(np.max(self._lower - plan), np.max(plan - self._upper), 0.0))
+            extra["bound_violation"] = violation
+            if violation > BOUND_TOL:
+                if self.backend.hard_bounds:
+                    reason = f"plan violates the bounds by {violation:.3g}"
+                else:
+                    plan = np.clip(plan, self._lower, self._upper)
+        if reason is not None:
+            return self._fail(guess, reason, sol.solve_time, sol.iterations, extra)
+        self._plan, self._warm_data, self._age = plan, sol.warm, 0
+        return plan[0].copy(), ControlStats(solve_time=sol.solve_time, iterations=sol.iterations,
+                                            status=sol.status, success=True, fallback=False,
+                                            objective=sol.objective, extra=extra)
+
+    def _fail(self, guess, reason: str, solve_time: float, iterations: int, extra: dict) -> tuple:
+        plan = self._fallback_plan(guess)
+        if guess is not None:
+            self._plan, self._age = plan, 0
+        self._warm_data = None
+        return plan[0].copy(), ControlStats(solve_time=solve_time, iterations=iterations, status=str(reason)[:120],
+                                            success=False, fallback=True, objective=math.nan, extra=extra)
+
+    def describe(self) -> dict[str, Any]:
+        s = self.problem.settings
+        return {"name": self.name, "backend": self.backend.describe(),
+                "nmpc": {"horizon": s.horizon, "stage_span": s.stage_span, "objective": s.objective,
+                         "objective_scale": s.objective_scale, "smoothing": s.smoothing,
+                         "min_standoff": s.min_standoff, "min_separation": s.min_separation,
+                         "state_bounds": s.state_bounds, "time_limit": s.time_limit}}

@@ -1,7 +1,0 @@
-"""``python -m sim`` is the ``uavtrack`` command line."""
-import sys
-
-from sim.cli import main
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Monte Carlo campaigns: many seeded runs per controller on Dask distributed."""

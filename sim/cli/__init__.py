@@ -1,0 +1,1 @@
+"""The ``uavtrack`` command line: one module per sub-command."""

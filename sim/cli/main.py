@@ -1,0 +1,139 @@
+"""The ``uavtrack`` command line (also ``python -m sim``).
+
+Sub-commands are small modules, each with ``add_parser(subparsers)`` that
+registers its arguments and sets ``func``; ``main`` dispatches. User
+mistakes (bad config, missing file, existing output) end with one line on
+stderr and exit status 2, never a traceback.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from pathlib import Path
+
+from uavtrack.ocp.config import ConfigError
+from uavtrack.sim.results.run_result import ResultsError, check_replaceable
+
+# Modules providing further sub-commands via ``add_parser(subparsers)``.
+_COMMAND_MODULES: tuple[str, ...] = ("uavtrack.sim.cli.plot", "uavtrack.sim.cli.mc", "uavtrack.sim.cli.report",
+                                    "uavtrack.sim.cli.bench")
+
+
+class UserError(Exception):
+    """A mistake in the user's request; printed as one line."""
+
+
+def _summary_lines(result) -> list[str]:
+    import numpy as np
+
+    from uavtrack.estimation.metrics import position_error
+
+    err = position_error(result["target_state"], result["target_estimate"])
+    st = result["solve_time"] * 1e3
+    lines = [
+        f"steps               {result.steps} ({result['t'][-1]:g} s)",
+        f"final position error {err[-1]:.2f} m",
+        f"mean position error  {np.mean(err):.2f} m (time average of |p - p_hat|)",
+        f"position RMSE        {np.sqrt(np.mean(err**2)):.2f} m (over time)",
+        f"entropy              {result['entropy'][0]:.3f} -> {result['entropy'][-1]:.3f} nats",
+        f"controller time      mean {np.mean(st):.2f} ms, median {np.median(st):.2f} ms, max {np.max(st):.2f} ms per step",
+        f"solver failures      {int(np.sum(~result['solver_success']))}, fallbacks {int(np.sum(result['fallback']))}",
+    ]
+    counts = result.meta.get("measurement_counts", {})
+    skipped = {k: v for k, v in counts.items() if k != "used" and v}
+    if skipped:
+        lines.append("measurements skipped " + ", ".join(f"{k} {v}" for k, v in skipped.items()))
+    return lines
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from uavtrack.sim.planners.registry import build_controller
+    from uavtrack.sim.closed_loop.runner import run_closed_loop
+    from uavtrack.sim.config.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    if args.controller:
+        scenario = scenario.replace(controller=args.controller)
+    if args.duration is not None and not args.duration >= scenario.Ts:
+        raise UserError(f"--duration {args.duration:g}: must be at least one sample time ({scenario.Ts:g} s)")
+    if args.seed is not None and args.seed < 0:
+        raise UserError(f"--seed {args.seed}: must be >= 0")
+    out = Path(args.out) if args.out else Path("runs") / f"{scenario.name}-{scenario.controller}-seed{args.seed if args.seed is not None else scenario.seed}"
+    _check_output(out, args.force)
+    controller = build_controller(scenario)
+    result = run_closed_loop(scenario, controller, seed=args.seed, duration=args.duration,
+                             progress=None if not args.quiet else False)
+    saved = result.save(out, force=args.force)
+    print(f"{scenario.name}: controller {scenario.controller}, seed {result.meta['seed']}, {scenario.n_uavs} UAVs")
+    for line in _summary_lines(result):
+        print("  " + line)
+    print(f"results written to {saved}")
+    if args.plot:
+        from uavtrack.sim.report.figures import plot_run
+        for p in plot_run(saved):
+            print(f"figure {p}")
+    return 0
+
+
+def _check_output(out: Path, force: bool) -> None:
+    if out.exists() and not force:
+        raise UserError(f"{out}: already exists; use --force to overwrite it, or choose another --out")
+    check_replaceable(out)
+    parent = out.parent if str(out.parent) else Path(".")
+    probe = parent
+    while not probe.exists():
+        probe = probe.parent
+    if not probe.is_dir():
+        raise UserError(f"{out}: cannot be created, {probe} is not a directory")
+    import os
+    if not os.access(probe, os.W_OK):
+        raise UserError(f"{out}: cannot write to {probe}")
+
+
+def _cmd_controllers(args: argparse.Namespace) -> int:
+    from uavtrack.sim.planners.registry import controller_descriptions
+    for name, desc in controller_descriptions().items():
+        print(f"{name:12s} {desc}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="uavtrack", description=(
+        "Information-driven trajectory optimization of UAV teams tracking a marine target."))
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("run", help="run one closed loop and write its results")
+    p.add_argument("scenario", help="scenario TOML file, e.g. examples/two_uavs.toml")
+    p.add_argument("--controller", help="controller name (default: the scenario's); see 'uavtrack controllers'")
+    p.add_argument("--seed", type=int, help="random seed (default: the scenario's)")
+    p.add_argument("--duration", type=float, help="simulated time in s (default: the scenario's)")
+    p.add_argument("--out", help="results directory (default: runs/<scenario>-<controller>-seed<N>)")
+    p.add_argument("--force", action="store_true", help="overwrite an existing results directory")
+    p.add_argument("--plot", action="store_true", help="also draw the figures into the results directory")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser("controllers", help="list the available controllers")
+    p.set_defaults(func=_cmd_controllers)
+
+    for mod in _COMMAND_MODULES:
+        importlib.import_module(mod).add_parser(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (ConfigError, ResultsError, UserError) as err:
+        print(f"uavtrack: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("uavtrack: interrupted; nothing was written for the unfinished run", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,69 @@
+"""``uavtrack report``: Monte Carlo statistics and figures of a campaign directory."""
+from __future__ import annotations
+
+import argparse
+
+
+def add_parser(subparsers) -> None:
+    p = subparsers.add_parser(
+        "report", help="aggregate a campaign: RMSE and entropy over time, geometry, solve times",
+        description="Read the runs of a campaign directory (from 'uavtrack mc') one at a time and write "
+                    "summary.json, timeseries.csv and the RMSE/entropy figures. With several campaign "
+                    "directories (e.g. 2, 3, 4 and 5 UAVs), one report compares them all.")
+    p.add_argument("directories", nargs="+", metavar="DIR", help="campaign directory written by 'uavtrack mc'")
+    p.add_argument("--out", metavar="OUT",
+                   help="where to write the report (default: DIR/report; required with several DIRs)")
+    p.set_defaults(func=run)
+
+
+def _fmt(x) -> str:
+    return "-" if x is None else f"{x:.2f}"
+
+
+def _print_summary(s: dict) -> None:
+    label = f" [{s['label']}]" if 'label' in s else ""
+    print(f"{s['scenario_name']}{label}: {len(s['seeds'])} seeds, {s['duration_s']:g} s, {s['n_uavs']} UAVs")
+    for name, c in s["controllers"].items():
+        if not c["runs"]:
+            print(f"  {name}: no complete run")
+            continue
+        r, h, g, sv = (c["position_rmse_m"], c["entropy_nats"], c["final_line_of_sight_angles_deg"],
+                       c["solver"])
+        ct = c["timing"]["controller_time_ms"]
+        angles = ", ".join(f"{i}-{j} {m:.1f}+-{sd:.1f}" for (i, j), m, sd in zip(g["pairs"], g["mean"], g["std"]))
+        print(f"  {name} ({c['runs']} runs)")
+        print(f"    position RMSE   time average {r['time_average']:.2f} m, final {r['final']:.2f} m")
+        print(f"    entropy         {h['initial']:.3f} -> {h['final']:.3f} nats (time average {h['time_average']:.3f})")
+        print(f"    final LOS angle {angles} deg")
+        print(f"    controller time median {_fmt(ct['median'])} ms, p95 {_fmt(ct['p95'])} ms, "
+              f"max {_fmt(ct['max'])} ms, mean {_fmt(ct['mean'])} ms per step")
+        print(f"    solver          {sv['failures']} failures, {sv['fallbacks']} fallbacks "
+              f"({sv['runs_with_failures']} runs with failures)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from uavtrack.sim.campaign.execute import CampaignError
+    from uavtrack.sim.cli.main import UserError
+    from uavtrack.sim.report.campaign_report import write_comparison, write_report
+
+    if len(args.directories) > 1 and not args.out:
+        raise UserError("several campaign directories: give --out for the comparison report")
+    try:
+        if len(args.directories) == 1:
+            report, written = write_report(args.directories[0], args.out)
+            summaries = [report.summary]
+        else:
+            summary, written = write_comparison(args.directories, args.out)
+            summaries = summary["campaigns"]
+    except CampaignError as err:
+        raise UserError(str(err)) from None
+    missing = 0
+    for s in summaries:
+        _print_summary(s)
+        missing += sum(c["runs_missing"] for c in s["controllers"].values())
+    if missing:
+        print(f"warning: {missing} run(s) of the campaign are missing or incomplete and were left out; "
+              f"rerun the 'uavtrack mc' command to complete them")
+    for path in written:
+        print(f"wrote {path}")
+    return 0

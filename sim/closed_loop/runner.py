@@ -1,0 +1,165 @@
+"""The closed loop: controller -> plant -> sensors -> EIF, once per sample time.
+
+Time convention (index k, time ``t[k] = k * Ts``):
+
+* ``uav_state[k]``, ``target_state[k]``: true states at ``t[k]``;
+* ``measurement[k]``: taken at ``t[k]`` (k = 0 included);
+* ``target_estimate[k]``, ``target_covariance[k]``, ``entropy[k]``: the
+  EIF posterior at ``t[k]``, after fusing ``measurement[k]``;
+* ``control_cmd[k]``: computed at ``t[k]`` from the posterior at ``t[k]``;
+  ``control[k]``: the same after saturation, applied over ``[t[k], t[k+1])``.
+"""
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import numpy as np
+
+from uavtrack.estimation.eif import ExtendedInformationFilter, InformationEstimate
+from uavtrack.estimation.innovations import MeasurementStatus
+from uavtrack.estimation.metrics import gaussian_entropy_from_information
+from uavtrack.ocp.protocol import ControlStats, Controller
+from uavtrack.sim.closed_loop.plant import Plant
+from uavtrack.sim.results.run_result import RunResult, environment_info
+from uavtrack.sim.config.scenario import Scenario
+
+
+def make_filter(scenario: Scenario) -> ExtendedInformationFilter:
+    """The EIF every controller's closed loop uses for ``scenario``."""
+    return ExtendedInformationFilter(scenario.target_model, scenario.sensors,
+                                     gate_probability=scenario.filter.gate_probability)
+
+
+def run_closed_loop(scenario: Scenario, controller: Controller, *, seed: int | None = None,
+                    duration: float | None = None, progress: bool | None = None,
+                    extra_meta: dict[str, Any] | None = None) -> RunResult:
+    """Fly ``controller`` on ``scenario`` for ``duration`` s (default: the scenario's).
+
+    ``progress``: show a progress bar (None: only if stderr is a terminal and
+    the run is long). Returns a :class:`RunResult`; see the module docstring
+    for the time convention.
+    """
+    seed = scenario.seed if seed is None else int(seed)
+    duration = scenario.duration if duration is None else float(duration)
+    K = int(round(duration / scenario.Ts))
+    if K < 1:
+        raise ValueError(f"duration = {duration!r} s is shorter than one sample time Ts = {scenario.Ts} s")
+    n = scenario.n_uavs
+    Ts = scenario.Ts
+    lower, upper = scenario.control_lower, scenario.control_upper
+    cruise = np.array([u.params.cruise_control for u in scenario.uavs])
+
+    plant = Plant(scenario, seed)
+    eif = make_filter(scenario)
+
+    arr = {
+        "t": np.arange(K + 1) * Ts,
+        "uav_state": np.empty((K + 1, n, 5)),
+        "target_state": np.empty((K + 1, 4)),
+        "target_estimate": np.empty((K + 1, 4)),
+        "target_covariance": np.empty((K + 1, 4, 4)),
+        "target_information": np.empty((K + 1, 4, 4)),
+        "entropy": np.empty(K + 1),
+        "measurement": np.empty((K + 1, n, 2)),
+        "measurement_status": np.empty((K + 1, n), dtype=np.int8),
+        "control_cmd": np.empty((K, n, 2)),
+        "control": np.empty((K, n, 2)),
+        "solve_time": np.empty(K),
+        "solver_time": np.empty(K),
+        "solver_iterations": np.empty(K, dtype=np.int64),
+        "solver_status": np.empty(K, dtype="<U32"),
+        "solver_success": np.empty(K, dtype=bool),
+        "fallback": np.empty(K, dtype=bool),
+        "objective": np.empty(K),
+    }
+    extras: dict[str, np.ndarray] = {}
+
+    est = InformationEstimate.from_moments(plant.initial_estimate, scenario.filter.P0)
+
+    def record_estimate(k: int, z: np.ndarray, status: np.ndarray) -> None:
+        arr["uav_state"][k] = plant.uav_state
+        arr["target_state"][k] = plant.target_state
+        arr["target_estimate"][k] = est.mean
+        arr["target_covariance"][k] = est.covariance
+        arr["target_information"][k] = est.Y
+        arr["entropy"][k] = gaussian_entropy_from_information(est.Y)
+        arr["measurement"][k] = z
+        arr["measurement_status"][k] = status
+
+    z = plant.measure()
+    est, status = eif.update(est, z, plant.uav_positions)
+    record_estimate(0, z, status)
+    controller.reset()
+
+    bar = _progress_bar(K, progress, f"{scenario.name}/{getattr(controller, 'name', '?')}")
+    try:
+        for k in range(K):
+            t0 = time.perf_counter()
+            u_cmd, stats = controller.compute(k * Ts, plant.uav_state.copy(), est.mean, est.Y.copy())
+            wall = time.perf_counter() - t0
+            u_cmd = np.asarray(u_cmd, dtype=float)
+            if u_cmd.shape != (n, 2) or not np.all(np.isfinite(u_cmd)):
+                # A controller bug must never reach the plant: fly cruise and say so.
+                stats = ControlStats(solve_time=stats.solve_time, iterations=stats.iterations,
+                                     status="invalid_command", success=False, fallback=True,
+                                     objective=math.nan, extra=stats.extra)
+                u_cmd = cruise.copy()
+            arr["control_cmd"][k] = u_cmd
+            arr["control"][k] = plant.step(u_cmd)
+            arr["solve_time"][k] = wall
+            arr["solver_time"][k] = stats.solve_time
+            arr["solver_iterations"][k] = stats.iterations
+            arr["solver_status"][k] = stats.status[:32]
+            arr["solver_success"][k] = stats.success
+            arr["fallback"][k] = stats.fallback
+            arr["objective"][k] = stats.objective
+            for key, value in stats.extra.items():
+                if key not in extras:
+                    extras[key] = np.full(K, np.nan)
+                extras[key][k] = value
+
+            est = eif.predict(est)
+            z = plant.measure()
+            est, status = eif.update(est, z, plant.uav_positions)
+            record_estimate(k + 1, z, status)
+            if bar is not None:
+                bar.update(1)
+    finally:
+        if bar is not None:
+            bar.close()
+
+    assert np.all(arr["control"] >= lower - 1e-12) and np.all(arr["control"] <= upper + 1e-12)
+    for key, values in extras.items():
+        arr[f"stat_{key}"] = values
+    st = arr["measurement_status"]
+    meta = {
+        # the scenario as flown: a duration override is written into it, so that
+        # meta["scenario"] alone reproduces the run
+        "scenario": {**scenario.to_dict(), "duration": K * Ts},
+        "scenario_name": scenario.name,
+        "scenario_source": scenario.source,
+        "controller": controller.describe(),
+        "seed": seed,
+        "duration": K * Ts,
+        "steps": K,
+        "n_uavs": n,
+        "measurement_counts": {s.name.lower(): int(np.sum(st == s.value)) for s in MeasurementStatus},
+        "solver_failures": int(np.sum(~arr["solver_success"])),
+        "fallbacks": int(np.sum(arr["fallback"])),
+        "environment": environment_info(),
+    }
+    if extra_meta:
+        meta.update(extra_meta)
+    return RunResult(arrays=arr, meta=meta)
+
+
+def _progress_bar(total: int, progress: bool | None, desc: str):
+    import sys
+    if progress is None:
+        progress = sys.stderr.isatty() and total > 400
+    if not progress:
+        return None
+    from tqdm import tqdm
+    return tqdm(total=total, desc=desc, unit="step", leave=False, mininterval=0.5)

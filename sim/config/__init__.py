@@ -1,0 +1,1 @@
+"""Scenario configuration: the declared tables, the TOML loader and the scheduled faults."""

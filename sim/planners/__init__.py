@@ -1,0 +1,1 @@
+"""Planners the closed loop can fly: the registry, cruise, the NMPC backends and the LVFG baseline."""

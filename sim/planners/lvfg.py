@@ -1,0 +1,395 @@
+"""Lyapunov vector-field guidance (LVFG) for standoff tracking, paper eq. (38)-(40).
+
+The baseline the paper compares its NMPC with (section 4.2), after Frew,
+Lawrence and Morris (2008). Each UAV steers along a planar vector field that
+is defined around the *estimated* target position (the EIF mean passed to
+:meth:`LVFGController.compute`; the true target is never seen) and whose
+integral curves spiral onto the circle of radius ``R0`` about it.
+
+Geometry (relative position ``p = (x_r, y_r)`` of a UAV from the estimated
+target, ``r = |p|``, ``s = r / R0``):
+
+* the field of eq. (38) has constant magnitude ``v`` and, in the polar frame
+  at the UAV, components ``(1 - s^2) / (1 + s^2)`` (radial) and
+  ``2 s / (1 + s^2)`` (tangential, counter-clockwise). These are the cosine
+  and sine of ``2 atan(s)``, so the field's heading is
+  ``phi_d = theta + 2 atan(r / R0)`` with ``theta = atan2(y_r, x_r)``:
+  pointing inward far away, outward near the centre, tangent on the circle.
+  The field circulates counter-clockwise (positive phase rate).
+* along the field's own flow at speed ``v`` the heading changes at
+  ``dphi_d/dt = 4 v R0^3 / (r^2 + R0^2)^2`` (derived in docs/lvfg.md);
+  the paper prints ``4 v_d R0 r^2 / (r^2 + R0^2)^2`` in eq. (40), which
+  equals it only on the circle ``r = R0``.
+* the yaw-rate command is ``u_omega = dphi_d/dt + k wrap(phi_d - psi)``,
+  eq. (40) with the sign that makes the heading loop stable.
+
+Options (the ``[lvfg]`` scenario table, :class:`LVFGSettings`) select the
+printed or the derived feed-forward term, the paper's fixed speed or Frew's
+phase-coordinated speeds, and whether the estimated target velocity is fed
+forward. Commands are always clipped to the actuator bounds of eq. (2).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from uavtrack.ocp.protocol import ControlStats
+from uavtrack.ocp.uav_model import saturate
+from uavtrack.ocp.config import ConfigError, as_bool, as_choice, as_float, check_keys
+from uavtrack.sim.planners.registry import register_controller, register_section
+
+if TYPE_CHECKING:
+    from uavtrack.sim.config.scenario import Scenario
+
+FEED_FORWARD_CHOICES = ("derived", "paper")
+COORDINATION_CHOICES = ("none", "phase")
+SECTION = "lvfg"
+_WHERE = "[lvfg]"
+_TINY_RANGE = 1e-9   # m; keeps the field finite exactly at the centre
+
+
+# ------------------------------------------------------------------ settings
+@dataclass(frozen=True)
+class LVFGSettings:
+    """Options of the LVFG baseline (the ``[lvfg]`` scenario table).
+
+    Attributes
+    ----------
+    standoff_radius : float
+        R0 (m), radius of the loiter circle about the estimated target.
+        Paper: 20 km.
+    desired_speed : float
+        v_d (m/s), the speed command of every UAV when ``coordination =
+        "none"``. Paper: 110 m/s, which is exactly the upper speed bound
+        ``v0 + dv_max`` of Table 2. Must lie within every UAV's speed bounds.
+    heading_gain : float
+        k (1/s), proportional gain on the wrapped heading error in eq. (40).
+        The paper does not give it; 0.2 1/s is well damped with the 0.5 s
+        yaw-rate lag (``tau s^2 + s + k`` has damping ratio 1.6).
+    feed_forward : str
+        ``"derived"``: ``4 v R0^3 / (r^2 + R0^2)^2`` with ``v`` the UAV's
+        current speed (the field heading's rate along the field's own flow);
+        ``"paper"``: eq. (40) as printed, ``4 v_d R0 r^2 / (r^2 + R0^2)^2``.
+    coordination : str
+        ``"none"``: the paper's comparison, every UAV commands
+        ``desired_speed``. ``"phase"``: Frew's coordinated standoff; each
+        UAV's speed is ``phase_nominal_speed + phase_gain * R0 *
+        (gap_ahead - gap_behind)`` (clipped), where the gaps (rad) are the
+        phase differences to its neighbours on the circle; this drives ``n``
+        UAVs to equal phase separation ``2 pi / n``.
+    phase_gain : float
+        k_phase (1/s) of the phase-coordination speed law.
+    phase_nominal_speed : float or None
+        Speed (m/s) about which ``"phase"`` coordination adjusts; None: each
+        UAV's cruise speed v0, the middle of its speed range (``desired_speed``
+        = 110 m/s would leave no room to speed up).
+    target_velocity_feedforward : bool
+        True (default): the field lives in the target's frame. The estimated
+        target velocity ``v_T`` is fed forward: the UAV takes the inertial
+        heading whose velocity (at its current speed), minus ``v_T``, lies
+        along the field, and the feed-forward rate is the rate of that
+        heading. A UAV not faster than ``|v_T|`` falls back to False for that
+        step (counted in the stats). False: eq. (38)-(40) literally, the
+        field is steered in the inertial frame around the moving estimated
+        position and the target velocity is ignored; the standoff distance
+        then oscillates by about ``R0 |v_T| / v`` (6 % at 8.5 m/s).
+    """
+
+    standoff_radius: float = 20000.0
+    desired_speed: float = 110.0
+    heading_gain: float = 0.2
+    feed_forward: str = "derived"
+    coordination: str = "none"
+    phase_gain: float = 0.002
+    phase_nominal_speed: float | None = None
+    target_velocity_feedforward: bool = True
+
+    def __post_init__(self):
+        as_float(self.standoff_radius, "standoff_radius", _WHERE, gt=0)
+        as_float(self.desired_speed, "desired_speed", _WHERE, gt=0)
+        as_float(self.heading_gain, "heading_gain", _WHERE, gt=0)
+        as_choice(self.feed_forward, "feed_forward", FEED_FORWARD_CHOICES, _WHERE)
+        as_choice(self.coordination, "coordination", COORDINATION_CHOICES, _WHERE)
+        as_float(self.phase_gain, "phase_gain", _WHERE, gt=0)
+        if self.phase_nominal_speed is not None:
+            as_float(self.phase_nominal_speed, "phase_nominal_speed", _WHERE, gt=0)
+        as_bool(self.target_velocity_feedforward, "target_velocity_feedforward", _WHERE)
+
+
+_KEYS = tuple(LVFGSettings.__dataclass_fields__)
+
+
+def _check_speed_within_bounds(value: float, name: str, lower: np.ndarray, upper: np.ndarray) -> None:
+    lo, hi = float(np.max(lower)), float(np.min(upper))
+    if not (lo <= value <= hi):
+        raise ConfigError(f"{_WHERE} {name} = {value!r}: must lie within every UAV's speed bounds "
+                          f"[{lo:g}, {hi:g}] m/s (v0 - dv_max, v0 + dv_max)")
+
+
+def parse_lvfg_section(table: dict, scenario: "Scenario") -> LVFGSettings:
+    """Validate the ``[lvfg]`` table of ``scenario`` and return its settings.
+
+    Unknown keys and bad values raise :class:`ConfigError` with one line
+    naming the key; speeds must be flyable by every UAV of the scenario.
+    """
+    check_keys(table, _WHERE, optional=_KEYS)
+    d = LVFGSettings()
+    values: dict[str, Any] = {}
+    for key in ("standoff_radius", "desired_speed", "heading_gain", "phase_gain"):
+        values[key] = as_float(table.get(key, getattr(d, key)), key, _WHERE, gt=0)
+    values["feed_forward"] = as_choice(table.get("feed_forward", d.feed_forward), "feed_forward",
+                                       FEED_FORWARD_CHOICES, _WHERE)
+    values["coordination"] = as_choice(table.get("coordination", d.coordination), "coordination",
+                                       COORDINATION_CHOICES, _WHERE)
+    values["target_velocity_feedforward"] = as_bool(
+        table.get("target_velocity_feedforward", d.target_velocity_feedforward),
+        "target_velocity_feedforward", _WHERE)
+    if "phase_nominal_speed" in table:
+        values["phase_nominal_speed"] = as_float(table["phase_nominal_speed"], "phase_nominal_speed",
+                                                 _WHERE, gt=0)
+    settings = LVFGSettings(**values)
+    lower, upper = scenario.control_lower[:, 0], scenario.control_upper[:, 0]
+    _check_speed_within_bounds(settings.desired_speed, "desired_speed", lower, upper)
+    if settings.phase_nominal_speed is not None:
+        _check_speed_within_bounds(settings.phase_nominal_speed, "phase_nominal_speed", lower, upper)
+    return settings
+
+
+# ------------------------------------------------------------------ geometry
+def wrap_angle(angle):
+    """Wrap angles (rad) to [-pi, pi)."""
+    return (np.asarray(angle, dtype=float) + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def guidance_field(rel_position: np.ndarray, standoff_radius: float, speed) -> np.ndarray:
+    """The Lyapunov guidance vector field g(x_r, y_r), eq. (38).
+
+    Parameters
+    ----------
+    rel_position : (..., 2) UAV position minus target position (m).
+    standoff_radius : R0 (m).
+    speed : field magnitude v (m/s), scalar or broadcastable to (...).
+
+    Returns
+    -------
+    (..., 2) desired velocity (m/s), of magnitude ``speed`` everywhere
+    (zero exactly at the centre).
+    """
+    p = np.asarray(rel_position, dtype=float)
+    x, y = p[..., 0], p[..., 1]
+    r = np.maximum(np.hypot(x, y), _TINY_RANGE)
+    R0 = float(standoff_radius)
+    c = np.asarray(speed, dtype=float) / (r * (r**2 + R0**2))
+    gx = c * (-x * (r**2 - R0**2) - y * (2.0 * r * R0))
+    gy = c * (-y * (r**2 - R0**2) + x * (2.0 * r * R0))
+    return np.stack([gx, gy], axis=-1)
+
+
+def field_heading(rel_position: np.ndarray, standoff_radius: float) -> np.ndarray:
+    """The field's heading phi_d = atan2(g_y, g_x) (rad), eq. (39); (..., 2) -> (...)."""
+    g = guidance_field(rel_position, standoff_radius, 1.0)
+    return np.arctan2(g[..., 1], g[..., 0])
+
+
+def field_heading_rate(r, standoff_radius: float, speed) -> np.ndarray:
+    """Rate of the field's heading along its own flow, ``4 v R0^3 / (r^2 + R0^2)^2`` (rad/s).
+
+    Derived: with ``phi_d = theta + 2 atan(r / R0)`` and the flow
+    ``dr/dt = v (R0^2 - r^2) / (r^2 + R0^2)``,
+    ``dtheta/dt = 2 v R0 / (r^2 + R0^2)``. ``r`` (m) and ``speed`` v (m/s)
+    broadcast.
+    """
+    r = np.asarray(r, dtype=float)
+    R0 = float(standoff_radius)
+    return 4.0 * np.asarray(speed, dtype=float) * R0**3 / (r**2 + R0**2) ** 2
+
+
+def paper_heading_rate(r, standoff_radius: float, desired_speed: float) -> np.ndarray:
+    """The feed-forward term of eq. (40) as printed, ``4 v_d R0 r^2 / (r^2 + R0^2)^2`` (rad/s).
+
+    Equal to :func:`field_heading_rate` only on the circle ``r = R0``.
+    """
+    r = np.asarray(r, dtype=float)
+    R0 = float(standoff_radius)
+    return 4.0 * float(desired_speed) * R0 * r**2 / (r**2 + R0**2) ** 2
+
+
+def moving_frame_heading(rel_position: np.ndarray, target_velocity: np.ndarray, speed,
+                         standoff_radius: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Inertial heading that makes the velocity relative to the target follow the field.
+
+    The UAV flies at ``speed`` s; its inertial velocity ``w = v_T + lam d``
+    (``d`` the field's unit direction at ``rel_position``) with the unique
+    ``lam > 0`` for which ``|w| = s``. Needs ``|v_T| < s``.
+
+    Parameters
+    ----------
+    rel_position : (n, 2) m; target_velocity : (2,) m/s; speed : (n,) m/s.
+
+    Returns
+    -------
+    heading : (n,) rad, ``atan2(w)``;
+    heading_rate : (n,) rad/s, its rate when the relative position moves
+        along the field at ``lam`` and ``v_T`` is constant;
+    lam : (n,) m/s, the relative speed along the field.
+    """
+    p = np.asarray(rel_position, dtype=float)
+    vT = np.asarray(target_velocity, dtype=float)
+    s = np.asarray(speed, dtype=float)
+    d = guidance_field(p, standoff_radius, 1.0)
+    d_perp = np.stack([-d[..., 1], d[..., 0]], axis=-1)
+    c = d @ vT                                   # component of v_T along the field
+    e = d_perp @ vT                              # component across it
+    root = np.sqrt(c**2 - vT @ vT + s**2)
+    lam = -c + root
+    w = vT + lam[..., None] * d
+    heading = np.arctan2(w[..., 1], w[..., 0])
+    rel_rate = field_heading_rate(np.hypot(p[..., 0], p[..., 1]), standoff_radius, lam)
+    dlam_dc = -1.0 + c / root
+    heading_rate = rel_rate * (lam**2 + lam * c - dlam_dc * e**2) / s**2
+    return heading, heading_rate, lam
+
+
+def phase_gaps(phase: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Phase gaps (rad) of each UAV to its neighbours on the circle.
+
+    ``phase`` (n,) rad, counter-clockwise. Returns ``(ahead, behind)``, each
+    (n,) in [0, 2 pi]: the phase from UAV i to the next UAV counter-clockwise,
+    and from the previous one to UAV i. The gaps of all UAVs sum to 2 pi.
+    """
+    phase = np.mod(np.asarray(phase, dtype=float), 2.0 * np.pi)
+    n = phase.shape[0]
+    order = np.argsort(phase, kind="stable")
+    sorted_phase = phase[order]
+    gap_sorted = np.diff(np.concatenate([sorted_phase, sorted_phase[:1] + 2.0 * np.pi]))
+    ahead = np.empty(n)
+    ahead[order] = gap_sorted
+    behind = np.empty(n)
+    behind[order] = np.roll(gap_sorted, 1)
+    return ahead, behind
+
+
+# ---------------------------------------------------------------- controller
+class LVFGController:
+    """Lyapunov vector-field guidance for a team of UAVs (see module docstring).
+
+    Parameters
+    ----------
+    settings : LVFGSettings
+    control_lower, control_upper : (n, 2) actuator bounds of eq. (2).
+    cruise_speed : (n,) v0 of each UAV (m/s), the default nominal speed of
+        phase coordination.
+    """
+
+    name = "lvfg"
+
+    def __init__(self, settings: LVFGSettings, control_lower: np.ndarray, control_upper: np.ndarray,
+                 cruise_speed: np.ndarray):
+        self.settings = settings
+        self._lower = np.array(control_lower, dtype=float)
+        self._upper = np.array(control_upper, dtype=float)
+        self._cruise = np.array(cruise_speed, dtype=float)
+        n = self._lower.shape[0]
+        if self._lower.shape != (n, 2) or self._upper.shape != (n, 2) or self._cruise.shape != (n,):
+            raise ValueError("control bounds must be (n, 2) and cruise speeds (n,)")
+
+    def reset(self) -> None:
+        """Stateless: nothing to forget."""
+
+    def _speed_command(self, rel: np.ndarray) -> np.ndarray:
+        st = self.settings
+        n = rel.shape[0]
+        if st.coordination == "none":
+            return np.full(n, st.desired_speed)
+        nominal = self._cruise if st.phase_nominal_speed is None else np.full(n, st.phase_nominal_speed)
+        if n < 2:
+            return nominal.copy()
+        ahead, behind = phase_gaps(np.arctan2(rel[:, 1], rel[:, 0]))
+        return nominal + st.phase_gain * st.standoff_radius * (ahead - behind)
+
+    def commands(self, uav_state: np.ndarray, target_mean: np.ndarray) -> tuple[np.ndarray, dict[str, float]]:
+        """Raw (unclipped) commands (n, 2) and diagnostics; see :meth:`compute`."""
+        st = self.settings
+        R0 = st.standoff_radius
+        uav_state = np.asarray(uav_state, dtype=float)
+        target_mean = np.asarray(target_mean, dtype=float)
+        rel = uav_state[:, :2] - target_mean[[0, 2]]
+        r = np.hypot(rel[:, 0], rel[:, 1])
+        psi, speed = uav_state[:, 2], uav_state[:, 3]
+        speed = np.maximum(speed, 1e-6)
+
+        heading = field_heading(rel, R0)                                  # eq. (39)
+        if st.feed_forward == "derived":
+            rate = field_heading_rate(r, R0, speed)
+        else:
+            rate = paper_heading_rate(r, R0, st.desired_speed)            # eq. (40) as printed
+        fallback = np.zeros(len(r), dtype=bool)
+        if st.target_velocity_feedforward:
+            vT = target_mean[[1, 3]]
+            ok = speed > np.hypot(vT[0], vT[1])
+            fallback = ~ok
+            if np.any(ok):
+                h, hr, _ = moving_frame_heading(rel[ok], vT, speed[ok], R0)
+                heading[ok] = h
+                if st.feed_forward == "derived":
+                    rate[ok] = hr
+        u_omega = rate + st.heading_gain * wrap_angle(heading - psi)      # eq. (40), stable sign
+        u_v = self._speed_command(rel)
+        diag = {
+            "standoff_error_max": float(np.max(np.abs(r - R0))),
+            "heading_error_max": float(np.max(np.abs(wrap_angle(heading - psi)))),
+            "feedforward_fallback": float(np.mean(fallback)),
+        }
+        return np.stack([u_v, u_omega], axis=1), diag
+
+    def compute(self, t: float, uav_state: np.ndarray, target_mean: np.ndarray,
+                target_information: np.ndarray) -> tuple[np.ndarray, ControlStats]:
+        """Commands for all UAVs from the estimated target (never the truth).
+
+        Parameters
+        ----------
+        t : s (unused: the law is time invariant).
+        uav_state : (n, 5) ``[x, y, psi, v, omega]``.
+        target_mean : (4,) estimated ``[x, vx, y, vy]``.
+        target_information : (4, 4) (unused).
+
+        Returns
+        -------
+        u : (n, 2) ``[u_v, u_omega]`` clipped to eq. (2).
+        stats : ``extra`` holds ``saturated`` (fraction of the 2n command
+            entries that were clipped), ``saturated_speed`` and
+            ``saturated_yaw_rate`` (fraction of UAVs), ``standoff_error_max``
+            (m, max |r - R0| about the estimate), ``heading_error_max`` (rad)
+            and ``feedforward_fallback`` (fraction of UAVs too slow for the
+            target-velocity feed-forward).
+        """
+        t0 = time.perf_counter()
+        raw, diag = self.commands(uav_state, target_mean)
+        u = saturate(raw, self._lower, self._upper)
+        clipped = u != raw
+        extra = {"saturated": float(np.mean(clipped)),
+                 "saturated_speed": float(np.mean(clipped[:, 0])),
+                 "saturated_yaw_rate": float(np.mean(clipped[:, 1])), **diag}
+        return u, ControlStats(solve_time=time.perf_counter() - t0, iterations=0, status="ok",
+                               extra=extra)
+
+    def describe(self) -> dict[str, Any]:
+        return {"name": self.name, **asdict(self.settings)}
+
+
+def _lvfg_factory(scenario: "Scenario") -> LVFGController:
+    settings = parse_lvfg_section(scenario.section(SECTION), scenario)
+    return LVFGController(settings, scenario.control_lower, scenario.control_upper,
+                          np.array([u.params.v0 for u in scenario.uavs]))
+
+
+register_section(SECTION, parse_lvfg_section)
+register_controller(SECTION, _lvfg_factory,
+                    "Lyapunov vector-field standoff guidance, eq. (38)-(40) (options: [lvfg])")
+
+__all__ = ["LVFGSettings", "LVFGController", "parse_lvfg_section", "guidance_field", "field_heading",
+           "field_heading_rate", "paper_heading_rate", "moving_frame_heading", "phase_gaps",
+           "wrap_angle"]

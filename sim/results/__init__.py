@@ -1,0 +1,1 @@
+"""Run results: the array schema, the run directory on disk, summaries."""

@@ -1,0 +1,254 @@
+"""CasADi backends: agreement on the optimum, hard bounds, optional constraints, bad input, silence."""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from uavtrack.ocp import prediction as pr
+from uavtrack.ocp.backends import Backend, make_backend
+from uavtrack.ocp.backends.base import PlanningInstance, WarmStart
+from uavtrack.ocp.nmpc_controller import NMPCController
+from uavtrack.ocp.problem import NMPCSettings, TrackingProblem
+from uavtrack.ocp.config import ConfigError
+from uavtrack.sim.planners.nmpc import build_problem
+from uavtrack.sim.closed_loop.instances import closed_loop_instances
+from uavtrack.sim.config.scenario import load_scenario
+
+BACKENDS = ("ipopt", "sqpmethod", "fatrop")
+
+
+@pytest.fixture(scope="module")
+def two():
+    return load_scenario("examples/two_uavs.toml")
+
+
+@pytest.fixture(scope="module")
+def five():
+    return load_scenario("examples/five_uavs.toml")
+
+
+def _reference(problem):
+    return make_backend("ipopt", problem, {"ipopt.tol": 1e-12, "ipopt.mu_init": 1e-1, "ipopt.max_iter": 500})
+
+
+def _check_agreement(problem, instances, names):
+    """Each backend recovers >= 99.9 % of J_hold - J_ref and matches the reference's first control."""
+    ref = _reference(problem)
+    backends = {name: make_backend(name, problem) for name in names}
+    for inst in instances:
+        x, m, Y = inst.uav_state, inst.target_mean, inst.target_information
+        hold = problem.hold_plan(x)
+        J_hold = pr.raw_objective(problem, x, hold, m, Y)
+        r = ref.solve(inst, WarmStart(hold))
+        assert r.success, r.status
+        J_ref = pr.raw_objective(problem, x, r.plan, m, Y)
+        gain = J_hold - J_ref
+        assert gain > 0
+        for name, backend in backends.items():
+            sol = backend.solve(inst, WarmStart(hold))
+            assert sol.success, (name, sol.status)
+            J = pr.raw_objective(problem, x, sol.plan, m, Y)
+            assert (J_hold - J) >= 0.999 * gain, (name, (J_hold - J) / gain)
+            du = np.abs(sol.plan[0] - r.plan[0]) / problem.control_range
+            assert np.max(du) <= 1e-3, (name, du)
+            assert problem.plan_in_bounds(sol.plan, tol=1e-9)
+
+
+def test_backends_agree_on_two_uav_instances(two):
+    problem = build_problem(two)
+    _check_agreement(problem, closed_loop_instances(two, [0.0, 150.0, 400.0]), BACKENDS)
+
+
+def test_ipopt_and_fatrop_agree_on_five_uav_instances(five):
+    problem = build_problem(five)
+    _check_agreement(problem, closed_loop_instances(five, [0.0, 300.0]), ("ipopt", "fatrop"))
+
+
+@pytest.mark.slow
+def test_sqpmethod_agrees_on_five_uav_instances(five):
+    problem = build_problem(five)
+    _check_agreement(problem, closed_loop_instances(five, [0.0, 300.0]), ("sqpmethod",))
+
+
+def _random_instance(scenario, rng):
+    x = scenario.initial_uav_state.copy()
+    n = len(x)
+    x[:, :2] += rng.normal(0, 3000, (n, 2))
+    x[:, 2] = rng.uniform(-np.pi, np.pi, n)
+    x[:, 3] = rng.uniform(90, 110, n)
+    x[:, 4] = rng.uniform(-0.35, 0.35, n)
+    m = scenario.target.initial_state + np.concatenate([rng.normal(0, 50, 1), rng.normal(0, 2, 1),
+                                                        rng.normal(0, 50, 1), rng.normal(0, 2, 1)])
+    A = rng.normal(0, 1, (4, 4))
+    P = np.diag(rng.uniform(5, 200, 4)) + A @ A.T
+    return PlanningInstance(x, m, np.linalg.inv(P))
+
+
+@pytest.mark.parametrize("name", BACKENDS)
+def test_every_plan_lies_inside_the_bounds_exactly(two, name):
+    problem = build_problem(two)
+    backend = make_backend(name, problem)
+    rng = np.random.default_rng(2024)
+    for _ in range(4):
+        inst = _random_instance(two, rng)
+        guess = problem.control_lower + rng.random((problem.horizon, 2, 2)) * problem.control_range
+        sol = backend.solve(inst, WarmStart(guess))
+        assert sol.success, sol.status
+        assert np.all(sol.plan >= problem.control_lower - 1e-9)
+        assert np.all(sol.plan <= problem.control_upper + 1e-9)
+
+
+def _close_instance(scenario, rng):
+    """UAV 1 flies straight at the target from 1.4 km; UAV 2 flies at UAV 1 from 400 m."""
+    m = np.array([10000.0, 8.0, 0.0, 0.0])
+    x = np.array([[8600.0, 0.0, 0.0, 100.0, 0.0],
+                  [8600.0, -400.0, np.pi / 2, 100.0, 0.0]])
+    x[:, :2] += rng.normal(0, 20, (2, 2))
+    return PlanningInstance(x, m, np.diag([1 / 50.0, 1 / 2.0, 1 / 60.0, 1 / 3.0]))
+
+
+@pytest.mark.parametrize("name", BACKENDS)
+def test_standoff_and_separation_hold_on_the_predicted_plan(two, name):
+    settings = NMPCSettings(min_standoff=1000.0, min_separation=300.0, state_bounds=True)
+    problem = TrackingProblem.build(two.Ts, two.uav_params, two.sensors, two.target_model, settings)
+    backend = make_backend(name, problem)
+    rng = np.random.default_rng(1)
+    for _ in range(2):
+        inst = _close_instance(two, rng)
+        x = inst.uav_state
+        # without the constraints, both would be violated by holding course
+        hold = pr.predict(problem, x, problem.hold_plan(x), inst.target_mean, inst.target_information)
+        assert np.min(np.hypot(*(hold.uav_state[1:, 0, :2] - hold.target_mean[1:][:, [0, 2]]).T)) < 1000
+        sol = backend.solve(inst, WarmStart(problem.hold_plan(x)))
+        assert sol.success, sol.status
+        pred = pr.predict(problem, x, sol.plan, inst.target_mean, inst.target_information)
+        tpos = pred.target_mean[1:][:, [0, 2]]
+        for i in range(2):
+            dist = np.hypot(*(pred.uav_state[1:, i, :2] - tpos).T)
+            assert np.all(dist >= 1000.0 * (1 - 1e-6))
+        sep = np.hypot(*(pred.uav_state[1:, 0, :2] - pred.uav_state[1:, 1, :2]).T)
+        assert np.all(sep >= 300.0 * (1 - 1e-6))
+        vw = pred.uav_state[1:, :, 3:5]
+        assert np.all(vw >= problem.control_lower - 1e-9) and np.all(vw <= problem.control_upper + 1e-9)
+
+
+# ------------------------------------------------------------------- bad input
+def test_unknown_backend_is_refused_with_the_known_names(two):
+    with pytest.raises(ConfigError, match="unknown NMPC backend 'nope'.*ipopt"):
+        make_backend("nope", build_problem(two))
+
+
+@pytest.mark.parametrize("name,options,match", [
+    ("ipopt", {"ipopt.no_such_option": 1}, "no_such_option"),
+    ("ipopt", {"verbose": 3}, "verbose"),
+    ("sqpmethod", {"bogus": 1}, "bogus"),
+    ("fatrop", {"fatrop.bogus": 1}, "fatrop.bogus"),
+])
+def test_unknown_backend_options_are_refused_naming_them(two, name, options, match):
+    with pytest.raises(ConfigError, match=match):
+        make_backend(name, build_problem(two), options)
+
+
+def test_scenario_options_for_an_unknown_backend_are_refused(two):
+    raw = two.to_dict()
+    raw["nmpc"] = {"options": {"ipot": {"ipopt.max_iter": 10}}}
+    with pytest.raises(ConfigError, match="ipot"):
+        type(two).from_dict(raw)
+
+
+@pytest.mark.parametrize("table,match", [({"horizon": 0}, "horizon"), ({"objective": "entropy"}, "objective"),
+                                         ({"stage_span": 0}, "stage_span"), ({"horizn": 9}, "horizn")])
+def test_bad_nmpc_settings_are_refused_naming_the_value(table, match):
+    with pytest.raises(ConfigError, match=match):
+        NMPCSettings.from_table(table)
+
+
+def test_bounds_with_lower_above_upper_are_refused(two):
+    bad = dataclasses.replace(two.uav_params[0])
+    object.__setattr__(bad, "dv_max", -5.0)
+    with pytest.raises(ConfigError, match="lower > upper"):
+        TrackingProblem.build(two.Ts, (bad, two.uav_params[1]), two.sensors, two.target_model)
+
+
+def test_initial_guess_of_the_wrong_shape_is_refused(two):
+    problem = build_problem(two)
+    backend = make_backend("ipopt", problem)
+    inst = _random_instance(two, np.random.default_rng(0))
+    with pytest.raises(ConfigError, match=r"initial guess has shape \(8, 2, 2\)"):
+        backend.solve(inst, WarmStart(np.zeros((8, 2, 2))))
+
+
+@pytest.mark.parametrize("field,value,match", [
+    ("target_mean", np.array([np.nan, 0, 0, 0]), "target_mean"),
+    ("target_information", np.diag([1.0, -1.0, 1.0, 1.0]), "positive-definite"),
+    ("target_information", np.full((4, 4), np.inf), "positive-definite"),
+    ("uav_state", np.zeros((3, 5)), r"uav_state must be a finite \(2, 5\)"),
+])
+def test_bad_estimates_are_refused_by_the_controller(two, field, value, match):
+    problem = build_problem(two)
+    ctrl = NMPCController(problem, make_backend("ipopt", problem))
+    inst = _random_instance(two, np.random.default_rng(0))
+    args = {"uav_state": inst.uav_state, "target_mean": inst.target_mean,
+            "target_information": inst.target_information, field: value}
+    with pytest.raises(ConfigError, match=match):
+        ctrl.compute(0.0, **args)
+
+
+def test_a_backend_that_cannot_impose_a_constraint_says_so_at_construction(two):
+    class NoConstraints(Backend):
+        name = "test-no-constraints"
+
+        def solve(self, instance, warm):
+            raise AssertionError("never called")
+
+    settings = NMPCSettings(min_standoff=500.0)
+    problem = TrackingProblem.build(two.Ts, two.uav_params, two.sensors, two.target_model, settings)
+    with pytest.raises(ConfigError, match="cannot impose min_standoff"):
+        NoConstraints(problem)
+    for name in BACKENDS:
+        make_backend(name, problem)      # the CasADi backends impose it
+
+
+def test_backend_base_class_is_abstract(two):
+    with pytest.raises(TypeError):
+        Backend(build_problem(two))
+
+
+@pytest.mark.parametrize("name", BACKENDS)
+def test_solvers_print_nothing_unless_verbose(two, name, capfd):
+    problem = build_problem(two)
+    backend = make_backend(name, problem, {"max_iter": 5} if name == "sqpmethod" else {})
+    inst = _random_instance(two, np.random.default_rng(4))
+    backend.solve(inst, WarmStart(problem.hold_plan(inst.uav_state)))
+    out, err = capfd.readouterr()
+    assert out == "" and err == ""
+
+
+def test_verbose_option_shows_the_solver_output(two, capfd):
+    problem = build_problem(two)
+    backend = make_backend("ipopt", problem, {"verbose": True})
+    inst = _random_instance(two, np.random.default_rng(4))
+    backend.solve(inst, WarmStart(problem.hold_plan(inst.uav_state)))
+    out, _ = capfd.readouterr()
+    assert "Ipopt" in out
+
+
+def test_codegen_option_must_be_a_bool(two):
+    with pytest.raises(ConfigError, match="codegen"):
+        make_backend("fatrop", build_problem(two), {"codegen": "yes"})
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["ipopt", "fatrop"])
+def test_compiled_nlp_gives_the_same_plan(two, name, tmp_path, monkeypatch):
+    monkeypatch.setenv("UAVTRACK_CACHE", str(tmp_path))
+    problem = build_problem(two)
+    inst = closed_loop_instances(two, [50.0])[0]
+    hold = problem.hold_plan(inst.uav_state)
+    a = make_backend(name, problem).solve(inst, WarmStart(hold))
+    b = make_backend(name, problem, {"codegen": True}).solve(inst, WarmStart(hold))
+    assert a.success and b.success
+    np.testing.assert_allclose(b.plan, a.plan, atol=1e-9 * np.max(problem.control_range))
+    assert list((tmp_path / "codegen").glob("*.so"))

@@ -1,0 +1,136 @@
+"""Solver trouble never reaches the plant: the controller falls back to the shifted previous plan."""
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from uavtrack.ocp.backends import make_backend
+from uavtrack.ocp.backends.base import Backend
+from uavtrack.ocp.nmpc_controller import NMPCController, shift_plan
+from uavtrack.sim.planners.nmpc import build_problem
+from uavtrack.sim.closed_loop.instances import closed_loop_instances
+from uavtrack.sim.config.scenario import load_scenario
+
+
+class TroubledBackend(Backend):
+    """A real ipopt backend that misbehaves on chosen calls (1-based call numbers)."""
+
+    name = "troubled"
+    supported_constraints = frozenset({"min_standoff", "min_separation", "state_bounds"})
+
+    def __init__(self, problem, trouble: dict[int, str]):
+        super().__init__(problem)
+        self.inner = make_backend("ipopt", problem)
+        self.trouble = trouble
+        self.calls = 0
+
+    def normalization(self, instance):
+        return self.inner.normalization(instance)
+
+    def shift_warm(self, data):
+        return self.inner.shift_warm(data)
+
+    def solve(self, instance, warm):
+        self.calls += 1
+        kind = self.trouble.get(self.calls)
+        if kind == "raise":
+            raise RuntimeError("solver crashed")
+        sol = self.inner.solve(instance, warm)
+        if kind == "infeasible":
+            return dataclasses.replace(sol, success=False, status="Infeasible_Problem_Detected")
+        if kind == "max_iter":
+            return dataclasses.replace(sol, success=False, status="Maximum_Iterations_Exceeded")
+        if kind == "nan":
+            plan = sol.plan.copy()
+            plan[0, 0, 0] = np.nan
+            return dataclasses.replace(sol, plan=plan)
+        if kind == "slow":
+            return dataclasses.replace(sol, solve_time=10.0)
+        if kind == "out_of_bounds":
+            plan = sol.plan.copy()
+            plan[0, 1, 1] = 2.0 * self.problem.control_upper[1, 1]
+            return dataclasses.replace(sol, plan=plan)
+        return sol
+
+
+@pytest.fixture(scope="module")
+def setup():
+    sc = load_scenario("examples/two_uavs.toml")
+    raw = sc.to_dict()
+    raw["nmpc"] = {"time_limit": 1.0}
+    sc = type(sc).from_dict(raw)
+    problem = build_problem(sc)
+    instances = closed_loop_instances(sc, [100.0, 100.5, 101.0, 101.5])
+    return problem, instances
+
+
+@pytest.mark.parametrize("kind,status", [
+    ("infeasible", "Infeasible_Problem_Detected"), ("max_iter", "Maximum_Iterations_Exceeded"),
+    ("nan", "non-finite plan"), ("slow", "time_limit"), ("raise", "error: RuntimeError: solver crashed"),
+    ("out_of_bounds", "plan violates the bounds"),
+])
+def test_failed_step_applies_the_shifted_previous_plan_and_recovers(setup, kind, status):
+    problem, instances = setup
+    backend = TroubledBackend(problem, {2: kind})
+    ctrl = NMPCController(problem, backend)
+    u1, s1 = ctrl.compute(0.0, instances[0].uav_state, instances[0].target_mean, instances[0].target_information)
+    assert s1.success and not s1.fallback
+    first_plan = ctrl._plan.copy()
+    u2, s2 = ctrl.compute(0.5, instances[1].uav_state, instances[1].target_mean, instances[1].target_information)
+    expected = np.clip(shift_plan(first_plan), problem.control_lower, problem.control_upper)
+    np.testing.assert_array_equal(u2, expected[0])
+    assert not s2.success and s2.fallback
+    assert s2.status.startswith(status)
+    u3, s3 = ctrl.compute(1.0, instances[2].uav_state, instances[2].target_mean, instances[2].target_information)
+    assert s3.success and not s3.fallback
+    assert np.all(np.isfinite(u3)) and problem.plan_in_bounds(u3[None], tol=1e-9)
+
+
+def test_failure_on_the_first_step_flies_cruise(setup):
+    problem, instances = setup
+    ctrl = NMPCController(problem, TroubledBackend(problem, {1: "infeasible"}))
+    u, stats = ctrl.compute(0.0, instances[0].uav_state, instances[0].target_mean, instances[0].target_information)
+    np.testing.assert_array_equal(u, problem.cruise_plan()[0])
+    assert stats.fallback and not stats.success
+
+
+def test_consecutive_failures_keep_shifting_the_same_plan(setup):
+    problem, instances = setup
+    ctrl = NMPCController(problem, TroubledBackend(problem, {2: "max_iter", 3: "nan"}))
+    ctrl.compute(0.0, instances[0].uav_state, instances[0].target_mean, instances[0].target_information)
+    plan = ctrl._plan.copy()
+    u2, _ = ctrl.compute(0.5, instances[1].uav_state, instances[1].target_mean, instances[1].target_information)
+    u3, s3 = ctrl.compute(1.0, instances[2].uav_state, instances[2].target_mean, instances[2].target_information)
+    np.testing.assert_array_equal(u2, plan[1])
+    np.testing.assert_array_equal(u3, plan[2])
+    assert s3.fallback
+
+
+def test_real_iteration_limit_is_reported_as_a_fallback(setup):
+    problem, instances = setup
+    ctrl = NMPCController(problem, make_backend("ipopt", problem, {"ipopt.max_iter": 1}))
+    u, stats = ctrl.compute(0.0, instances[0].uav_state, instances[0].target_mean, instances[0].target_information)
+    assert not stats.success and stats.fallback and stats.status == "Maximum_Iterations_Exceeded"
+    np.testing.assert_array_equal(u, problem.cruise_plan()[0])
+
+
+@pytest.mark.parametrize("backend", ["fatrop", "ipopt", "gradient"])
+def test_uav_over_the_target_estimate_flies_the_previous_plan_without_calling_the_solver(backend):
+    """A UAV within the planning floor (1 m) of the estimate: a degenerate instance on which fatrop
+    once never returned. The controller flies the shifted previous plan (cruise at first), clipped,
+    and records why; the next ordinary instance is planned normally."""
+    scenario = load_scenario(Path(__file__).resolve().parents[2] / "examples" / "two_uavs.toml")
+    problem = build_problem(scenario)
+    ctrl = NMPCController(problem, make_backend(backend, problem, problem.settings.backend_options(backend)))
+    x = scenario.initial_uav_state.copy()
+    mean = np.array([x[0, 0] + 0.3, 8.5, x[0, 1] - 0.2, 0.0])       # 0.36 m from UAV 1
+    u, stats = ctrl.compute(0.0, x, mean, np.eye(4))
+    assert stats.fallback and not stats.success and "UAV 1 over the target" in stats.status
+    assert stats.iterations == 0
+    assert np.array_equal(u, np.clip(problem.cruise_plan()[0], problem.control_lower, problem.control_upper))
+    far = scenario.target.initial_state
+    u2, stats2 = ctrl.compute(0.5, x, far, np.linalg.inv(scenario.filter.P0))
+    assert stats2.success and not stats2.fallback and problem.plan_in_bounds(u2[None])
