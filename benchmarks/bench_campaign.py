@@ -38,7 +38,7 @@ sys.path.insert(0, str(ROOT))
 
 
 def serial_time(scenario_path: str, controller: str, runs: int, duration: float | None) -> list[float]:
-    from uavtrack.sim.planners.registry import build_controller
+    from uavtrack.sim.closed_loop.runner import build_controller
     from uavtrack.sim.closed_loop.runner import run_closed_loop
     from uavtrack.sim.config.scenario import load_scenario
 

@@ -19,7 +19,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from uavtrack.sim.planners.registry import build_controller  # noqa: E402
-from uavtrack.sim.closed_loop.instances import line_of_sight_angle  # noqa: E402
+from uavtrack.estimation.geometry import los_angle  # noqa: E402
 from uavtrack.sim.closed_loop.runner import run_closed_loop  # noqa: E402
 from uavtrack.sim.config.scenario import Scenario, load_scenario  # noqa: E402
 
@@ -43,8 +43,8 @@ def main(argv=None) -> int:
         t0 = time.perf_counter()
         res = run_closed_loop(sc, build_controller(sc), duration=args.duration, progress=False)
         wall = time.perf_counter() - t0
-        los = line_of_sight_angle(res["uav_state"][:, 0, :2], res["uav_state"][:, 1, :2],
-                                  res["target_state"][:, [0, 2]])
+        los = np.degrees(los_angle(res["uav_state"][:, 0, :2], res["uav_state"][:, 1, :2],
+                                   res["target_state"][:, [0, 2]]))
         t = res["t"]
         reach = {}
         for deg in (45, 80, 89):

@@ -37,7 +37,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     root = Path(__file__).resolve().parent.parent
     sc = load_scenario(root / "examples" / f"{_FILES[args.uavs]}_uavs.toml")
-    problem = build_problem(sc)
+    problem = build_problem(sc.planner_context("ipopt"))
     insts = closed_loop_instances(sc, [100.0 + 0.5 * k for k in range(args.steps + 1)], controller="ipopt")
     backend = make_backend(args.backend, problem, {"codegen": True} if args.codegen else {})
     ctrl = NMPCController(problem, backend)

@@ -69,10 +69,3 @@ CASADI = SimpleNamespace(
 def namespace(*values) -> SimpleNamespace:
     """The primitive set (numpy or CasADi) that fits the given values."""
     return CASADI if is_symbolic(*values) else NUMPY
-
-
-def wrap_angle(angle):
-    """Wrap an angle (rad) to [-pi, pi). Works for numpy and CasADi."""
-    if is_symbolic(angle):
-        return ca.atan2(ca.sin(angle), ca.cos(angle))
-    return (np.asarray(angle) + np.pi) % (2.0 * np.pi) - np.pi

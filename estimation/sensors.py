@@ -14,13 +14,15 @@ Every formula is written once on scalar components (see
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from typing import Literal, get_args
 
 import numpy as np
+from pydantic import Field
 
-from uavtrack.estimation.mathns import components, namespace, wrap_angle
-
-SENSOR_KINDS = ("range_bearing", "range", "bearing")
+from uavtrack.core.settings import Settings
+from uavtrack.estimation.geometry import wrap_angle
+from uavtrack.estimation.mathns import components, namespace
 
 RANGE_FLOOR = 1e-9
 """m: the smallest range at which the geometry counts as defined, whatever
@@ -41,35 +43,24 @@ def _geometry(tx, ty, ux, uy):
     return ns, dx, dy, r2, ns.sqrt(r2)
 
 
-@dataclass(frozen=True)
-class SensorModel:
-    """One UAV's sensor.
+class SensorModel(Settings):
+    """One UAV's sensor (the scenario's ``[sensor]`` table; paper Table 2).
 
-    Parameters
-    ----------
-    kind : one of ``SENSOR_KINDS``.
-    sigma_range : range noise standard deviation (m); used if the kind measures range.
-    sigma_bearing : bearing noise standard deviation (rad); used if the kind measures bearing.
-    min_range : below this range (m) no measurement is taken or fused, and the
-        planner's predicted information is capped at its value at this range
-        (the geometry is singular at r = 0). Values below ``RANGE_FLOOR``
-        act as ``RANGE_FLOOR``.
+    ``min_range``: below this range (m) no measurement is taken or fused, and the planner's
+    predicted information is capped at its value at this range (the geometry is singular at
+    r = 0). Values below ``RANGE_FLOOR`` act as ``RANGE_FLOOR``.
     """
 
-    kind: str = "range_bearing"
-    sigma_range: float = 20.0
-    sigma_bearing: float = np.deg2rad(0.3)
-    min_range: float = 1.0
+    kind: Literal["range_bearing", "range", "bearing"] = Field(
+        "range_bearing", description="what the sensor measures")
+    sigma_range: float = Field(20.0, gt=0, description="m, standard deviation of the range noise")
+    sigma_bearing_deg: float = Field(0.3, gt=0, lt=180, description="deg, standard deviation of the bearing noise")
+    min_range: float = Field(1.0, ge=0, description="m, no measurement closer than this")
 
-    def __post_init__(self):
-        if self.kind not in SENSOR_KINDS:
-            raise ValueError(f"sensor kind {self.kind!r} is unknown; allowed: {', '.join(SENSOR_KINDS)}")
-        for name in ("sigma_range", "sigma_bearing"):
-            v = getattr(self, name)
-            if not (np.isfinite(v) and v > 0):
-                raise ValueError(f"sensor {name} = {v!r}: must be a finite number > 0")
-        if not (np.isfinite(self.min_range) and self.min_range >= 0):
-            raise ValueError(f"sensor min_range = {self.min_range!r}: must be a finite number >= 0")
+    @property
+    def sigma_bearing(self) -> float:
+        """Standard deviation of the bearing noise (rad)."""
+        return math.radians(self.sigma_bearing_deg)
 
     # ------------------------------------------------------------------ layout
     @property
@@ -197,3 +188,6 @@ class SensorModel:
         """True where the range is at least ``min_range`` (and the geometry is defined)."""
         d = np.asarray(target_pos, dtype=float) - np.asarray(uav_pos, dtype=float)
         return np.hypot(d[..., 0], d[..., 1]) >= self.effective_min_range
+
+
+SENSOR_KINDS: tuple[str, ...] = get_args(SensorModel.model_fields["kind"].annotation)

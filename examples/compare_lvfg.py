@@ -37,7 +37,7 @@ if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
 from uavtrack.estimation.metrics import position_error, position_rmse  # noqa: E402
-from uavtrack.ocp.config import ConfigError  # noqa: E402
+from uavtrack.core.errors import ConfigError  # noqa: E402
 from uavtrack.sim.results.run_result import ResultsError  # noqa: E402
 
 DEFAULT_SCENARIO = REPO / "examples" / "two_uavs.toml"
@@ -103,7 +103,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 # ------------------------------------------------------------------ running
 def _run_one(scenario_path: str, controller: str, seed: int, duration: float | None):
-    from uavtrack.sim.planners.registry import build_controller
+    from uavtrack.sim.closed_loop.runner import build_controller
     from uavtrack.sim.closed_loop.runner import run_closed_loop
     from uavtrack.sim.config.scenario import load_scenario
 

@@ -45,82 +45,46 @@ yaw-rate lags are pure one-step delays), well defined.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from types import MappingProxyType
-from typing import Any, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, Literal, Sequence, get_args
 
 import numpy as np
+from pydantic import Field
 
 from uavtrack.estimation.sensors import SensorModel
 from uavtrack.estimation.target_model import TargetModel
 from uavtrack.ocp.uav_model import UAVParams
-from uavtrack.ocp.config import ConfigError, as_bool, as_choice, as_float, as_int, check_keys
+from uavtrack.core.errors import ConfigError
+from uavtrack.core.settings import Settings
 
-OBJECTIVES = ("logdet", "det", "trace")
+class NMPCSettings(Settings):
+    """The NMPC problem (the scenario's ``[nmpc]`` table; every key optional).
 
-_NMPC_KEYS = ("horizon", "stage_span", "objective", "objective_scale", "smoothing",
-              "min_standoff", "min_separation", "state_bounds", "time_limit", "options")
-
-
-@dataclass(frozen=True)
-class NMPCSettings:
-    """The ``[nmpc]`` scenario table (all optional).
-
-    horizon : number of prediction stages N (paper: Np = 9).
-    stage_span : sample times per stage (1 = the paper). ``> 1`` looks
-        ``horizon * stage_span`` samples ahead with the same number of
-        decision variables (move blocking: the command is held over a stage).
-    objective : one of ``OBJECTIVES``.
-    objective_scale : ``sigma / spread`` of the normalization (see module doc).
-    smoothing : weight rho of the control-change penalty in normalized units.
-    min_standoff : m; if > 0, every predicted UAV position keeps at least this
-        distance from the predicted target mean (hard constraint). 0 = off.
-    min_separation : m; if > 0, every pair of UAVs keeps at least this distance. 0 = off.
-    state_bounds : if true, the predicted speed and yaw-rate *states* stay within
-        the control bounds of eq. (2) as hard constraints.
-    time_limit : s of wall time per solve; 0 = none.
-    options : per-backend option tables, e.g. ``{"ipopt": {"ipopt.max_iter": 200}}``;
-        each backend checks its own.
+    ``stage_span > 1`` looks ``horizon * stage_span`` samples ahead with the same number of
+    decision variables (move blocking: the command is held over a stage). ``options`` holds one
+    table per backend, e.g. ``{"ipopt": {"ipopt.max_iter": 200}}``; each backend checks its own.
     """
 
-    horizon: int = 9
-    stage_span: int = 1
-    objective: str = "logdet"
-    objective_scale: float = 1e-2
-    smoothing: float = 1e-4
-    min_standoff: float = 0.0
-    min_separation: float = 0.0
-    state_bounds: bool = False
-    time_limit: float = 0.0
-    options: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
-
-    @classmethod
-    def from_table(cls, table: Mapping[str, Any], where: str = "[nmpc]") -> "NMPCSettings":
-        """Validate a ``[nmpc]`` table; ConfigError naming the field on any problem."""
-        check_keys(table, where, optional=_NMPC_KEYS)
-        d = cls()
-        opts = table.get("options", {})
-        if not isinstance(opts, dict) or not all(isinstance(v, dict) for v in opts.values()):
-            raise ConfigError(f"{where} options must be a table of per-backend tables, "
-                              f"e.g. [nmpc.options.ipopt]; got {opts!r}")
-        return cls(
-            horizon=as_int(table.get("horizon", d.horizon), "horizon", where, ge=1, le=200),
-            stage_span=as_int(table.get("stage_span", d.stage_span), "stage_span", where, ge=1, le=100),
-            objective=as_choice(table.get("objective", d.objective), "objective", OBJECTIVES, where),
-            objective_scale=as_float(table.get("objective_scale", d.objective_scale), "objective_scale",
-                                     where, gt=0),
-            smoothing=as_float(table.get("smoothing", d.smoothing), "smoothing", where, ge=0),
-            min_standoff=as_float(table.get("min_standoff", d.min_standoff), "min_standoff", where, ge=0),
-            min_separation=as_float(table.get("min_separation", d.min_separation), "min_separation",
-                                    where, ge=0),
-            state_bounds=as_bool(table.get("state_bounds", d.state_bounds), "state_bounds", where),
-            time_limit=as_float(table.get("time_limit", d.time_limit), "time_limit", where, ge=0),
-            options=MappingProxyType({k: MappingProxyType(dict(v)) for k, v in opts.items()}),
-        )
+    horizon: int = Field(9, ge=1, le=200, description="prediction stages N (paper: Np = 9)")
+    stage_span: int = Field(1, ge=1, le=100, description="sample times per stage (1: the paper)")
+    objective: Literal["logdet", "det", "trace"] = Field(
+        "logdet", description="stage cost: -log det Y (entropy, eq. 17), -det Y (eq. 18-19) or trace Y^-1")
+    objective_scale: float = Field(1e-2, gt=0, description="sigma / spread of the per-solve normalization of Phi")
+    smoothing: float = Field(1e-4, ge=0, description="weight rho of the control-change penalty, normalized units")
+    min_standoff: float = Field(0.0, ge=0, description="m, every predicted UAV keeps this distance from the "
+                                                       "predicted target mean (hard constraint; 0 = off)")
+    min_separation: float = Field(0.0, ge=0, description="m, every pair of UAVs keeps this distance (0 = off)")
+    state_bounds: bool = Field(False, description="the predicted speed and yaw-rate states also obey eq. (2)")
+    time_limit: float = Field(0.0, ge=0, description="s of wall time per solve (0 = none); over it the step falls back")
+    options: dict[str, dict[str, Any]] = Field(default_factory=dict,
+                                               description="per-backend option tables [nmpc.options.<backend>]")
 
     def backend_options(self, backend: str) -> dict[str, Any]:
         """The option table for ``backend`` (a copy; {} if none)."""
         return dict(self.options.get(backend, {}))
+
+
+OBJECTIVES: tuple[str, ...] = get_args(NMPCSettings.model_fields["objective"].annotation)
 
 
 @dataclass(frozen=True)

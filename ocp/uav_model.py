@@ -7,10 +7,10 @@ same code steps the numpy plant and builds the CasADi prediction.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
+from pydantic import Field, model_validator
 
+from uavtrack.core.settings import Settings, invalid
 from uavtrack.estimation.mathns import components, namespace
 
 UAV_STATE_LABELS = ("x", "y", "psi", "v", "omega")
@@ -21,27 +21,21 @@ NX = 5
 NU = 2
 
 
-@dataclass(frozen=True)
-class UAVParams:
-    """Performance parameters of one UAV (Table 2-3 of the paper).
+class UAVParams(Settings):
+    """Performance of one UAV (the scenario's ``[fleet]`` table; paper Tables 2-3)."""
 
-    v0 : cruise speed (m/s); dv_max : allowed speed-command deviation from v0 (m/s);
-    w_max : yaw-rate command limit (rad/s); tau_v, tau_w : autopilot lags (s).
-    """
+    v0: float = Field(100.0, gt=0, description="m/s, cruise speed")
+    dv_max: float = Field(10.0, gt=0, description="m/s, largest speed-command deviation from v0: |u_v - v0| <= dv_max")
+    w_max: float = Field(0.35, gt=0, description="rad/s, yaw-rate command limit: |u_omega| <= w_max")
+    tau_v: float = Field(0.5, gt=0, description="s, time constant of the speed autopilot")
+    tau_w: float = Field(0.5, gt=0, description="s, time constant of the yaw-rate autopilot")
 
-    v0: float = 100.0
-    dv_max: float = 10.0
-    w_max: float = 0.35
-    tau_v: float = 0.5
-    tau_w: float = 0.5
-
-    def __post_init__(self):
-        for name in ("v0", "dv_max", "w_max", "tau_v", "tau_w"):
-            v = getattr(self, name)
-            if not (np.isfinite(v) and v > 0):
-                raise ValueError(f"UAV {name} = {v!r}: must be a finite number > 0")
+    @model_validator(mode="after")
+    def _speed_stays_positive(self):
         if self.dv_max >= self.v0:
-            raise ValueError(f"UAV dv_max = {self.dv_max!r}: must be < v0 = {self.v0!r} (speed stays positive)")
+            raise invalid("dv_max", self.dv_max,
+                          f"must be < v0 = {self.v0!r} (the slowest commanded speed must stay positive)")
+        return self
 
     @property
     def control_lower(self) -> np.ndarray:

@@ -13,6 +13,8 @@ from typing import Any, ClassVar, Mapping
 
 import numpy as np
 
+from uavtrack.core.errors import ConfigError
+from uavtrack.core.settings import Settings
 from uavtrack.ocp.prediction import Normalization, normalization_from_values, probe_plans, raw_objective
 from uavtrack.ocp.problem import TrackingProblem
 
@@ -77,23 +79,26 @@ class Backend(abc.ABC):
 
     Subclasses set ``name``, ``supported_constraints`` (the subset of
     ``{"min_standoff", "min_separation", "state_bounds"}`` they impose
-    exactly), ``option_names`` (the option keys they accept; ``None`` to
-    validate themselves) and implement :meth:`solve`. Construction refuses a
-    problem that asks for a constraint the backend cannot impose, and options
-    it does not know.
+    exactly), either ``options_model`` (the :class:`~uavtrack.core.settings.Settings`
+    model of their option table, validated into ``self.settings``) or ``option_names = None``
+    (they validate their options themselves), and implement :meth:`solve`. Construction
+    refuses a problem that asks for a constraint the backend cannot impose, and options it
+    does not know.
     """
 
     name: ClassVar[str] = "base"
     supported_constraints: ClassVar[frozenset[str]] = frozenset()
+    options_model: ClassVar[type[Settings] | None] = None
     option_names: ClassVar[frozenset[str] | None] = frozenset()
     hard_bounds: ClassVar[bool] = True   # the returned plan satisfies eq. (2) exactly
 
     def __init__(self, problem: TrackingProblem, options: Mapping[str, Any] | None = None):
-        from uavtrack.ocp.config import ConfigError
-
         self.problem = problem
         self.options = dict(options or {})
-        if self.option_names is not None:
+        self.settings = None
+        if self.options_model is not None:
+            self.settings = self.options_model.from_table(self.options, f"[nmpc.options.{self.name}]")
+        elif self.option_names is not None:
             unknown = sorted(set(self.options) - set(self.option_names))
             if unknown:
                 raise ConfigError(f"backend {self.name!r}: unknown option(s) {', '.join(map(repr, unknown))}; "
@@ -111,8 +116,6 @@ class Backend(abc.ABC):
 
     def check_warm_start(self, warm: WarmStart) -> np.ndarray:
         """The warm-start plan as a float array, or a ConfigError naming its wrong shape / values."""
-        from uavtrack.ocp.config import ConfigError
-
         plan = np.asarray(warm.plan, dtype=float)
         expected = (self.problem.horizon, self.problem.n_uavs, 2)
         if plan.shape != expected:
@@ -140,7 +143,8 @@ class Backend(abc.ABC):
         return None
 
     def describe(self) -> dict[str, Any]:
-        return {"backend": self.name, "options": dict(self.options)}
+        options = self.settings.to_table() if self.settings is not None else dict(self.options)
+        return {"backend": self.name, "options": options}
 
 
 def requested_constraints(problem: TrackingProblem) -> set[str]:

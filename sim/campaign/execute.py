@@ -30,7 +30,6 @@ import math
 import os
 import shutil
 import sys
-import tempfile
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -39,8 +38,8 @@ from typing import Any, Iterator
 
 import numpy as np
 
-from uavtrack.estimation.metrics import position_error
-from uavtrack.ocp.config import ConfigError
+from uavtrack.core.errors import ConfigError
+from uavtrack.sim.results.io import atomic_write_json
 from uavtrack.sim.results.run_result import RunResult, ResultsError
 from uavtrack.sim.config.scenario import Scenario
 
@@ -78,7 +77,7 @@ def _hashed_scenario(scenario_dict: dict[str, Any]) -> dict[str, Any]:
 
 def run_scenario_dict(scenario: Scenario, controller: str, duration: float) -> dict[str, Any]:
     """The scenario dict one run of ``controller`` executes: controller and duration set."""
-    return scenario.replace(controller=controller, duration=float(duration)).to_dict()
+    return scenario.replace(controller=controller, duration=float(duration)).to_dict("flown")
 
 
 def config_hash_of_dict(run_scenario: dict[str, Any]) -> str:
@@ -230,7 +229,7 @@ def execute_run(scenario_dict: dict[str, Any], controller: str, seed: int, durat
     apart from the timing arrays and ``meta["campaign"]`` (``wall_time_s``: the
     run's wall time in the worker; ``worker``: the worker's address).
     """
-    from uavtrack.sim.planners.registry import build_controller
+    from uavtrack.sim.closed_loop.runner import build_controller
     from uavtrack.sim.closed_loop.runner import run_closed_loop
 
     t0 = time.perf_counter()
@@ -269,14 +268,13 @@ class RunSummary:
 
     @classmethod
     def of(cls, controller: str, seed: int, result: RunResult) -> "RunSummary":
-        err = position_error(result["target_state"], result["target_estimate"])
+        s = result.summary()
         wall = result.meta.get("campaign", {}).get("wall_time_s")
-        return cls(controller=controller, seed=seed, steps=result.steps,
-                   mean_position_error=float(np.mean(err)), final_position_error=float(err[-1]),
-                   final_entropy=float(result["entropy"][-1]),
-                   solver_failures=int(np.sum(~result["solver_success"])),
-                   fallbacks=int(np.sum(result["fallback"])),
-                   wall_time=float(wall) if wall is not None else None)
+        return cls(controller=controller, seed=seed, steps=s["steps"],
+                   mean_position_error=s["position_error_m"]["mean"],
+                   final_position_error=s["position_error_m"]["final"],
+                   final_entropy=s["entropy_nats"]["final"], solver_failures=s["solver"]["failures"],
+                   fallbacks=s["solver"]["fallbacks"], wall_time=float(wall) if wall is not None else None)
 
 
 def load_verified_run(directory: str | Path, task: RunTask, steps: int) -> RunResult:
@@ -325,18 +323,6 @@ def manifest_tasks(manifest: dict[str, Any]) -> list[RunTask]:
     """The runs a manifest lists, seed-major."""
     return [RunTask(c, int(s), v["config_hash"]) for s in manifest["seeds"]
             for c, v in manifest["controllers"].items()]
-
-
-def _write_json_atomic(path: Path, obj: Any) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.tmp-", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(json.dumps(obj, indent=2, sort_keys=True) + "\n")
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
 
 
 def _differences(old: Any, new: Any, prefix: str = "") -> list[str]:
@@ -427,7 +413,7 @@ def _prepare_directory(plan: CampaignPlan, directory: Path) -> dict[str, Any]:
         manifest = merge_manifest(read_manifest(directory), plan, directory)
     else:
         manifest = plan.manifest()
-    _write_json_atomic(manifest_path, manifest)
+    atomic_write_json(manifest_path, manifest)
     # Temporary directories of runs that were being written when a campaign was killed.
     for stale in directory.glob(f"{RUNS_DIR}/*/.seed_*.tmp-*"):
         shutil.rmtree(stale, ignore_errors=True)

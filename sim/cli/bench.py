@@ -11,14 +11,14 @@ medians over the repeats.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import time
 from pathlib import Path
 
 import numpy as np
 
-from uavtrack.ocp.config import ConfigError
+from uavtrack.core.errors import ConfigError
+from uavtrack.sim.results.io import atomic_write_json
 
 _SCENARIOS = {2: "two_uavs.toml", 3: "three_uavs.toml", 4: "four_uavs.toml", 5: "five_uavs.toml"}
 
@@ -46,7 +46,8 @@ def _with_codegen(scenario, backend: str):
 def run_bench(backends: list[str], uavs: list[int], steps: int, repeat: int, examples: Path,
               seed: int = 0, codegen: bool = False, echo=print) -> dict:
     """Fly every (UAV count, backend) pair ``repeat`` times; returns the JSON-ready summary."""
-    from uavtrack.sim.planners.registry import build_controller, known_controllers
+    from uavtrack.sim.closed_loop.runner import build_controller
+    from uavtrack.sim.planners.registry import known_controllers
     from uavtrack.sim.closed_loop.runner import run_closed_loop
     from uavtrack.sim.config.scenario import load_scenario
 
@@ -132,9 +133,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
               f"{s['iterations_median']:5.0f} {s['failures']:5.0f} {s['objective_median']:11.4g} {s['run_wall_s']:7.2f}")
     if out is not None:
         out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = out.with_name(out.name + ".tmp")
-        tmp.write_text(json.dumps(result, indent=2))
-        os.replace(tmp, out)
+        atomic_write_json(out, result)
         print(f"results written to {out}")
     return 0
 

@@ -12,8 +12,10 @@ import importlib
 import sys
 from pathlib import Path
 
-from uavtrack.ocp.config import ConfigError
-from uavtrack.sim.results.run_result import ResultsError, check_replaceable
+from uavtrack.core.errors import ConfigError
+from uavtrack.sim.results.io import StorageError
+from uavtrack.sim.results.run_result import check_replaceable
+from uavtrack.sim.results.summary import summary_lines
 
 # Modules providing further sub-commands via ``add_parser(subparsers)``.
 _COMMAND_MODULES: tuple[str, ...] = ("uavtrack.sim.cli.plot", "uavtrack.sim.cli.mc", "uavtrack.sim.cli.report",
@@ -24,31 +26,8 @@ class UserError(Exception):
     """A mistake in the user's request; printed as one line."""
 
 
-def _summary_lines(result) -> list[str]:
-    import numpy as np
-
-    from uavtrack.estimation.metrics import position_error
-
-    err = position_error(result["target_state"], result["target_estimate"])
-    st = result["solve_time"] * 1e3
-    lines = [
-        f"steps               {result.steps} ({result['t'][-1]:g} s)",
-        f"final position error {err[-1]:.2f} m",
-        f"mean position error  {np.mean(err):.2f} m (time average of |p - p_hat|)",
-        f"position RMSE        {np.sqrt(np.mean(err**2)):.2f} m (over time)",
-        f"entropy              {result['entropy'][0]:.3f} -> {result['entropy'][-1]:.3f} nats",
-        f"controller time      mean {np.mean(st):.2f} ms, median {np.median(st):.2f} ms, max {np.max(st):.2f} ms per step",
-        f"solver failures      {int(np.sum(~result['solver_success']))}, fallbacks {int(np.sum(result['fallback']))}",
-    ]
-    counts = result.meta.get("measurement_counts", {})
-    skipped = {k: v for k, v in counts.items() if k != "used" and v}
-    if skipped:
-        lines.append("measurements skipped " + ", ".join(f"{k} {v}" for k, v in skipped.items()))
-    return lines
-
-
 def _cmd_run(args: argparse.Namespace) -> int:
-    from uavtrack.sim.planners.registry import build_controller
+    from uavtrack.sim.closed_loop.runner import build_controller
     from uavtrack.sim.closed_loop.runner import run_closed_loop
     from uavtrack.sim.config.scenario import load_scenario
 
@@ -66,7 +45,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
                              progress=None if not args.quiet else False)
     saved = result.save(out, force=args.force)
     print(f"{scenario.name}: controller {scenario.controller}, seed {result.meta['seed']}, {scenario.n_uavs} UAVs")
-    for line in _summary_lines(result):
+    for line in summary_lines(result.summary()):
         print("  " + line)
     print(f"results written to {saved}")
     if args.plot:
@@ -127,7 +106,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (ConfigError, ResultsError, UserError) as err:
+    except (ConfigError, StorageError, UserError) as err:
         print(f"uavtrack: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -17,7 +17,7 @@ def initial_instance(scenario: Scenario, seed: int | None = None) -> PlanningIns
 def closed_loop_instances(scenario: Scenario, times: Sequence[float], controller: str = "cruise",
                           seed: int | None = None) -> list[PlanningInstance]:
     """Instances at the given times (s) of a closed loop flown by ``controller`` (default cruise)."""
-    from uavtrack.sim.planners.registry import build_controller
+    from uavtrack.sim.closed_loop.runner import build_controller
     from uavtrack.sim.closed_loop.runner import run_closed_loop
 
     times = [float(t) for t in times]
@@ -27,11 +27,3 @@ def closed_loop_instances(scenario: Scenario, times: Sequence[float], controller
     res = run_closed_loop(sc, build_controller(sc), seed=seed, duration=duration, progress=False)
     return [PlanningInstance(np.array(res["uav_state"][k]), np.array(res["target_estimate"][k]),
                              np.array(res["target_information"][k])) for k in ks]
-
-
-def line_of_sight_angle(uav_a: np.ndarray, uav_b: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """Angle (deg, in [0, 180]) between two UAVs as seen from the target; positions (..., 2) in m."""
-    da = np.asarray(uav_a) - np.asarray(target)
-    db = np.asarray(uav_b) - np.asarray(target)
-    a = np.arctan2(da[..., 1], da[..., 0]) - np.arctan2(db[..., 1], db[..., 0])
-    return np.degrees(np.abs((a + np.pi) % (2 * np.pi) - np.pi))

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from uavtrack.estimation.geometry import wrap_angle
 from uavtrack.estimation.target_model import POSITION_INDEX
 from uavtrack.ocp.uav_model import euler_step, saturate
 
@@ -47,7 +48,7 @@ class Plant:
         self._sigma = np.array([[s.sigma_range, s.sigma_bearing] for s in self._sensors])
         self._faults = scenario.faults
         self.step_index = 0
-        L = np.linalg.cholesky(scenario.filter.P0)
+        L = np.linalg.cholesky(scenario.prior_covariance)
         draw = init_rng.standard_normal(4)
         if scenario.filter.initial_estimate == "sampled":
             self.initial_estimate = self.target_state + L @ draw
@@ -88,7 +89,7 @@ class Plant:
             clean = s.measure(tp, self.uav_state[i, :2])
             cols = list(s.columns)
             z[i, cols] = clean + noise[i, cols]
-        z[:, 1] = (z[:, 1] + np.pi) % (2 * np.pi) - np.pi   # NaN stays NaN
+        z[:, 1] = wrap_angle(z[:, 1])
         if self._faults:
             z = self._faults.apply(self.step_index, z)
         return z

@@ -23,13 +23,22 @@ from uavtrack.estimation.metrics import gaussian_entropy_from_information
 from uavtrack.ocp.protocol import ControlStats, Controller
 from uavtrack.sim.closed_loop.plant import Plant
 from uavtrack.sim.results.run_result import RunResult, environment_info
+from uavtrack.sim.results.schema import allocate
+from uavtrack.sim.results.summary import run_summary
 from uavtrack.sim.config.scenario import Scenario
+from uavtrack.sim.planners.registry import known_controllers, make_controller
+
+
+def build_controller(scenario: Scenario, name: str | None = None) -> Controller:
+    """The controller ``name`` (default: the scenario's), built from what it may know of ``scenario``."""
+    name = scenario.controller if name is None else name
+    return make_controller(name, scenario.planner_context(name))
 
 
 def make_filter(scenario: Scenario) -> ExtendedInformationFilter:
     """The EIF every controller's closed loop uses for ``scenario``."""
     return ExtendedInformationFilter(scenario.target_model, scenario.sensors,
-                                     gate_probability=scenario.filter.gate_probability)
+                                     gate_probability=scenario.gate_probability)
 
 
 def run_closed_loop(scenario: Scenario, controller: Controller, *, seed: int | None = None,
@@ -46,6 +55,11 @@ def run_closed_loop(scenario: Scenario, controller: Controller, *, seed: int | N
     K = int(round(duration / scenario.Ts))
     if K < 1:
         raise ValueError(f"duration = {duration!r} s is shorter than one sample time Ts = {scenario.Ts} s")
+    # The scenario as flown: seed, duration and controller as used (refused here, before any work,
+    # if the duration cuts a scheduled fault), so that meta["scenario"] alone reproduces the run.
+    name = getattr(controller, "name", None)
+    flown = scenario.replace(seed=seed, duration=K * scenario.Ts,
+                             controller=name if name in known_controllers() else scenario.controller)
     n = scenario.n_uavs
     Ts = scenario.Ts
     lower, upper = scenario.control_lower, scenario.control_upper
@@ -54,29 +68,11 @@ def run_closed_loop(scenario: Scenario, controller: Controller, *, seed: int | N
     plant = Plant(scenario, seed)
     eif = make_filter(scenario)
 
-    arr = {
-        "t": np.arange(K + 1) * Ts,
-        "uav_state": np.empty((K + 1, n, 5)),
-        "target_state": np.empty((K + 1, 4)),
-        "target_estimate": np.empty((K + 1, 4)),
-        "target_covariance": np.empty((K + 1, 4, 4)),
-        "target_information": np.empty((K + 1, 4, 4)),
-        "entropy": np.empty(K + 1),
-        "measurement": np.empty((K + 1, n, 2)),
-        "measurement_status": np.empty((K + 1, n), dtype=np.int8),
-        "control_cmd": np.empty((K, n, 2)),
-        "control": np.empty((K, n, 2)),
-        "solve_time": np.empty(K),
-        "solver_time": np.empty(K),
-        "solver_iterations": np.empty(K, dtype=np.int64),
-        "solver_status": np.empty(K, dtype="<U32"),
-        "solver_success": np.empty(K, dtype=bool),
-        "fallback": np.empty(K, dtype=bool),
-        "objective": np.empty(K),
-    }
+    arr = allocate(K, n)
+    arr["t"][:] = np.arange(K + 1) * Ts
     extras: dict[str, np.ndarray] = {}
 
-    est = InformationEstimate.from_moments(plant.initial_estimate, scenario.filter.P0)
+    est = InformationEstimate.from_moments(plant.initial_estimate, scenario.prior_covariance)
 
     def record_estimate(k: int, z: np.ndarray, status: np.ndarray) -> None:
         arr["uav_state"][k] = plant.uav_state
@@ -135,9 +131,7 @@ def run_closed_loop(scenario: Scenario, controller: Controller, *, seed: int | N
         arr[f"stat_{key}"] = values
     st = arr["measurement_status"]
     meta = {
-        # the scenario as flown: a duration override is written into it, so that
-        # meta["scenario"] alone reproduces the run
-        "scenario": {**scenario.to_dict(), "duration": K * Ts},
+        "scenario": flown.to_dict("flown"),
         "scenario_name": scenario.name,
         "scenario_source": scenario.source,
         "controller": controller.describe(),
@@ -148,6 +142,7 @@ def run_closed_loop(scenario: Scenario, controller: Controller, *, seed: int | N
         "measurement_counts": {s.name.lower(): int(np.sum(st == s.value)) for s in MeasurementStatus},
         "solver_failures": int(np.sum(~arr["solver_success"])),
         "fallbacks": int(np.sum(arr["fallback"])),
+        "summary": run_summary(arr, timing=False),
         "environment": environment_info(),
     }
     if extra_meta:

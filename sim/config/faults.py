@@ -30,16 +30,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Sequence
 
 import numpy as np
 
-from uavtrack.ocp.config import ConfigError, as_choice, as_float, as_int, check_keys
-
-FAULT_KINDS = ("dropout", "outlier")
-
-_DROPOUT_KEYS = ("kind", "uavs", "start", "end")
-_OUTLIER_KEYS = ("kind", "uav", "time", "range_offset_sigma", "bearing_offset_sigma")
+from uavtrack.estimation.geometry import wrap_angle
+from uavtrack.sim.config.tables import DropoutFault, OutlierFault
 
 
 @dataclass(frozen=True)
@@ -96,7 +92,7 @@ class FaultSchedule:
         for o in self.outliers:
             if o.step == step:
                 out[o.uav, 0] += o.range_offset
-                out[o.uav, 1] = _wrap(out[o.uav, 1] + o.bearing_offset)
+                out[o.uav, 1] = wrap_angle(out[o.uav, 1] + o.bearing_offset)
         for d in self.dropouts:
             if d.active(step):
                 out[list(d.uavs), :] = np.nan
@@ -111,89 +107,63 @@ class FaultSchedule:
         return mask
 
 
-def _wrap(angle: float) -> float:
-    return (angle + math.pi) % (2.0 * math.pi) - math.pi   # NaN stays NaN
-
-
-def parse_faults(tables: Any, sensors: Sequence, Ts: float, duration: float) -> FaultSchedule:
-    """Validate the scenario's ``fault`` array of tables.
+def build_schedule(tables: Sequence[DropoutFault | OutlierFault], sensors: Sequence, Ts: float,
+                   duration: float) -> tuple[FaultSchedule, list[str]]:
+    """The schedule of validated ``[[fault]]`` tables, and the problems that need the rest of the scenario.
 
     Parameters
     ----------
-    tables : the raw ``fault`` value (a list of dicts).
-    sensors : the UAVs' :class:`~estimation.sensors.SensorModel` (their number
-        bounds the UAV indices; their sigmas scale the outlier offsets).
-    Ts, duration : the scenario's sample time and duration (s); fault times
-        must lie in ``[0, duration]``.
+    tables : the scenario's fault tables (see :mod:`uavtrack.sim.config.tables`).
+    sensors : the UAVs' :class:`~uavtrack.estimation.sensors.SensorModel` (their number bounds the
+        UAV numbers; their sigmas scale the outlier offsets).
+    Ts, duration : the scenario's sample time and duration (s); fault times must lie in
+        ``[0, duration]``.
 
-    Raises ConfigError naming ``[fault.<i>]`` (1-based) and the field.
+    Returns the schedule and one line per problem, naming ``[fault.<i>]`` (1-based) and the field.
     """
-    if not isinstance(tables, list):
-        raise ConfigError("fault must be an array of tables ([[fault]] entries)")
     n = len(sensors)
     dropouts: list[Dropout] = []
     outliers: list[Outlier] = []
-    for i, tab in enumerate(tables):
+    bad: list[str] = []
+    for i, f in enumerate(tables):
         w = f"[fault.{i + 1}]"
-        if not isinstance(tab, dict):
-            raise ConfigError(f"{w} must be a table")
-        if "kind" not in tab:
-            raise ConfigError(f"{w} missing required key 'kind'; allowed kinds: {', '.join(FAULT_KINDS)}")
-        kind = as_choice(tab["kind"], "kind", FAULT_KINDS, w)
-        if kind == "dropout":
-            check_keys(tab, w, required=_DROPOUT_KEYS)
-            uavs = _parse_uav_list(tab["uavs"], n, w)
-            start = _fault_time(tab["start"], "start", duration, w)
-            end = _fault_time(tab["end"], "end", duration, w)
-            if not end > start:
-                raise ConfigError(f"{w} end = {tab['end']!r}: must be later than start = {tab['start']!r}")
-            first, stop = _first_step_at_or_after(start, Ts), _first_step_at_or_after(end, Ts)
+        times = ("start", "end") if f.kind == "dropout" else ("time",)
+        late = [t for t in times if getattr(f, t) > duration]
+        for t in late:
+            bad.append(f"{w} {t} = {getattr(f, t)!r}: must be a finite number >= 0 and <= {duration:g} "
+                       "(the scenario's duration)")
+        numbers = list(range(1, n + 1)) if f.kind == "dropout" and f.uavs == "all" else \
+            (list(f.uavs) if f.kind == "dropout" else [f.uav])
+        wrong = [(j, k) for j, k in enumerate(numbers) if k > n]
+        for j, k in wrong:
+            key = f"uavs[{j}]" if f.kind == "dropout" else "uav"
+            bad.append(f"{w} {key} = {k!r}: must be an integer >= 1 and <= {n} (the number of UAVs)")
+        if late or wrong:
+            continue
+        if f.kind == "dropout":
+            first, stop = _first_step_at_or_after(f.start, Ts), _first_step_at_or_after(f.end, Ts)
             if stop <= first:
-                raise ConfigError(f"{w} start = {tab['start']!r}, end = {tab['end']!r}: the window contains "
-                                  f"no measurement time (measurements are taken every Ts = {Ts:g} s)")
-            dropouts.append(Dropout(uavs=uavs, start=start, end=end, first_step=first, stop_step=stop))
+                bad.append(f"{w} start = {f.start!r}, end = {f.end!r}: the window contains no measurement "
+                           f"time (measurements are taken every Ts = {Ts:g} s)")
+                continue
+            dropouts.append(Dropout(uavs=tuple(k - 1 for k in numbers), start=f.start, end=f.end,
+                                    first_step=first, stop_step=stop))
         else:
-            check_keys(tab, w, required=("kind", "uav", "time"),
-                       optional=("range_offset_sigma", "bearing_offset_sigma"))
-            uav = as_int(tab["uav"], "uav", w, ge=1, le=n) - 1
-            time = _fault_time(tab["time"], "time", duration, w)
-            r_sig = as_float(tab.get("range_offset_sigma", 0.0), "range_offset_sigma", w)
-            b_sig = as_float(tab.get("bearing_offset_sigma", 0.0), "bearing_offset_sigma", w)
-            sensor = sensors[uav]
-            if r_sig == 0.0 and b_sig == 0.0:
-                raise ConfigError(f"{w} outlier with range_offset_sigma = bearing_offset_sigma = 0 "
-                                  "changes nothing; give at least one non-zero offset")
-            if r_sig != 0.0 and not sensor.has_range:
-                raise ConfigError(f"{w} range_offset_sigma = {tab['range_offset_sigma']!r}: UAV {uav + 1}'s "
-                                  f"sensor ({sensor.kind}) does not measure range")
-            if b_sig != 0.0 and not sensor.has_bearing:
-                raise ConfigError(f"{w} bearing_offset_sigma = {tab['bearing_offset_sigma']!r}: UAV {uav + 1}'s "
-                                  f"sensor ({sensor.kind}) does not measure bearing")
-            outliers.append(Outlier(uav=uav, step=int(round(time / Ts)),
-                                    range_offset=r_sig * sensor.sigma_range,
-                                    bearing_offset=b_sig * sensor.sigma_bearing))
-    return FaultSchedule(dropouts=tuple(dropouts), outliers=tuple(outliers))
+            sensor = sensors[f.uav - 1]
+            if f.range_offset_sigma != 0.0 and not sensor.has_range:
+                bad.append(f"{w} range_offset_sigma = {f.range_offset_sigma!r}: UAV {f.uav}'s sensor "
+                           f"({sensor.kind}) does not measure range")
+                continue
+            if f.bearing_offset_sigma != 0.0 and not sensor.has_bearing:
+                bad.append(f"{w} bearing_offset_sigma = {f.bearing_offset_sigma!r}: UAV {f.uav}'s sensor "
+                           f"({sensor.kind}) does not measure bearing")
+                continue
+            outliers.append(Outlier(uav=f.uav - 1, step=int(round(f.time / Ts)),
+                                    range_offset=f.range_offset_sigma * sensor.sigma_range,
+                                    bearing_offset=f.bearing_offset_sigma * sensor.sigma_bearing))
+    return FaultSchedule(dropouts=tuple(dropouts), outliers=tuple(outliers)), bad
 
 
 def _first_step_at_or_after(t: float, Ts: float) -> int:
     """Smallest k with ``k * Ts >= t`` (to 1e-9 Ts)."""
     return int(math.ceil(t / Ts - 1e-9))
-
-
-def _fault_time(value: Any, name: str, duration: float, where: str) -> float:
-    return as_float(value, name, where, ge=0, le=duration)
-
-
-def _parse_uav_list(value: Any, n: int, where: str) -> tuple[int, ...]:
-    if value == "all":
-        return tuple(range(n))
-    if not isinstance(value, list) or not value:
-        raise ConfigError(f"{where} uavs = {value!r}: must be \"all\" or a non-empty list of "
-                          f"UAV numbers 1..{n}")
-    out = []
-    for j, v in enumerate(value):
-        k = as_int(v, f"uavs[{j}]", where, ge=1, le=n) - 1
-        if k in out:
-            raise ConfigError(f"{where} uavs = {value!r}: UAV {v} is listed twice")
-        out.append(k)
-    return tuple(out)

@@ -1,13 +1,20 @@
-"""Scenarios: TOML files loaded into validated, frozen dataclasses.
+"""Scenarios: a TOML file validated once into a frozen :class:`Scenario`.
 
-A scenario fixes everything about one closed-loop experiment except the seed:
-the sample time and duration, the true target, the filter's prior, the UAV
-fleet with its sensors, and which controller flies it (with the settings of
-every controller family in their own tables), and optionally scheduled
-sensor faults (``[[fault]]`` tables, see :mod:`sim.faults`). See ``examples/two_uavs.toml``
-for an annotated file. Every value is checked at load time; a bad one is
-refused with one line naming the file, the field, the value and what is
-allowed (:class:`ocp.validation.ConfigError`).
+A scenario fixes everything about one closed-loop experiment except the seed: the sample time
+and duration, the true target, the filter's prior, the UAV fleet with its sensors, which
+controller flies it, the settings of every planner family in their own tables, and optionally
+scheduled sensor faults (``[[fault]]``, see :mod:`uavtrack.sim.config.faults`). The tables are
+declared in :mod:`uavtrack.sim.config.tables` (and by the planners for theirs); see
+``examples/two_uavs.toml`` for an annotated file and ``docs/scenarios.md`` for every key.
+
+Every value is checked when the file is loaded. All problems of a file are reported at once,
+one line each, naming the file, the table, the field, the value and what is allowed
+(:class:`~uavtrack.core.errors.ConfigError`)::
+
+    examples/two_uavs.toml: [uav.1] w_max = -0.35: must be a finite number > 0
+
+:meth:`Scenario.to_dict` is the scenario as resolved: every default filled in, so an explicit
+default and an omitted one give the same dict (and the same config hash).
 """
 from __future__ import annotations
 
@@ -16,98 +23,93 @@ import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from types import MappingProxyType
+from typing import Any, Mapping
 
 import numpy as np
+from pydantic import ValidationError
 
-from uavtrack.estimation.linalg import is_spd
-from uavtrack.estimation.sensors import SENSOR_KINDS, SensorModel
+from uavtrack.core.errors import ConfigError
+from uavtrack.core.settings import Settings, problems
+from uavtrack.estimation.sensors import SensorModel
 from uavtrack.estimation.target_model import TargetModel
 from uavtrack.ocp.uav_model import UAVParams
-from uavtrack.ocp.config import (ConfigError, as_bool, as_choice, as_float, as_int, as_vector,
-                            check_keys, where_prefix)
-from uavtrack.sim.config.faults import FaultSchedule, parse_faults
+from uavtrack.sim.config.faults import FaultSchedule, build_schedule
+from uavtrack.sim.config.tables import (ControllerTable, FaultTable, FilterTable, FleetTable, RunTable,
+                                        TargetTable, UAVStart)
+from uavtrack.sim.planners.registry import PlannerContext, controller_entry, known_controllers, known_sections
 
-_TOP_KEYS = ("name", "description", "Ts", "duration", "seed", "target", "filter", "sensor",
-             "fleet", "uav", "controller", "fault")
-_FLEET_KEYS = ("v0", "dv_max", "w_max", "tau_v", "tau_w", "dropout_probability")
-_SENSOR_KEYS = ("kind", "sigma_range", "sigma_bearing_deg", "min_range")
-
-_DEFAULT_FLEET = dict(v0=100.0, dv_max=10.0, w_max=0.35, tau_v=0.5, tau_w=0.5,
-                      dropout_probability=0.0)
-_DEFAULT_SENSOR = dict(kind="range_bearing", sigma_range=20.0, sigma_bearing_deg=0.3, min_range=1.0)
+# Tables every scenario may hold, by key; planner tables ([nmpc], [lvfg], plug-ins') come from the registry.
+_TABLES: dict[str, type[Settings]] = {"target": TargetTable, "filter": FilterTable, "sensor": SensorModel,
+                                      "fleet": FleetTable, "controller": ControllerTable}
+FAULT_KINDS = ("dropout", "outlier")
 
 
-@dataclass(frozen=True)
-class TargetSpec:
-    """True target at t = 0: position (m), speed (m/s), heading (rad), noise q ((m/s^2)^2)."""
+class _FaultList(Settings):
+    """Only to name the fields of a fault in error messages."""
 
-    position: tuple[float, float]
-    speed: float
-    heading: float
-    process_noise_q: float
-
-    @property
-    def initial_state(self) -> np.ndarray:
-        """``[x, vx, y, vy]`` at t = 0, shape (4,)."""
-        return np.array([self.position[0], self.speed * math.cos(self.heading),
-                         self.position[1], self.speed * math.sin(self.heading)])
-
-
-def _equal_fields(a, b) -> bool:
-    """Field-wise equality of two dataclasses of the same type, comparing arrays by value."""
-    if type(a) is not type(b):
-        return NotImplemented
-    for name in a.__dataclass_fields__:
-        x, y = getattr(a, name), getattr(b, name)
-        if isinstance(x, np.ndarray) or isinstance(y, np.ndarray):
-            if not np.array_equal(x, y):
-                return False
-        elif x != y:
-            return False
-    return True
-
-
-@dataclass(frozen=True)
-class FilterSpec:
-    """The EIF's prior and gate. P0 (4, 4) in (m, m/s)^2 units."""
-
-    P0: np.ndarray
-    initial_estimate: str          # "sampled": truth + N(0, P0) draw; "truth": the true state
-    gate_probability: float | None  # None: no innovation gate
-
-    __eq__ = _equal_fields   # P0 is an array: compare by value
+    fault: list[FaultTable] = []
 
 
 @dataclass(frozen=True)
 class UAVSpec:
-    """One UAV: initial state ``[x, y, psi, v, omega]``, performance, sensor, dropout."""
+    """One UAV: initial state ``[x, y, psi, v, omega]`` (5,), performance, sensor, dropout probability."""
 
     initial_state: np.ndarray
     params: UAVParams
     sensor: SensorModel
     dropout_probability: float
 
-    __eq__ = _equal_fields   # initial_state is an array: compare by value
+    def __eq__(self, other):
+        if not isinstance(other, UAVSpec):
+            return NotImplemented
+        return (np.array_equal(self.initial_state, other.initial_state) and self.params == other.params
+                and self.sensor == other.sensor and self.dropout_probability == other.dropout_probability)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Scenario:
-    """A complete, validated experiment description (see module docstring)."""
+    """A complete, validated experiment description (see the module docstring).
 
-    name: str
-    Ts: float
-    duration: float
-    seed: int
-    target: TargetSpec
-    filter: FilterSpec
+    Build it with :func:`load_scenario` or :meth:`from_dict`; change it with :meth:`replace`.
+    """
+
+    run: RunTable
+    target: TargetTable
+    filter: FilterTable
+    sensor: SensorModel           # the fleet's sensor; a UAV may override it
+    fleet: FleetTable
     uavs: tuple[UAVSpec, ...]
     controller: str
-    raw: dict[str, Any] = field(repr=False, compare=False)
+    sections: Mapping[str, Settings]   # planner tables given in the file ([nmpc], [lvfg], ...)
+    faults: FaultSchedule = FaultSchedule()
+    fault_tables: tuple = ()
+    uav_overrides: tuple[Mapping[str, Any], ...] = ()
     source: str = field(default="", compare=False)   # provenance only, not content
-    faults: FaultSchedule = FaultSchedule()     # scheduled sensor faults, see sim.faults
 
-    # -------------------------------------------------------------- derived
+    # ------------------------------------------------------------ basics
+    @property
+    def name(self) -> str:
+        return self.run.name or (Path(self.source).stem if self.source else "scenario")
+
+    @property
+    def description(self) -> str:
+        return self.run.description
+
+    @property
+    def Ts(self) -> float:
+        """Sample time (s)."""
+        return self.run.Ts
+
+    @property
+    def duration(self) -> float:
+        """Simulated time of a run (s)."""
+        return self.run.duration
+
+    @property
+    def seed(self) -> int:
+        return self.run.seed
+
     @property
     def n_uavs(self) -> int:
         return len(self.uavs)
@@ -116,6 +118,16 @@ class Scenario:
     def steps(self) -> int:
         """Number of control steps K = duration / Ts."""
         return int(round(self.duration / self.Ts))
+
+    @property
+    def prior_covariance(self) -> np.ndarray:
+        """P0 (4, 4) of the filter's prior, (m, m/s)^2 units."""
+        return self.filter.covariance
+
+    @property
+    def gate_probability(self) -> float | None:
+        """Probability mass inside the filter's innovation gate; None: no gate."""
+        return self.filter.gate
 
     @property
     def target_model(self) -> TargetModel:
@@ -144,48 +156,88 @@ class Scenario:
         """(n, 2) upper control bounds, eq. (2)."""
         return np.array([u.params.control_upper for u in self.uavs])
 
-    def section(self, name: str) -> dict[str, Any]:
-        """The raw (validated) table of a controller family, e.g. ``"nmpc"``; {} if absent."""
-        return copy.deepcopy(self.raw.get(name, {}))
+    # ---------------------------------------------------------- planners
+    def section(self, name: str) -> Settings | None:
+        """The parsed planner table ``[name]`` (its defaults if the file has none; None if unknown)."""
+        if name in self.sections:
+            return self.sections[name]
+        entry = known_sections().get(name)
+        return entry.model() if entry is not None else None
 
-    def to_dict(self) -> dict[str, Any]:
-        """The scenario as plain data; ``Scenario.from_dict(s.to_dict()) == s``.
+    def planner_context(self, controller: str | None = None) -> PlannerContext:
+        """What controller ``controller`` (default: the scenario's) may know: no true target."""
+        entry = controller_entry(self.controller if controller is None else controller)
+        return PlannerContext(Ts=self.Ts, uav_params=self.uav_params, sensors=self.sensors,
+                              target_model=self.target_model,
+                              settings=self.section(entry.section) if entry.section else None)
 
-        The resolved ``name`` is included even when the source left it to
-        default (to the file's stem), so a copy saved elsewhere keeps it.
+    # ------------------------------------------------------------- data
+    def to_dict(self, sections: str = "all") -> dict[str, Any]:
+        """The scenario as resolved plain data; ``Scenario.from_dict(s.to_dict()) == s``.
+
+        Every table has every default filled in; a ``[[uav]]`` holds its initial state and only
+        the values that differ from ``[fleet]`` and ``[sensor]``. ``sections``: ``"all"`` keeps
+        the planner tables of the file; ``"flown"`` keeps only the table of the scenario's
+        controller (with its defaults), which is all a run depends on.
         """
-        raw = copy.deepcopy(self.raw)
-        if "name" not in raw:
-            raw = {"name": self.name, **raw}
-        return raw
+        out: dict[str, Any] = self.run.to_table()
+        out["name"] = self.name
+        for key in ("target", "filter", "sensor", "fleet"):
+            out[key] = getattr(self, key).to_table()
+        out["controller"] = {"name": self.controller}
+        out["uav"] = [copy.deepcopy(dict(o)) for o in self.uav_overrides]
+        if sections == "all":
+            names = list(self.sections)
+        elif sections == "flown":
+            entry = controller_entry(self.controller)
+            names = [entry.section] if entry.section else []
+        else:
+            raise ValueError(f"sections = {sections!r}: allowed: 'all', 'flown'")
+        for name in names:
+            out[name] = self.section(name).to_table()
+        if self.fault_tables:
+            out["fault"] = [f.to_table() for f in self.fault_tables]
+        return out
 
-    def to_toml(self) -> str:
+    def to_toml(self, sections: str = "all") -> str:
         """The scenario as a TOML document; :func:`load_scenario` on it gives this scenario back."""
         import tomli_w
-        return tomli_w.dumps(self.to_dict())
+        return tomli_w.dumps(self.to_dict(sections))
 
-    def replace(self, **changes: Any) -> "Scenario":
-        """A new validated scenario with top-level keys changed (e.g. ``duration=200.0``).
+    def __eq__(self, other):
+        if not isinstance(other, Scenario):
+            return NotImplemented
+        return self.to_dict() == other.to_dict()
 
-        ``controller="ipopt"`` sets ``[controller] name``.
+    def replace(self, changes: Mapping[str, Any] | None = None, /, **keywords: Any) -> "Scenario":
+        """A new validated scenario with settings changed.
+
+        Keys are dotted paths into the file's tables, array entries counted from 1 as in the
+        error messages: ``{"nmpc.options.fatrop.codegen": True, "uav.2.v0": 90.0}``. Keywords
+        change top-level keys; ``controller="fatrop"`` sets ``[controller] name``::
+
+            s = load_scenario("examples/two_uavs.toml").replace({"nmpc.horizon": 12}, controller="fatrop")
         """
-        raw = copy.deepcopy(self.raw)
-        for key, value in changes.items():
-            if key == "controller":
-                raw.setdefault("controller", {})["name"] = value
-            else:
-                raw[key] = value
-        return Scenario.from_dict(raw, source=self.source)
+        doc = self.to_dict()
+        items = dict(changes or {})
+        for key, value in keywords.items():
+            items["controller.name" if key == "controller" else key] = value
+        for key, value in items.items():
+            _set_path(doc, key, value)
+        return Scenario.from_dict(doc, source=self.source)
 
-    # --------------------------------------------------------------- loading
+    # ---------------------------------------------------------- loading
     @classmethod
-    def from_dict(cls, raw: dict[str, Any], source: str = "") -> "Scenario":
-        """Validate ``raw`` (the TOML document as a dict) and build the scenario."""
+    def from_dict(cls, raw: Mapping[str, Any], source: str = "") -> "Scenario":
+        """Validate ``raw`` (the TOML document as a dict) and build the scenario.
+
+        ConfigError with one line per problem, each prefixed by ``source`` if given.
+        """
         try:
-            return _parse(copy.deepcopy(raw), source)
+            return _parse(copy.deepcopy(dict(raw)), source)
         except ConfigError as err:
             if source:
-                raise ConfigError(f"{source}: {err}") from None
+                raise ConfigError("\n".join(f"{source}: {line}" for line in err.problems)) from None
             raise
 
 
@@ -193,142 +245,153 @@ def load_scenario(path: str | Path) -> Scenario:
     """Read and validate a scenario TOML file; ConfigError on any problem."""
     p = Path(path)
     if not p.is_file():
-        raise ConfigError(f"{p}: scenario file not found" if not p.exists()
-                          else f"{p}: is not a file")
+        raise ConfigError(f"{p}: scenario file not found" if not p.exists() else f"{p}: is not a file")
     try:
         raw = tomllib.loads(p.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"{p}: not valid TOML: {err}") from None
     except UnicodeDecodeError:
         raise ConfigError(f"{p}: not a text (UTF-8) file") from None
+    except OSError as err:
+        raise ConfigError(f"{p}: cannot be read ({err.strerror or err})") from None
     return Scenario.from_dict(raw, source=str(p))
 
 
-# ----------------------------------------------------------------- parsing
-def _table(raw: dict, key: str, where: str) -> dict:
-    value = raw.get(key, {})
-    if not isinstance(value, dict):
-        raise ConfigError(f"{where}{key} must be a table, got {value!r}")
-    return value
+# ------------------------------------------------------------------ parsing
+def _set_path(doc: dict, key: str, value: Any) -> None:
+    parts = key.split(".")
+    node: Any = doc
+    for i, part in enumerate(parts):
+        last = i == len(parts) - 1
+        if isinstance(node, list):
+            if not part.isdigit() or not 1 <= int(part) <= len(node):
+                raise ConfigError(f"replace {key!r}: {'.'.join(parts[:i])} has entries 1..{len(node)}; "
+                                  f"got {part!r}")
+            if last:
+                node[int(part) - 1] = value
+            else:
+                node = node[int(part) - 1]
+            continue
+        if not isinstance(node, dict):
+            raise ConfigError(f"replace {key!r}: {'.'.join(parts[:i])} is not a table")
+        if last:
+            node[part] = value
+        else:
+            node = node.setdefault(part, {})
 
 
-def _parse_sensor(table: dict, base: dict, where: str) -> SensorModel:
-    check_keys(table, where, optional=_SENSOR_KEYS)
-    merged = {**base, **table}
-    kind = as_choice(merged["kind"], "kind", SENSOR_KINDS, where)
-    sr = as_float(merged["sigma_range"], "sigma_range", where, gt=0)
-    sb = as_float(merged["sigma_bearing_deg"], "sigma_bearing_deg", where, gt=0, lt=180)
-    mr = as_float(merged["min_range"], "min_range", where, ge=0)
-    return SensorModel(kind=kind, sigma_range=sr, sigma_bearing=math.radians(sb), min_range=mr)
+class _Problems:
+    """Collects problem lines; raises them all at once."""
 
+    def __init__(self):
+        self.lines: list[str] = []
 
-def _parse_fleet_values(table: dict, base: dict, where: str) -> dict:
-    merged = {**base, **{k: v for k, v in table.items() if k in _FLEET_KEYS}}
-    out = {}
-    for key in ("v0", "dv_max", "w_max", "tau_v", "tau_w"):
-        out[key] = as_float(merged[key], key, where, gt=0)
-    if out["dv_max"] >= out["v0"]:
-        raise ConfigError(f"{where_prefix(where)}dv_max = {out['dv_max']!r}: must be < v0 = {out['v0']!r} "
-                          "(the slowest commanded speed must stay positive)")
-    out["dropout_probability"] = as_float(merged["dropout_probability"], "dropout_probability",
-                                          where, ge=0, le=1)
-    return out
+    def validate(self, model, value: Any, where: str = "", also_allowed=()):
+        try:
+            return model.model_validate(value)
+        except ValidationError as err:
+            self.lines.extend(problems(err, model, where, also_allowed))
+            return None
+
+    def raise_if_any(self) -> None:
+        if self.lines:
+            raise ConfigError("\n".join(dict.fromkeys(self.lines)))
 
 
 def _parse(raw: dict, source: str) -> Scenario:
-    from uavtrack.sim.planners.registry import known_controllers, known_sections, parse_section
-
     sections = known_sections()
-    check_keys(raw, "", required=("Ts", "duration", "target", "uav"),
-               optional=[k for k in _TOP_KEYS if k not in ("Ts", "duration", "target", "uav")]
-               + list(sections))
-    name = raw.get("name", Path(source).stem if source else "scenario")
-    if not isinstance(name, str) or not name:
-        raise ConfigError(f"name = {name!r}: must be a non-empty string")
-    if "description" in raw and not isinstance(raw["description"], str):
-        raise ConfigError(f"description = {raw['description']!r}: must be a string")
-    Ts = as_float(raw["Ts"], "Ts", gt=0)
-    duration = as_float(raw["duration"], "duration", gt=0)
-    if duration < Ts:
-        raise ConfigError(f"duration = {raw['duration']!r}: must be at least one sample time Ts = {Ts:g} s")
-    seed = as_int(raw.get("seed", 0), "seed", ge=0)
+    bad = _Problems()
+    table_keys = set(_TABLES) | set(sections) | {"uav", "fault"}
+    top = {k: v for k, v in raw.items() if k not in table_keys}
+    run = bad.validate(RunTable, top, also_allowed=sorted(table_keys))
+    for key in sorted(table_keys & set(raw)):
+        if key not in ("uav", "fault") and not isinstance(raw[key], dict):
+            bad.lines.append(f"{key} = {raw[key]!r}: must be a table ([{key}])")
+    parsed = {key: bad.validate(model, raw.get(key, {}) if isinstance(raw.get(key, {}), dict) else {}, f"[{key}]")
+              for key, model in _TABLES.items()}
+    if "target" not in raw:
+        bad.lines.append("missing required key 'target'")
+    planner_tables = {name: bad.validate(sections[name].model, raw[name], f"[{name}]")
+                      for name in sections if name in raw and isinstance(raw[name], dict)}
 
-    # target
-    tt = _table(raw, "target", "")
-    w = "[target]"
-    check_keys(tt, w, required=("position", "speed"), optional=("heading_deg", "process_noise_q"))
-    pos = as_vector(tt["position"], "position", 2, w)
-    target = TargetSpec(position=(pos[0], pos[1]), speed=as_float(tt["speed"], "speed", w, ge=0),
-                        heading=math.radians(as_float(tt.get("heading_deg", 0.0), "heading_deg", w)),
-                        process_noise_q=as_float(tt.get("process_noise_q", 0.01), "process_noise_q", w, gt=0))
-
-    # filter
-    ft = _table(raw, "filter", "")
-    w = "[filter]"
-    check_keys(ft, w, optional=("P0_diag", "P0", "initial_estimate", "gating", "gate_probability"))
-    if "P0" in ft and "P0_diag" in ft:
-        raise ConfigError(f"{w} give either P0 or P0_diag, not both")
-    if "P0" in ft:
-        rows = ft["P0"]
-        if not isinstance(rows, list) or len(rows) != 4:
-            raise ConfigError(f"{w} P0 = {rows!r}: must be a 4x4 list of lists")
-        P0 = np.array([as_vector(r, f"P0[{i}]", 4, w) for i, r in enumerate(rows)])
-    else:
-        P0 = np.diag(as_vector(ft.get("P0_diag", [100.0, 50.0, 100.0, 50.0]), "P0_diag", 4, w))
-    if not is_spd(P0):
-        raise ConfigError(f"{w} P0 = {P0.tolist()!r}: must be symmetric positive definite")
-    init = as_choice(ft.get("initial_estimate", "sampled"), "initial_estimate", ("sampled", "truth"), w)
-    gating = as_bool(ft.get("gating", True), "gating", w)
-    gp = as_float(ft.get("gate_probability", 0.9999), "gate_probability", w, gt=0, lt=1)
-    filt = FilterSpec(P0=P0, initial_estimate=init, gate_probability=gp if gating else None)
-
-    # sensors and fleet defaults
-    st = _table(raw, "sensor", "")
-    base_sensor = _parse_sensor(st, _DEFAULT_SENSOR, "[sensor]")
-    base_sensor_dict = {**_DEFAULT_SENSOR, **st}
-    fl = _table(raw, "fleet", "")
-    check_keys(fl, "[fleet]", optional=_FLEET_KEYS)
-    fleet_base = _parse_fleet_values(fl, _DEFAULT_FLEET, "[fleet]")
-
-    uav_tables = raw["uav"]
-    if not isinstance(uav_tables, list) or not uav_tables:
-        raise ConfigError("uav must be a non-empty array of tables ([[uav]] entries)")
-    uavs = []
-    for i, ut in enumerate(uav_tables):
+    # [[uav]]: each entry is [fleet] and [sensor] with its own overrides
+    uav_raw = raw.get("uav")
+    uavs: list[UAVSpec] = []
+    overrides: list[dict] = []
+    fleet_keys = set(FleetTable.model_fields)
+    if not isinstance(uav_raw, list) or not uav_raw or not all(isinstance(u, dict) for u in uav_raw):
+        bad.lines.append("missing required key 'uav'" if uav_raw is None else
+                         f"uav = {uav_raw!r}: must be a non-empty array of tables ([[uav]] entries)")
+        uav_raw = []
+    fleet, sensor = parsed["fleet"], parsed["sensor"]
+    for i, entry in enumerate(uav_raw):
         w = f"[uav.{i + 1}]"
-        if not isinstance(ut, dict):
-            raise ConfigError(f"{w} must be a table")
-        check_keys(ut, w, required=("initial_state",), optional=_FLEET_KEYS + ("sensor",))
-        state = np.array(as_vector(ut["initial_state"], "initial_state", 5, w))
-        vals = _parse_fleet_values(ut, fleet_base, w)
-        sens_tab = ut.get("sensor", {})
-        if not isinstance(sens_tab, dict):
-            raise ConfigError(f"{w} sensor must be a table")
-        sensor = _parse_sensor(sens_tab, base_sensor_dict, f"{w}.sensor") if sens_tab else base_sensor
-        rng0 = math.hypot(target.position[0] - state[0], target.position[1] - state[1])
-        if rng0 <= max(sensor.min_range, 0.0) or rng0 == 0.0:
-            raise ConfigError(f"{w} initial_state = {state.tolist()!r}: starts {rng0:g} m from the target; "
-                              f"must be farther than the sensor's min_range = {sensor.min_range:g} m")
-        if state[3] <= 0:
-            raise ConfigError(f"{w} initial_state speed = {state[3]!r}: must be > 0")
-        params = UAVParams(v0=vals["v0"], dv_max=vals["dv_max"], w_max=vals["w_max"],
-                           tau_v=vals["tau_v"], tau_w=vals["tau_w"])
-        uavs.append(UAVSpec(initial_state=state, params=params, sensor=sensor,
-                            dropout_probability=vals["dropout_probability"]))
+        unknown = sorted(set(entry) - fleet_keys - {"initial_state", "sensor"})
+        for key in unknown:
+            bad.lines.append(f"{w} unknown key {key!r}; allowed keys: initial_state, sensor, "
+                             f"{', '.join(fleet_keys_sorted())}")
+        start = bad.validate(UAVStart, {k: v for k, v in entry.items() if k == "initial_state"}, w)
+        own = {k: v for k, v in entry.items() if k in fleet_keys}
+        own_sensor = entry.get("sensor", {})
+        if not isinstance(own_sensor, dict):
+            bad.lines.append(f"{w} sensor = {own_sensor!r}: must be a table ([uav.{i + 1}.sensor])")
+            own_sensor = {}
+        if fleet is None or sensor is None:
+            continue
+        uav_fleet = bad.validate(FleetTable, {**fleet.to_table(), **own}, w)
+        uav_sensor = bad.validate(SensorModel, {**sensor.to_table(), **own_sensor}, f"{w[:-1]}.sensor]")
+        if start is None or uav_fleet is None or uav_sensor is None:
+            continue
+        uavs.append(UAVSpec(initial_state=np.array(start.initial_state, dtype=float), params=uav_fleet.params,
+                            sensor=uav_sensor, dropout_probability=uav_fleet.dropout_probability))
+        record = {"initial_state": list(start.initial_state)}
+        record.update({k: v for k, v in uav_fleet.to_table().items() if v != getattr(fleet, k)})
+        sensor_diff = {k: v for k, v in uav_sensor.to_table().items() if v != getattr(sensor, k)}
+        if sensor_diff:
+            record["sensor"] = sensor_diff
+        overrides.append(record)
 
-    ct = _table(raw, "controller", "")
-    check_keys(ct, "[controller]", optional=("name",))
-    controller = as_choice(ct.get("name", "cruise"), "name", known_controllers(), "[controller]")
+    fault_tables = []
+    if "fault" in raw:
+        if not isinstance(raw["fault"], list):
+            bad.lines.append("fault must be an array of tables ([[fault]] entries)")
+        elif not all(isinstance(f, dict) for f in raw["fault"]):
+            bad.lines.extend(f"[fault.{i + 1}] must be a table" for i, f in enumerate(raw["fault"])
+                             if not isinstance(f, dict))
+        else:
+            try:
+                fault_tables = _FaultList.model_validate({"fault": raw["fault"]}).fault
+            except ValidationError as err:
+                bad.lines.extend(problems(err, _FaultList, tags=FAULT_KINDS))
+    bad.raise_if_any()
 
-    faults = parse_faults(raw["fault"], [u.sensor for u in uavs], Ts, duration) if "fault" in raw \
-        else FaultSchedule()
-
-    scenario = Scenario(name=name, Ts=Ts, duration=duration, seed=seed, target=target, filter=filt,
-                        uavs=tuple(uavs), controller=controller, raw=raw, source=source, faults=faults)
-    for sec in sections:
-        if sec in raw:
-            tab = raw[sec]
-            if not isinstance(tab, dict):
-                raise ConfigError(f"{sec} must be a table")
-            parse_section(sec, tab, scenario)
+    # rules between tables
+    target = parsed["target"]
+    for i, u in enumerate(uavs):
+        rng0 = math.hypot(target.position[0] - u.initial_state[0], target.position[1] - u.initial_state[1])
+        if rng0 <= max(u.sensor.min_range, 0.0) or rng0 == 0.0:
+            bad.lines.append(f"[uav.{i + 1}] initial_state = {u.initial_state.tolist()!r}: starts {rng0:g} m "
+                             f"from the target; must be farther than the sensor's min_range = "
+                             f"{u.sensor.min_range:g} m")
+    controller = parsed["controller"].name
+    if controller not in known_controllers():
+        bad.lines.append(f"[controller] name = {controller!r}: unknown; allowed: {', '.join(known_controllers())}")
+    schedule, fault_problems = build_schedule(fault_tables, [u.sensor for u in uavs], run.Ts, run.duration)
+    bad.lines.extend(fault_problems)
+    bad.raise_if_any()
+    scenario = Scenario(run=run, target=target, filter=parsed["filter"], sensor=sensor, fleet=fleet,
+                        uavs=tuple(uavs), controller=controller, sections=MappingProxyType(planner_tables),
+                        faults=schedule, fault_tables=tuple(fault_tables),
+                        uav_overrides=tuple(MappingProxyType(o) for o in overrides), source=source)
+    for name, settings in planner_tables.items():
+        check = sections[name].check
+        if check is not None:
+            context = PlannerContext(Ts=run.Ts, uav_params=scenario.uav_params, sensors=scenario.sensors,
+                                     target_model=scenario.target_model, settings=settings)
+            bad.lines.extend(check(settings, context))
+    bad.raise_if_any()
     return scenario
+
+
+def fleet_keys_sorted() -> list[str]:
+    return list(FleetTable.model_fields)

@@ -31,29 +31,23 @@ forward. Commands are always clipped to the actuator bounds of eq. (2).
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any, Literal
 
 import numpy as np
+from pydantic import Field
 
+from uavtrack.core.settings import Settings
+from uavtrack.estimation.geometry import wrap_angle
 from uavtrack.ocp.protocol import ControlStats
 from uavtrack.ocp.uav_model import saturate
-from uavtrack.ocp.config import ConfigError, as_bool, as_choice, as_float, check_keys
-from uavtrack.sim.planners.registry import register_controller, register_section
+from uavtrack.sim.planners.registry import PlannerContext, register_controller, register_section
 
-if TYPE_CHECKING:
-    from uavtrack.sim.config.scenario import Scenario
-
-FEED_FORWARD_CHOICES = ("derived", "paper")
-COORDINATION_CHOICES = ("none", "phase")
 SECTION = "lvfg"
-_WHERE = "[lvfg]"
 _TINY_RANGE = 1e-9   # m; keeps the field finite exactly at the centre
 
 
 # ------------------------------------------------------------------ settings
-@dataclass(frozen=True)
-class LVFGSettings:
+class LVFGSettings(Settings):
     """Options of the LVFG baseline (the ``[lvfg]`` scenario table).
 
     Attributes
@@ -98,72 +92,31 @@ class LVFGSettings:
         then oscillates by about ``R0 |v_T| / v`` (6 % at 8.5 m/s).
     """
 
-    standoff_radius: float = 20000.0
-    desired_speed: float = 110.0
-    heading_gain: float = 0.2
-    feed_forward: str = "derived"
-    coordination: str = "none"
-    phase_gain: float = 0.002
-    phase_nominal_speed: float | None = None
-    target_velocity_feedforward: bool = True
-
-    def __post_init__(self):
-        as_float(self.standoff_radius, "standoff_radius", _WHERE, gt=0)
-        as_float(self.desired_speed, "desired_speed", _WHERE, gt=0)
-        as_float(self.heading_gain, "heading_gain", _WHERE, gt=0)
-        as_choice(self.feed_forward, "feed_forward", FEED_FORWARD_CHOICES, _WHERE)
-        as_choice(self.coordination, "coordination", COORDINATION_CHOICES, _WHERE)
-        as_float(self.phase_gain, "phase_gain", _WHERE, gt=0)
-        if self.phase_nominal_speed is not None:
-            as_float(self.phase_nominal_speed, "phase_nominal_speed", _WHERE, gt=0)
-        as_bool(self.target_velocity_feedforward, "target_velocity_feedforward", _WHERE)
+    standoff_radius: float = Field(20000.0, gt=0, description="m, R0, radius of the loiter circle (paper: 20 km)")
+    desired_speed: float = Field(110.0, gt=0, description="m/s, v_d, every UAV's speed command without "
+                                                          "coordination (paper: 110)")
+    heading_gain: float = Field(0.2, gt=0, description="1/s, k, gain on the wrapped heading error in eq. (40)")
+    feed_forward: Literal["derived", "paper"] = Field("derived", description="yaw-rate feed-forward: the "
+                                                      "field heading's rate, or eq. (40) as printed")
+    coordination: Literal["none", "phase"] = Field("none", description="fixed speed (the paper), or Frew's "
+                                                   "phase-coordinated speeds")
+    phase_gain: float = Field(0.002, gt=0, description="1/s, k_phase of the phase-coordination speed law")
+    phase_nominal_speed: float | None = Field(None, gt=0, description="m/s, speed about which phase "
+                                              "coordination adjusts (default: each UAV's v0)")
+    target_velocity_feedforward: bool = Field(True, description="steer the field in the estimated target's frame")
 
 
-_KEYS = tuple(LVFGSettings.__dataclass_fields__)
-
-
-def _check_speed_within_bounds(value: float, name: str, lower: np.ndarray, upper: np.ndarray) -> None:
-    lo, hi = float(np.max(lower)), float(np.min(upper))
-    if not (lo <= value <= hi):
-        raise ConfigError(f"{_WHERE} {name} = {value!r}: must lie within every UAV's speed bounds "
-                          f"[{lo:g}, {hi:g}] m/s (v0 - dv_max, v0 + dv_max)")
-
-
-def parse_lvfg_section(table: dict, scenario: "Scenario") -> LVFGSettings:
-    """Validate the ``[lvfg]`` table of ``scenario`` and return its settings.
-
-    Unknown keys and bad values raise :class:`ConfigError` with one line
-    naming the key; speeds must be flyable by every UAV of the scenario.
-    """
-    check_keys(table, _WHERE, optional=_KEYS)
-    d = LVFGSettings()
-    values: dict[str, Any] = {}
-    for key in ("standoff_radius", "desired_speed", "heading_gain", "phase_gain"):
-        values[key] = as_float(table.get(key, getattr(d, key)), key, _WHERE, gt=0)
-    values["feed_forward"] = as_choice(table.get("feed_forward", d.feed_forward), "feed_forward",
-                                       FEED_FORWARD_CHOICES, _WHERE)
-    values["coordination"] = as_choice(table.get("coordination", d.coordination), "coordination",
-                                       COORDINATION_CHOICES, _WHERE)
-    values["target_velocity_feedforward"] = as_bool(
-        table.get("target_velocity_feedforward", d.target_velocity_feedforward),
-        "target_velocity_feedforward", _WHERE)
-    if "phase_nominal_speed" in table:
-        values["phase_nominal_speed"] = as_float(table["phase_nominal_speed"], "phase_nominal_speed",
-                                                 _WHERE, gt=0)
-    settings = LVFGSettings(**values)
-    lower, upper = scenario.control_lower[:, 0], scenario.control_upper[:, 0]
-    _check_speed_within_bounds(settings.desired_speed, "desired_speed", lower, upper)
-    if settings.phase_nominal_speed is not None:
-        _check_speed_within_bounds(settings.phase_nominal_speed, "phase_nominal_speed", lower, upper)
-    return settings
+def check_speeds(settings: LVFGSettings, context: PlannerContext):
+    """Problems of ``[lvfg]`` speeds that some UAV cannot fly (one line each)."""
+    lo, hi = float(np.max(context.control_lower[:, 0])), float(np.min(context.control_upper[:, 0]))
+    for name in ("desired_speed", "phase_nominal_speed"):
+        value = getattr(settings, name)
+        if value is not None and not (lo <= value <= hi):
+            yield (f"[lvfg] {name} = {value!r}: must lie within every UAV's speed bounds [{lo:g}, {hi:g}] m/s "
+                   "(v0 - dv_max, v0 + dv_max)")
 
 
 # ------------------------------------------------------------------ geometry
-def wrap_angle(angle):
-    """Wrap angles (rad) to [-pi, pi)."""
-    return (np.asarray(angle, dtype=float) + np.pi) % (2.0 * np.pi) - np.pi
-
-
 def guidance_field(rel_position: np.ndarray, standoff_radius: float, speed) -> np.ndarray:
     """The Lyapunov guidance vector field g(x_r, y_r), eq. (38).
 
@@ -377,19 +330,18 @@ class LVFGController:
                                extra=extra)
 
     def describe(self) -> dict[str, Any]:
-        return {"name": self.name, **asdict(self.settings)}
+        return {"name": self.name, **self.settings.to_table()}
 
 
-def _lvfg_factory(scenario: "Scenario") -> LVFGController:
-    settings = parse_lvfg_section(scenario.section(SECTION), scenario)
-    return LVFGController(settings, scenario.control_lower, scenario.control_upper,
-                          np.array([u.params.v0 for u in scenario.uavs]))
+def make_lvfg(context: PlannerContext) -> LVFGController:
+    """Lyapunov vector-field standoff guidance, eq. (38)-(40) (options: [lvfg])"""
+    settings = context.settings if context.settings is not None else LVFGSettings()
+    return LVFGController(settings, context.control_lower, context.control_upper,
+                          np.array([p.v0 for p in context.uav_params]))
 
 
-register_section(SECTION, parse_lvfg_section)
-register_controller(SECTION, _lvfg_factory,
-                    "Lyapunov vector-field standoff guidance, eq. (38)-(40) (options: [lvfg])")
+register_section(SECTION, LVFGSettings, check_speeds)
+register_controller(SECTION, make_lvfg, section=SECTION)
 
-__all__ = ["LVFGSettings", "LVFGController", "parse_lvfg_section", "guidance_field", "field_heading",
-           "field_heading_rate", "paper_heading_rate", "moving_frame_heading", "phase_gaps",
-           "wrap_angle"]
+__all__ = ["LVFGSettings", "LVFGController", "check_speeds", "guidance_field", "field_heading",
+           "field_heading_rate", "paper_heading_rate", "moving_frame_heading", "phase_gaps"]

@@ -1,127 +1,201 @@
-"""The controller registry: every planner the closed loop can fly, by name.
+"""The planner registry: every controller the closed loop can fly, by name, and the tables that configure them.
 
-A controller family registers
+A planner family registers
 
-* a factory ``factory(scenario) -> Controller`` under one or more names
-  (``"cruise"``, ``"lvfg"``, ``"ipopt"``, ``"gradient"``, ...), and
-* optionally the scenario table that configures it (``[nmpc]``, ``[lvfg]``)
-  with a parser that validates that table at load time.
+* a factory ``factory(context) -> Controller`` under a name (``"cruise"``, ``"lvfg"``,
+  ``"ipopt"``, ...), where ``context`` is a :class:`PlannerContext`: what a planner may know
+  (sample time, the UAVs' performance and sensors, the target model, its own settings), never
+  the true target;
+* optionally the scenario table that configures it (``[nmpc]``, ``[lvfg]``, a plug-in's own
+  table), declared once as a :class:`~uavtrack.core.settings.Settings` model and validated when
+  a scenario is loaded.
 
-``[controller] name = "..."`` in a scenario, or ``--controller`` on the
-command line, picks one; an unknown name is refused with the list of known
-ones.
+Built-in families are imported on first use. Installed packages add more through entry points
+(see ``docs/controllers.md``)::
+
+    [project.entry-points."uavtrack.controllers"]
+    mine = "my_package.planner:make_controller"     # name = controller name, value = its factory
+
+A factory may carry the attributes ``settings`` (its table's model; the table is named after the
+controller) and ``description`` (one line for ``uavtrack controllers``; default: the first line of
+its docstring). NMPC backends plug in through ``"uavtrack.backends"`` (see
+:mod:`uavtrack.ocp.backends`); each becomes a controller of the same name.
 """
 from __future__ import annotations
 
 import importlib
-import time
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Callable
+from importlib.metadata import entry_points
+from typing import Any, Callable, Iterable
 
 import numpy as np
 
-from uavtrack.ocp.protocol import ControlStats, Controller
-from uavtrack.ocp.config import ConfigError
+from uavtrack.core.errors import ConfigError
+from uavtrack.core.settings import Settings
+from uavtrack.estimation.sensors import SensorModel
+from uavtrack.estimation.target_model import TargetModel
+from uavtrack.ocp.protocol import Controller
+from uavtrack.ocp.uav_model import UAVParams
 
-if TYPE_CHECKING:
-    from uavtrack.sim.config.scenario import Scenario
-
-ControllerFactory = Callable[["Scenario"], Controller]
-SectionParser = Callable[[dict, "Scenario"], Any]
+ENTRY_POINT_GROUP = "uavtrack.controllers"
 
 
 @dataclass(frozen=True)
-class _Entry:
+class PlannerContext:
+    """What a planner may know when it is built.
+
+    Ts : sample time (s).
+    uav_params : per-UAV performance (n entries).
+    sensors : per-UAV sensor models (n entries).
+    target_model : the NCV target model of eq. (4)-(5) at ``Ts``.
+    settings : the planner family's parsed table (e.g. :class:`~uavtrack.ocp.problem.NMPCSettings`),
+        or None if the family has none.
+    """
+
+    Ts: float
+    uav_params: tuple[UAVParams, ...]
+    sensors: tuple[SensorModel, ...]
+    target_model: TargetModel
+    settings: Settings | None = None
+
+    @property
+    def n_uavs(self) -> int:
+        return len(self.uav_params)
+
+    @property
+    def control_lower(self) -> np.ndarray:
+        """(n, 2) lower command bounds, eq. (2)."""
+        return np.array([p.control_lower for p in self.uav_params])
+
+    @property
+    def control_upper(self) -> np.ndarray:
+        """(n, 2) upper command bounds, eq. (2)."""
+        return np.array([p.control_upper for p in self.uav_params])
+
+    @property
+    def cruise_controls(self) -> np.ndarray:
+        """(n, 2) cruise commands ``[v0, 0]``."""
+        return np.array([p.cruise_control for p in self.uav_params])
+
+
+ControllerFactory = Callable[[PlannerContext], Controller]
+SectionCheck = Callable[[Any, PlannerContext], Iterable[str]]
+
+
+@dataclass(frozen=True)
+class ControllerEntry:
+    """A registered controller: its factory, one line of description, the table it reads."""
+
+    name: str
     factory: ControllerFactory
     description: str
+    section: str | None
 
 
-_CONTROLLERS: dict[str, _Entry] = {}
-_SECTIONS: dict[str, SectionParser] = {}
+@dataclass(frozen=True)
+class SectionEntry:
+    """A registered scenario table: its model and an optional check against the rest of the scenario."""
 
-# Modules that register further controller families when imported.
-_PLUGINS: tuple[str, ...] = ("uavtrack.sim.planners.lvfg", "uavtrack.sim.planners.nmpc")
-_plugins_loaded = False
-
-
-def register_controller(name: str, factory: ControllerFactory, description: str = "") -> None:
-    """Make ``factory`` available as controller ``name``."""
-    _CONTROLLERS[name] = _Entry(factory, description)
+    name: str
+    model: type[Settings]
+    check: SectionCheck | None = None
 
 
-def register_section(name: str, parser: SectionParser) -> None:
-    """Declare the scenario table ``[name]`` and the parser that validates it.
+_CONTROLLERS: dict[str, ControllerEntry] = {}
+_SECTIONS: dict[str, SectionEntry] = {}
 
-    ``parser(table, scenario)`` returns the parsed settings or raises
-    :class:`ConfigError`; it is called when a scenario is loaded.
+# Built-in planner families, imported on first use.
+_BUILTIN: tuple[str, ...] = ("uavtrack.sim.planners.cruise", "uavtrack.sim.planners.lvfg",
+                             "uavtrack.sim.planners.nmpc")
+_loaded = False
+
+
+def register_section(name: str, model: type[Settings], check: SectionCheck | None = None) -> None:
+    """Declare the scenario table ``[name]``, validated by ``model`` when a scenario is loaded.
+
+    ``check(settings, context)`` may return problem lines that need the rest of the scenario
+    (e.g. a speed within every UAV's bounds); each line names the table and the field.
     """
-    _SECTIONS[name] = parser
+    if not (isinstance(model, type) and issubclass(model, Settings)):
+        raise TypeError(f"section {name!r}: model must be a uavtrack Settings subclass, got {model!r}")
+    _SECTIONS[name] = SectionEntry(name, model, check)
 
 
-def _load_plugins() -> None:
-    global _plugins_loaded
-    if not _plugins_loaded:
-        _plugins_loaded = True
-        for mod in _PLUGINS:
-            importlib.import_module(mod)
+def register_controller(name: str, factory: ControllerFactory, description: str = "", *,
+                        section: str | None = None, settings: type[Settings] | None = None) -> None:
+    """Make ``factory`` available as controller ``name``.
+
+    ``settings``: the model of its scenario table, registered as ``[section]`` (default: ``[name]``).
+    ``section`` alone names an already registered table it reads (e.g. ``"nmpc"``).
+    """
+    if not isinstance(name, str) or not name.isidentifier():
+        raise ValueError(f"controller name {name!r}: must be an identifier (letters, digits, _)")
+    if not callable(factory):
+        raise TypeError(f"controller {name!r}: factory {factory!r} is not callable")
+    if settings is not None:
+        section = section or name
+        register_section(section, settings)
+    _CONTROLLERS[name] = ControllerEntry(name, factory, description or _first_doc_line(factory), section)
+
+
+def unregister_controller(name: str) -> None:
+    """Remove controller ``name`` (and its table, if no other controller reads it)."""
+    entry = _CONTROLLERS.pop(name, None)
+    if entry is not None and entry.section and not any(e.section == entry.section for e in _CONTROLLERS.values()):
+        _SECTIONS.pop(entry.section, None)
+
+
+def _first_doc_line(obj: Any) -> str:
+    doc = (getattr(obj, "__doc__", None) or "").strip().splitlines()
+    return doc[0] if doc else ""
+
+
+def load_plugins() -> None:
+    """Import the built-in families and every installed ``uavtrack.controllers`` entry point (once)."""
+    global _loaded
+    if _loaded:
+        return
+    _loaded = True
+    for module in _BUILTIN:
+        importlib.import_module(module)
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        try:
+            factory = ep.load()
+        except Exception as err:   # a broken plug-in must not break the toolkit
+            import warnings
+            warnings.warn(f"uavtrack: controller plug-in {ep.name!r} ({ep.value}) failed to load: "
+                          f"{type(err).__name__}: {err}", RuntimeWarning, stacklevel=2)
+            continue
+        if ep.name in _CONTROLLERS:
+            continue
+        register_controller(ep.name, factory, getattr(factory, "description", ""),
+                            settings=getattr(factory, "settings", None))
 
 
 def known_controllers() -> list[str]:
-    _load_plugins()
+    load_plugins()
     return sorted(_CONTROLLERS)
 
 
 def controller_descriptions() -> dict[str, str]:
-    _load_plugins()
+    load_plugins()
     return {k: v.description for k, v in sorted(_CONTROLLERS.items())}
 
 
-def known_sections() -> list[str]:
-    _load_plugins()
-    return sorted(_SECTIONS)
-
-
-def parse_section(name: str, table: dict, scenario: "Scenario") -> Any:
-    """Validate and parse the scenario table ``[name]``."""
-    _load_plugins()
-    return _SECTIONS[name](table, scenario)
-
-
-def build_controller(scenario: "Scenario", name: str | None = None) -> Controller:
-    """Instantiate the controller ``name`` (default: the scenario's) for ``scenario``."""
-    _load_plugins()
-    name = scenario.controller if name is None else name
+def controller_entry(name: str) -> ControllerEntry:
+    """The registered controller ``name``; ConfigError listing the known ones otherwise."""
+    load_plugins()
     if name not in _CONTROLLERS:
         raise ConfigError(f"unknown controller {name!r}; known controllers: {', '.join(known_controllers())}")
-    return _CONTROLLERS[name].factory(scenario)
+    return _CONTROLLERS[name]
 
 
-# --------------------------------------------------------------- cruise
-class CruiseController:
-    """Every UAV holds its cruise speed and flies straight: ``u = [v0, 0]``.
-
-    The do-nothing reference: any planner must beat it.
-    """
-
-    name = "cruise"
-
-    def __init__(self, cruise_controls: np.ndarray):
-        self._u = np.array(cruise_controls, dtype=float)
-
-    def reset(self) -> None:
-        pass
-
-    def compute(self, t, uav_state, target_mean, target_information):
-        t0 = time.perf_counter()
-        u = self._u.copy()
-        return u, ControlStats(solve_time=time.perf_counter() - t0, iterations=0, status="ok")
-
-    def describe(self) -> dict[str, Any]:
-        return {"name": self.name}
+def known_sections() -> dict[str, SectionEntry]:
+    """The scenario tables planners declare, by name."""
+    load_plugins()
+    return dict(sorted(_SECTIONS.items()))
 
 
-def _cruise_factory(scenario: "Scenario") -> Controller:
-    return CruiseController(np.array([u.params.cruise_control for u in scenario.uavs]))
-
-
-register_controller("cruise", _cruise_factory, "hold cruise speed, fly straight (u = [v0, 0])")
+def make_controller(name: str, context: PlannerContext) -> Controller:
+    """Build controller ``name`` for ``context`` (its ``settings`` must be the family's table)."""
+    return controller_entry(name).factory(context)

@@ -20,12 +20,9 @@ depend on the matplotlib version) is a deterministic function of the runs.
 """
 from __future__ import annotations
 
-import contextlib
 import csv
 import io
 import json
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -34,32 +31,16 @@ import numpy as np
 
 from uavtrack.estimation.target_model import POSITION_INDEX
 from uavtrack.sim.campaign.execute import load_verified_run, manifest_tasks, read_manifest
+from uavtrack.sim.results.io import atomic_write_bytes
 from uavtrack.sim.results.run_result import ResultsError
-from uavtrack.estimation.geometry import unsigned_angle
+from uavtrack.sim.results.summary import time_stats_ms
+from uavtrack.estimation.geometry import pairwise_los_angles
 
 SUMMARY_FILE = "summary.json"
 TIMESERIES_FILE = "timeseries.csv"
 RMSE_FIGURE = "position_rmse.png"
 ENTROPY_FIGURE = "entropy.png"
 REPORT_SCHEMA_VERSION = 1
-
-
-def line_of_sight_angles(uav_positions: np.ndarray, target_position: np.ndarray) -> np.ndarray:
-    """Angles between the UAVs' lines of sight as seen from the target (deg).
-
-    Parameters
-    ----------
-    uav_positions : (n, 2) UAV positions (m).
-    target_position : (2,) target position (m).
-
-    Returns
-    -------
-    (n (n - 1) / 2,) angles in [0, 180] deg for the pairs (0, 1), (0, 2), ...,
-    (1, 2), ... in that order (``itertools.combinations`` order).
-    """
-    v = np.asarray(uav_positions, dtype=float) - np.asarray(target_position, dtype=float)
-    i, j = np.triu_indices(v.shape[0], k=1)
-    return np.degrees(unsigned_angle(v[i], v[j]))
 
 
 @dataclass
@@ -91,7 +72,7 @@ class _Accumulator:
             raise ResultsError(f"{directory}: its time axis differs from the campaign's other runs")
         self.sum_sq_error += e2
         self.sum_entropy += result["entropy"]
-        self.final_angles.append(line_of_sight_angles(result["uav_state"][-1, :, :2], p_true[-1]))
+        self.final_angles.append(np.degrees(pairwise_los_angles(result["uav_state"][-1, :, :2], p_true[-1])))
         self.solve_time.append(np.asarray(result["solve_time"], dtype=float))
         self.solver_time.append(np.asarray(result["solver_time"], dtype=float))
         self.run_rmse.append(float(np.sqrt(np.mean(e2))))
@@ -103,14 +84,7 @@ class _Accumulator:
 
 
 def _time_stats_ms(chunks: list[np.ndarray]) -> dict[str, float | None]:
-    if not chunks:
-        return {"median": None, "p95": None, "max": None, "mean": None}
-    x = np.concatenate(chunks) * 1e3
-    x = x[np.isfinite(x)]
-    if x.size == 0:
-        return {"median": None, "p95": None, "max": None, "mean": None}
-    return {"median": float(np.median(x)), "p95": float(np.percentile(x, 95)),
-            "max": float(np.max(x)), "mean": float(np.mean(x))}
+    return time_stats_ms(np.concatenate(chunks) if chunks else None)
 
 
 @dataclass
@@ -203,18 +177,6 @@ def strip_timing(summary: dict[str, Any]) -> dict[str, Any]:
 
 
 # ---------------------------------------------------------------- writing
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.tmp-", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
-
-
 def timeseries_csv(report: CampaignReport, campaign: str | None = None) -> str:
     """Long-format CSV, one row per controller and step.
 
@@ -284,7 +246,7 @@ def _write_files(dest: Path, summary: dict[str, Any], csv_text: str,
                                         f"{title}: mean information entropy")
     written = []
     for fname, data in files.items():
-        _atomic_write_bytes(dest / fname, data)
+        atomic_write_bytes(dest / fname, data)
         written.append(dest / fname)
     return written
 

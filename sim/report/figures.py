@@ -19,8 +19,7 @@ figure state) and written atomically.
 """
 from __future__ import annotations
 
-import os
-import tempfile
+import io
 from pathlib import Path
 from typing import Mapping, Sequence
 
@@ -29,8 +28,9 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from uavtrack.estimation.metrics import position_error
+from uavtrack.sim.results.io import atomic_write_bytes
 from uavtrack.estimation.target_model import POSITION_INDEX
-from uavtrack.estimation.geometry import unsigned_angle
+from uavtrack.estimation.geometry import line_of_sight_bearings, los_angles_to_first
 
 FIGURE_NAMES = ("trajectories", "los_angles", "speed_yaw_rate", "error_entropy")
 """Stem of each PNG :func:`plot_run` writes, in order."""
@@ -71,40 +71,6 @@ def _colors(n: int) -> list:
 
 
 # ------------------------------------------------------------------ geometry
-def line_of_sight_bearings(uav_xy: np.ndarray, target_xy: np.ndarray) -> np.ndarray:
-    """Bearing of every UAV as seen from the target (rad, in (-pi, pi]).
-
-    Parameters
-    ----------
-    uav_xy : (K, n, 2) UAV positions (m).
-    target_xy : (K, 2) target positions (m).
-
-    Returns
-    -------
-    (K, n) angle of the vector target -> UAV i, from +x toward +y.
-    """
-    d = np.asarray(uav_xy, dtype=float) - np.asarray(target_xy, dtype=float)[:, None, :]
-    return np.arctan2(d[..., 1], d[..., 0])
-
-
-def separation_angles(uav_xy: np.ndarray, target_xy: np.ndarray) -> np.ndarray:
-    """Angle at the target between UAV i and UAV 1 (rad, in [0, pi]).
-
-    Parameters
-    ----------
-    uav_xy : (K, n, 2) UAV positions (m).
-    target_xy : (K, 2) target positions (m).
-
-    Returns
-    -------
-    (K, n - 1) unsigned angle between the lines of sight target -> UAV 1
-    and target -> UAV i, for i = 2..n. This is the angle the paper reports
-    (about 90 deg for two UAVs, 60/120 deg for three).
-    """
-    d = np.asarray(uav_xy, dtype=float) - np.asarray(target_xy, dtype=float)[:, None, :]
-    return unsigned_angle(d[:, :1, :], d[:, 1:, :])
-
-
 def continuous_bearings_deg(bearings: np.ndarray) -> np.ndarray:
     """Bearings (rad, (K, n)) as continuous curves in degrees: unwrapped along time.
 
@@ -203,7 +169,7 @@ def los_angles_figure(t: np.ndarray, uav_xy: np.ndarray, target_xy: np.ndarray, 
     Top: bearing of each UAV from the target (deg, unwrapped along time by
     :func:`continuous_bearings_deg`). Bottom (n >= 2): angle at
     the target between UAV i and UAV 1 (deg, 0-180), from
-    :func:`separation_angles`.
+    :func:`~uavtrack.estimation.geometry.los_angles_to_first`.
 
     Parameters
     ----------
@@ -224,7 +190,7 @@ def los_angles_figure(t: np.ndarray, uav_xy: np.ndarray, target_xy: np.ndarray, 
     ax.set_title("Line-of-sight angles seen from the target")
     ax.grid(True, alpha=0.3)
     if n > 1:
-        sep = np.rad2deg(separation_angles(uav_xy, target_xy))
+        sep = np.rad2deg(los_angles_to_first(uav_xy, target_xy))
         ax = axes[1]
         for i in range(1, n):
             ax.plot(t, sep[:, i - 1], color=colors[i])   # colour = UAV i, as above
@@ -368,17 +334,9 @@ def error_entropy_figure(t: np.ndarray, position_errors, entropies, *,
 # ------------------------------------------------------------------ files
 def save_figure(fig: Figure, path: str | Path) -> Path:
     """Write ``fig`` as PNG to ``path`` atomically (temporary file, then rename)."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".png", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fig.savefig(fh, format="png", dpi=_DPI)
-        os.chmod(tmp, 0o644)   # mkstemp makes it private (0600)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=_DPI)
+    return atomic_write_bytes(Path(path), buf.getvalue())
 
 
 def run_figures(result, control_lower: np.ndarray, control_upper: np.ndarray) -> dict[str, Figure]:
@@ -423,7 +381,7 @@ def plot_run(run_dir: str | Path, out_dir: str | Path | None = None) -> list[Pat
     sim.results.ResultsError : the run is missing, incomplete or its stored
         scenario cannot be read (one line).
     """
-    from uavtrack.ocp.config import ConfigError
+    from uavtrack.core.errors import ConfigError
     from uavtrack.sim.results.run_result import ResultsError, RunResult
     from uavtrack.sim.config.scenario import Scenario
 

@@ -15,30 +15,28 @@ never leaves a directory that looks complete.
 """
 from __future__ import annotations
 
-import io
 import json
 import os
 import shutil
 import subprocess
 import tempfile
-import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from uavtrack.sim.results.io import DIR_MODE, StorageError, npz_bytes, read_npz, strict_json
+from uavtrack.sim.results.schema import (REQUIRED, RESULTS_FILE, TIMING_FILE, TIMING_KEYS, SchemaError,
+                                         check_arrays)
+from uavtrack.sim.results.summary import run_summary
+
 SCHEMA_VERSION = 1
-RESULTS_FILE = "results.npz"
-TIMING_FILE = "timing.npz"
 META_FILE = "meta.json"
-TIMING_KEYS = ("solve_time", "solver_time")
-REQUIRED_ARRAYS = ("t", "uav_state", "control", "control_cmd", "target_state", "target_estimate",
-                   "target_covariance", "measurement", "measurement_status", "entropy",
-                   "solver_iterations", "solver_status", "solver_success", "fallback")
+REQUIRED_ARRAYS = REQUIRED
 
 
-class ResultsError(ValueError):
+class ResultsError(StorageError):
     """A results directory cannot be written or read. ``str(err)`` is one line."""
 
 
@@ -59,6 +57,10 @@ class RunResult:
     def steps(self) -> int:
         return int(self.arrays["control"].shape[0])
 
+    def summary(self) -> dict[str, Any]:
+        """The run's summary numbers (:func:`~uavtrack.sim.results.summary.run_summary`)."""
+        return run_summary(self.arrays)
+
     # ------------------------------------------------------------- saving
     def save(self, directory: str | Path, force: bool = False) -> Path:
         """Write the run to ``directory`` atomically.
@@ -74,19 +76,28 @@ class RunResult:
         check_replaceable(out)
         parent = out.parent if str(out.parent) else Path(".")
         try:
+            check_arrays(self.arrays, str(out))
+        except SchemaError as err:
+            raise ResultsError(str(err)) from None
+        try:
             parent.mkdir(parents=True, exist_ok=True)
             tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=parent))
-            tmp.chmod(0o755)   # mkdtemp makes it private (0700); a run directory is for sharing
+            tmp.chmod(DIR_MODE)   # mkdtemp makes it private (0700); a run directory is for sharing
         except OSError as err:
             raise ResultsError(f"{out}: cannot write here: {err.strerror or err}") from None
         try:
             det = {k: v for k, v in self.arrays.items() if k not in TIMING_KEYS}
             timing = {k: v for k, v in self.arrays.items() if k in TIMING_KEYS}
-            write_npz(tmp / RESULTS_FILE, det)
-            write_npz(tmp / TIMING_FILE, timing)
             meta = dict(self.meta)
             meta["schema_version"] = SCHEMA_VERSION
-            (tmp / META_FILE).write_text(json.dumps(meta, indent=2, sort_keys=True, default=_json_default) + "\n")
+            try:
+                files = ((RESULTS_FILE, npz_bytes(det)), (TIMING_FILE, npz_bytes(timing)),
+                         (META_FILE, (strict_json(meta, indent=2, sort_keys=True) + "\n").encode()))
+            except (StorageError, TypeError) as err:
+                raise ResultsError(f"{out}: {err}") from None
+            for name, data in files:
+                (tmp / name).write_bytes(data)
+                (tmp / name).chmod(0o644)
             if out.exists():
                 old = tmp.with_name(tmp.name + "-old")
                 os.replace(out, old)
@@ -122,15 +133,20 @@ class RunResult:
             raise ResultsError(f"{meta_path}: has no schema_version, so it was not written by uavtrack "
                                f"(this version reads schema_version {SCHEMA_VERSION})")
         version = meta["schema_version"]
-        if version != SCHEMA_VERSION:
+        if type(version) is not int or version != SCHEMA_VERSION:
             raise ResultsError(f"{meta_path}: schema_version {version!r} is not supported "
                                f"(this version reads {SCHEMA_VERSION})")
-        arrays = read_npz(d / RESULTS_FILE)
-        if (d / TIMING_FILE).exists():
-            arrays.update(read_npz(d / TIMING_FILE))
-        missing = [k for k in REQUIRED_ARRAYS if k not in arrays]
-        if missing:
-            raise ResultsError(f"{d / RESULTS_FILE}: missing arrays {', '.join(missing)}")
+        try:
+            arrays = read_npz(d / RESULTS_FILE)
+            if (d / TIMING_FILE).exists():
+                timing = read_npz(d / TIMING_FILE)
+                foreign = sorted(set(timing) - set(TIMING_KEYS))
+                if foreign:
+                    raise ResultsError(f"{d / TIMING_FILE}: holds arrays that belong elsewhere: {', '.join(foreign)}")
+                arrays.update(timing)
+            check_arrays(arrays, str(d))
+        except (StorageError, SchemaError) as err:
+            raise ResultsError(str(err)) from None
         return cls(arrays=arrays, meta=meta)
 
 
@@ -147,38 +163,6 @@ def check_replaceable(out: Path) -> None:
     if any(out.iterdir()) and not (out / META_FILE).is_file():
         raise ResultsError(f"{out}: is a non-empty directory without {META_FILE}, not a results directory; "
                            "refusing to replace it even with --force")
-
-
-def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
-    """Write an uncompressed .npz with fixed zip timestamps (byte-reproducible)."""
-    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_STORED) as zf:
-        for name in sorted(arrays):
-            arr = np.asarray(arrays[name])
-            if arr.dtype == object:
-                raise ResultsError(f"array {name!r} has dtype object; refusing to pickle")
-            buf = io.BytesIO()
-            np.lib.format.write_array(buf, arr, allow_pickle=False)
-            info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
-            info.external_attr = 0o644 << 16
-            zf.writestr(info, buf.getvalue())
-
-
-def read_npz(path: Path) -> dict[str, np.ndarray]:
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            return {k: data[k] for k in data.files}
-    except FileNotFoundError:
-        raise ResultsError(f"{path}: file is missing") from None
-    except (zipfile.BadZipFile, ValueError, OSError, EOFError) as err:
-        raise ResultsError(f"{path}: cannot be read (truncated or corrupt: {err})") from None
-
-
-def _json_default(obj: Any) -> Any:
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, np.generic):
-        return obj.item()
-    raise TypeError(f"cannot store {type(obj).__name__} in meta.json")
 
 
 def environment_info() -> dict[str, Any]:

@@ -36,8 +36,8 @@ def test_eif_matches_ekf_on_seeded_multi_uav_run():
     plant = Plant(scenario, seed=11)
     eif = ExtendedInformationFilter(scenario.target_model, scenario.sensors, gate_probability=0.9999)
     ekf = ExtendedKalmanFilter(scenario.target_model, scenario.sensors, gate_probability=0.9999)
-    info = InformationEstimate.from_moments(plant.initial_estimate, scenario.filter.P0)
-    mom = MomentEstimate(plant.initial_estimate.copy(), scenario.filter.P0.copy())
+    info = InformationEstimate.from_moments(plant.initial_estimate, scenario.prior_covariance)
+    mom = MomentEstimate(plant.initial_estimate.copy(), scenario.prior_covariance.copy())
     used = 0
     for k in range(200):
         if k:
@@ -59,7 +59,7 @@ def test_eif_matches_ekf_on_seeded_multi_uav_run():
 
 def _west_setup():
     """One range-bearing UAV at the origin, target 3 km due west, prior just below the branch cut."""
-    sensor = SensorModel(kind="range_bearing", sigma_range=20.0, sigma_bearing=np.deg2rad(0.3))
+    sensor = SensorModel(kind="range_bearing", sigma_range=20.0, sigma_bearing_deg=0.3)
     model = TargetModel(Ts=0.5, q=0.01)
     prior_mean = np.array([-3000.0, 0.0, -0.5, 0.0])   # predicted bearing = -pi + 1.7e-4
     z = np.array([[3002.0, np.pi - 3e-4]])             # measured bearing = +pi - 3e-4

@@ -8,7 +8,7 @@ import pytest
 from uavtrack.estimation.sensors import SENSOR_KINDS, SensorModel
 from uavtrack.estimation.target_model import POSITION_INDEX
 
-SENSORS = [SensorModel(kind=k, sigma_range=20.0, sigma_bearing=np.deg2rad(0.3)) for k in SENSOR_KINDS]
+SENSORS = [SensorModel(kind=k, sigma_range=20.0, sigma_bearing_deg=0.3) for k in SENSOR_KINDS]
 H_STEP = 1e-4   # m; central differences have O(h^2) error
 
 
@@ -127,14 +127,14 @@ def test_casadi_evaluation_equals_numpy(sensor):
 
 
 def test_R_has_the_noise_variances():
-    s = SensorModel(sigma_range=20.0, sigma_bearing=0.01)
-    np.testing.assert_array_equal(s.R, np.diag([400.0, 1e-4]))
-    assert SensorModel(kind="bearing", sigma_bearing=0.01).R.shape == (1, 1)
+    s = SensorModel(sigma_range=20.0, sigma_bearing_deg=float(np.degrees(0.01)))
+    np.testing.assert_allclose(s.R, np.diag([400.0, 1e-4]), rtol=1e-14)
+    assert SensorModel(kind="bearing", sigma_bearing_deg=float(np.degrees(0.01))).R.shape == (1, 1)
     assert SensorModel(kind="range", sigma_range=3.0).R[0, 0] == 9.0
 
 
 @pytest.mark.parametrize("kwargs", [dict(kind="lidar"), dict(sigma_range=0.0),
-                                    dict(sigma_bearing=-1.0), dict(sigma_range=np.nan),
+                                    dict(sigma_bearing_deg=-1.0), dict(sigma_range=np.nan),
                                     dict(min_range=-1.0)])
 def test_invalid_sensor_settings_are_refused(kwargs):
     with pytest.raises(ValueError):

@@ -17,8 +17,8 @@ from uavtrack.ocp.backends.gradient.information_gradient import position_informa
 from uavtrack.ocp.problem import NMPCSettings, TrackingProblem
 from uavtrack.ocp.reference import lbfgsb_reference
 from uavtrack.ocp.uav_model import euler_step
-from uavtrack.ocp.config import ConfigError
-from uavtrack.sim.planners.registry import build_controller
+from uavtrack.core.errors import ConfigError
+from uavtrack.sim.closed_loop.runner import build_controller
 from uavtrack.sim.closed_loop.runner import run_closed_loop
 from uavtrack.sim.config.scenario import load_scenario
 
@@ -122,7 +122,7 @@ def reference_optimum(problem, inst, starts) -> float:
 # ------------------------------------------------------- hand derivatives
 @pytest.mark.parametrize("kind", ["range_bearing", "range", "bearing"])
 def test_position_information_gradient_matches_casadi_ad(kind):
-    sensor = SensorModel(kind=kind, sigma_range=20.0, sigma_bearing=np.deg2rad(0.3), min_range=50.0)
+    sensor = SensorModel(kind=kind, sigma_range=20.0, sigma_bearing_deg=0.3, min_range=50.0)
     tx, ty, ux, uy = (ca.SX.sym(s) for s in ("tx", "ty", "ux", "uy"))
     info = ca.vertcat(*sensor.position_information(tx, ty, ux, uy))
     jac = ca.Function("info_jacobian", [tx, ty, ux, uy], [ca.jacobian(info, ca.vertcat(ux, uy))])
@@ -355,8 +355,8 @@ def test_move_blocking_is_honoured(scenario, instances):
 
 
 @pytest.mark.parametrize("options, fragment", [
-    ({"stepsize": 0.1}, "unknown option(s) 'stepsize'"),
-    ({"gradient": "adjoint"}, "gradient = 'adjoint': unknown; allowed: paper, exact"),
+    ({"stepsize": 0.1}, "unknown key 'stepsize'"),
+    ({"gradient": "adjoint"}, "gradient = 'adjoint': unknown; allowed: exact, paper"),
     ({"scaling": "raw"}, "scaling = 'raw': unknown; allowed: normalized, literal"),
     ({"direction": "newton"}, "direction = 'newton': unknown"),
     ({"alpha": 1.0}, "alpha = 1.0: must be a finite number > 0 and < 1"),

@@ -1,7 +1,6 @@
 """CasADi backends: agreement on the optimum, hard bounds, optional constraints, bad input, silence."""
 from __future__ import annotations
 
-import dataclasses
 
 import numpy as np
 import pytest
@@ -11,7 +10,7 @@ from uavtrack.ocp.backends import Backend, make_backend
 from uavtrack.ocp.backends.base import PlanningInstance, WarmStart
 from uavtrack.ocp.nmpc_controller import NMPCController
 from uavtrack.ocp.problem import NMPCSettings, TrackingProblem
-from uavtrack.ocp.config import ConfigError
+from uavtrack.core.errors import ConfigError
 from uavtrack.sim.planners.nmpc import build_problem
 from uavtrack.sim.closed_loop.instances import closed_loop_instances
 from uavtrack.sim.config.scenario import load_scenario
@@ -57,18 +56,18 @@ def _check_agreement(problem, instances, names):
 
 
 def test_backends_agree_on_two_uav_instances(two):
-    problem = build_problem(two)
+    problem = build_problem(two.planner_context("ipopt"))
     _check_agreement(problem, closed_loop_instances(two, [0.0, 150.0, 400.0]), BACKENDS)
 
 
 def test_ipopt_and_fatrop_agree_on_five_uav_instances(five):
-    problem = build_problem(five)
+    problem = build_problem(five.planner_context("ipopt"))
     _check_agreement(problem, closed_loop_instances(five, [0.0, 300.0]), ("ipopt", "fatrop"))
 
 
 @pytest.mark.slow
 def test_sqpmethod_agrees_on_five_uav_instances(five):
-    problem = build_problem(five)
+    problem = build_problem(five.planner_context("ipopt"))
     _check_agreement(problem, closed_loop_instances(five, [0.0, 300.0]), ("sqpmethod",))
 
 
@@ -88,7 +87,7 @@ def _random_instance(scenario, rng):
 
 @pytest.mark.parametrize("name", BACKENDS)
 def test_every_plan_lies_inside_the_bounds_exactly(two, name):
-    problem = build_problem(two)
+    problem = build_problem(two.planner_context("ipopt"))
     backend = make_backend(name, problem)
     rng = np.random.default_rng(2024)
     for _ in range(4):
@@ -137,7 +136,7 @@ def test_standoff_and_separation_hold_on_the_predicted_plan(two, name):
 # ------------------------------------------------------------------- bad input
 def test_unknown_backend_is_refused_with_the_known_names(two):
     with pytest.raises(ConfigError, match="unknown NMPC backend 'nope'.*ipopt"):
-        make_backend("nope", build_problem(two))
+        make_backend("nope", build_problem(two.planner_context("ipopt")))
 
 
 @pytest.mark.parametrize("name,options,match", [
@@ -148,7 +147,7 @@ def test_unknown_backend_is_refused_with_the_known_names(two):
 ])
 def test_unknown_backend_options_are_refused_naming_them(two, name, options, match):
     with pytest.raises(ConfigError, match=match):
-        make_backend(name, build_problem(two), options)
+        make_backend(name, build_problem(two.planner_context("ipopt")), options)
 
 
 def test_scenario_options_for_an_unknown_backend_are_refused(two):
@@ -166,14 +165,13 @@ def test_bad_nmpc_settings_are_refused_naming_the_value(table, match):
 
 
 def test_bounds_with_lower_above_upper_are_refused(two):
-    bad = dataclasses.replace(two.uav_params[0])
-    object.__setattr__(bad, "dv_max", -5.0)
+    bad = two.uav_params[0].model_copy(update={"dv_max": -5.0})   # unvalidated, as a bug could make it
     with pytest.raises(ConfigError, match="lower > upper"):
         TrackingProblem.build(two.Ts, (bad, two.uav_params[1]), two.sensors, two.target_model)
 
 
 def test_initial_guess_of_the_wrong_shape_is_refused(two):
-    problem = build_problem(two)
+    problem = build_problem(two.planner_context("ipopt"))
     backend = make_backend("ipopt", problem)
     inst = _random_instance(two, np.random.default_rng(0))
     with pytest.raises(ConfigError, match=r"initial guess has shape \(8, 2, 2\)"):
@@ -187,7 +185,7 @@ def test_initial_guess_of_the_wrong_shape_is_refused(two):
     ("uav_state", np.zeros((3, 5)), r"uav_state must be a finite \(2, 5\)"),
 ])
 def test_bad_estimates_are_refused_by_the_controller(two, field, value, match):
-    problem = build_problem(two)
+    problem = build_problem(two.planner_context("ipopt"))
     ctrl = NMPCController(problem, make_backend("ipopt", problem))
     inst = _random_instance(two, np.random.default_rng(0))
     args = {"uav_state": inst.uav_state, "target_mean": inst.target_mean,
@@ -213,12 +211,12 @@ def test_a_backend_that_cannot_impose_a_constraint_says_so_at_construction(two):
 
 def test_backend_base_class_is_abstract(two):
     with pytest.raises(TypeError):
-        Backend(build_problem(two))
+        Backend(build_problem(two.planner_context("ipopt")))
 
 
 @pytest.mark.parametrize("name", BACKENDS)
 def test_solvers_print_nothing_unless_verbose(two, name, capfd):
-    problem = build_problem(two)
+    problem = build_problem(two.planner_context("ipopt"))
     backend = make_backend(name, problem, {"max_iter": 5} if name == "sqpmethod" else {})
     inst = _random_instance(two, np.random.default_rng(4))
     backend.solve(inst, WarmStart(problem.hold_plan(inst.uav_state)))
@@ -227,7 +225,7 @@ def test_solvers_print_nothing_unless_verbose(two, name, capfd):
 
 
 def test_verbose_option_shows_the_solver_output(two, capfd):
-    problem = build_problem(two)
+    problem = build_problem(two.planner_context("ipopt"))
     backend = make_backend("ipopt", problem, {"verbose": True})
     inst = _random_instance(two, np.random.default_rng(4))
     backend.solve(inst, WarmStart(problem.hold_plan(inst.uav_state)))
@@ -237,14 +235,14 @@ def test_verbose_option_shows_the_solver_output(two, capfd):
 
 def test_codegen_option_must_be_a_bool(two):
     with pytest.raises(ConfigError, match="codegen"):
-        make_backend("fatrop", build_problem(two), {"codegen": "yes"})
+        make_backend("fatrop", build_problem(two.planner_context("ipopt")), {"codegen": "yes"})
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["ipopt", "fatrop"])
 def test_compiled_nlp_gives_the_same_plan(two, name, tmp_path, monkeypatch):
     monkeypatch.setenv("UAVTRACK_CACHE", str(tmp_path))
-    problem = build_problem(two)
+    problem = build_problem(two.planner_context("ipopt"))
     inst = closed_loop_instances(two, [50.0])[0]
     hold = problem.hold_plan(inst.uav_state)
     a = make_backend(name, problem).solve(inst, WarmStart(hold))

@@ -62,7 +62,7 @@ def setup():
     raw = sc.to_dict()
     raw["nmpc"] = {"time_limit": 1.0}
     sc = type(sc).from_dict(raw)
-    problem = build_problem(sc)
+    problem = build_problem(sc.planner_context("ipopt"))
     instances = closed_loop_instances(sc, [100.0, 100.5, 101.0, 101.5])
     return problem, instances
 
@@ -123,7 +123,7 @@ def test_uav_over_the_target_estimate_flies_the_previous_plan_without_calling_th
     once never returned. The controller flies the shifted previous plan (cruise at first), clipped,
     and records why; the next ordinary instance is planned normally."""
     scenario = load_scenario(Path(__file__).resolve().parents[2] / "examples" / "two_uavs.toml")
-    problem = build_problem(scenario)
+    problem = build_problem(scenario.planner_context("ipopt"))
     ctrl = NMPCController(problem, make_backend(backend, problem, problem.settings.backend_options(backend)))
     x = scenario.initial_uav_state.copy()
     mean = np.array([x[0, 0] + 0.3, 8.5, x[0, 1] - 0.2, 0.0])       # 0.36 m from UAV 1
@@ -132,5 +132,5 @@ def test_uav_over_the_target_estimate_flies_the_previous_plan_without_calling_th
     assert stats.iterations == 0
     assert np.array_equal(u, np.clip(problem.cruise_plan()[0], problem.control_lower, problem.control_upper))
     far = scenario.target.initial_state
-    u2, stats2 = ctrl.compute(0.5, x, far, np.linalg.inv(scenario.filter.P0))
+    u2, stats2 = ctrl.compute(0.5, x, far, np.linalg.inv(scenario.prior_covariance))
     assert stats2.success and not stats2.fallback and problem.plan_in_bounds(u2[None])

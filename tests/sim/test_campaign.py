@@ -22,14 +22,15 @@ import numpy as np
 import pytest
 
 from uavtrack.estimation.metrics import position_rmse
-from uavtrack.ocp.config import ConfigError
+from uavtrack.core.errors import ConfigError
 from uavtrack.sim.campaign.execute import (RUNS_DIR, CampaignError, _directory_lock, config_hash, dask_client,
                           load_verified_run, merge_manifest, plan_campaign, read_manifest,
                           run_campaign)
 from uavtrack.sim.cli.main import main as cli_main
-from uavtrack.sim.planners.registry import build_controller
-from uavtrack.sim.report.campaign_report import (SUMMARY_FILE, TIMESERIES_FILE, aggregate_campaign, line_of_sight_angles,
-                        strip_timing, write_report)
+from uavtrack.sim.closed_loop.runner import build_controller
+from uavtrack.estimation.geometry import pairwise_los_angles
+from uavtrack.sim.report.campaign_report import (SUMMARY_FILE, TIMESERIES_FILE, aggregate_campaign,
+                                                 strip_timing, write_report)
 from uavtrack.sim.results.run_result import RESULTS_FILE, RunResult
 from uavtrack.sim.closed_loop.runner import run_closed_loop
 from uavtrack.sim.config.scenario import load_scenario
@@ -343,7 +344,7 @@ def test_report_statistics_match_metrics_on_stacked_runs(reference_campaign, pla
     c = report.summary["controllers"]["cruise"]
     assert c["runs"] == RUNS and c["runs_missing"] == 0
     assert c["position_rmse_m"]["time_average"] == pytest.approx(np.mean(rmse), rel=1e-12)
-    angles = [line_of_sight_angles(r["uav_state"][-1, :, :2], r["target_state"][-1, [0, 2]]) for r in runs]
+    angles = [np.degrees(pairwise_los_angles(r["uav_state"][-1, :, :2], r["target_state"][-1, [0, 2]])) for r in runs]
     assert c["final_line_of_sight_angles_deg"]["pairs"] == [[1, 2]]
     assert c["final_line_of_sight_angles_deg"]["mean"] == pytest.approx(np.mean(angles, axis=0).tolist())
     solve_ms = np.concatenate([r["solve_time"] for r in runs]) * 1e3
@@ -393,9 +394,3 @@ def test_report_leaves_out_missing_runs_and_counts_them(reference_campaign, tmp_
     shutil.rmtree(out / RUNS_DIR / "cruise" / "seed_0002")
     c = aggregate_campaign(out).summary["controllers"]["cruise"]
     assert c["runs"] == RUNS - 1 and c["seeds_missing"] == [2]
-
-
-def test_line_of_sight_angles_known_geometry():
-    target = np.array([10.0, -5.0])
-    uavs = target + np.array([[3.0, 0.0], [0.0, 2.0], [-1.0, 0.0], [1.0, 1.0]])
-    np.testing.assert_allclose(line_of_sight_angles(uavs, target), [90, 180, 45, 90, 45, 135], atol=1e-12)

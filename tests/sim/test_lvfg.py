@@ -9,11 +9,13 @@ import numpy as np
 import pytest
 
 from uavtrack.ocp.uav_model import UAVParams, euler_step, saturate
-from uavtrack.ocp.config import ConfigError
+from uavtrack.core.errors import ConfigError
 from uavtrack.sim.planners.lvfg import (LVFGController, LVFGSettings, field_heading, field_heading_rate,
                                 guidance_field, moving_frame_heading, paper_heading_rate,
-                                parse_lvfg_section, phase_gaps, wrap_angle)
-from uavtrack.sim.planners.registry import build_controller, known_controllers
+                                phase_gaps)
+from uavtrack.estimation.geometry import wrap_angle
+from uavtrack.sim.closed_loop.runner import build_controller
+from uavtrack.sim.planners.registry import known_controllers
 from uavtrack.sim.closed_loop.runner import run_closed_loop
 from uavtrack.sim.config.scenario import Scenario
 
@@ -267,7 +269,7 @@ def test_lvfg_table_is_parsed_into_settings():
 
 
 def test_lvfg_defaults_are_the_papers():
-    s = parse_lvfg_section({}, Scenario.from_dict(_two_uav_raw()))
+    s = Scenario.from_dict(_two_uav_raw()).section("lvfg")
     assert (s.standoff_radius, s.desired_speed, s.coordination) == (20000.0, 110.0, "none")
 
 

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from uavtrack.estimation.innovations import MeasurementStatus
-from uavtrack.sim.planners.registry import build_controller
+from uavtrack.sim.closed_loop.runner import build_controller
 from uavtrack.sim.results.run_result import RESULTS_FILE, TIMING_KEYS
 from uavtrack.sim.closed_loop.runner import run_closed_loop
 from uavtrack.sim.config.scenario import Scenario

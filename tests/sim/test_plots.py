@@ -8,9 +8,9 @@ import pytest
 from matplotlib.image import imread
 
 from uavtrack.sim.cli.main import main
+from uavtrack.estimation.geometry import line_of_sight_bearings
 from uavtrack.sim.report.figures import (FIGURE_NAMES, continuous_bearings_deg, error_entropy_figure,
-                       line_of_sight_bearings, los_angles_figure, plot_run, separation_angles,
-                       speed_yaw_rate_figure, trajectories_figure)
+                                         los_angles_figure, plot_run, speed_yaw_rate_figure, trajectories_figure)
 from uavtrack.sim.results.run_result import META_FILE, ResultsError
 from uavtrack.sim.closed_loop.runner import run_closed_loop
 from uavtrack.sim.config.scenario import Scenario
@@ -70,15 +70,6 @@ def test_plot_refuses_a_run_without_a_scenario(run_dir, tmp_path):
     with pytest.raises(ResultsError, match="no 'scenario'"):
         plot_run(broken)
     assert not list(broken.glob("*.png"))
-
-
-def test_separation_angles_of_a_known_geometry():
-    target = np.array([[10.0, 20.0]])
-    offsets = np.array([[5.0, 0.0], [0.0, 3.0], [-7.0, 0.0], [2.0, -2.0], [4.0, 4.0 * np.sqrt(3.0)]])
-    sep = np.rad2deg(separation_angles((target + offsets)[None], target))
-    np.testing.assert_allclose(sep, [[90.0, 180.0, 45.0, 60.0]], atol=1e-12)
-    brg = np.rad2deg(line_of_sight_bearings((target + offsets)[None], target))
-    np.testing.assert_allclose(brg, [[0.0, 90.0, 180.0, -45.0, 60.0]], atol=1e-12)
 
 
 def test_continuous_bearings_do_not_jump_at_180_degrees():

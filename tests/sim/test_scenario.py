@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from uavtrack.ocp.config import ConfigError
+from uavtrack.core.errors import ConfigError
 from uavtrack.sim.config.scenario import Scenario, load_scenario
 from tests.scenario_data import DELETE, close_range_raw, modified, write_toml
 
@@ -27,7 +27,7 @@ BAD_VALUES = [
     (("sensor", "sigma_range"), 0.0, "[sensor] sigma_range = 0.0", "> 0"),
     (("sensor", "sigma_range"), math.inf, "[sensor] sigma_range = inf", "finite number > 0"),
     (("sensor", "sigma_bearing_deg"), -0.3, "[sensor] sigma_bearing_deg = -0.3", "> 0 and < 180"),
-    (("uav", 1, "sensor"), {"sigma_range": -2.0}, "[uav.2].sensor sigma_range = -2.0", "> 0"),
+    (("uav", 1, "sensor"), {"sigma_range": -2.0}, "[uav.2.sensor] sigma_range = -2.0", "> 0"),
     (("target", "process_noise_q"), 0.0, "[target] process_noise_q = 0.0", "> 0"),
     (("fleet", "w_max"), 0.0, "[fleet] w_max = 0.0", "> 0"),
     (("fleet", "w_max"), -0.35, "[fleet] w_max = -0.35", "> 0"),
@@ -40,7 +40,7 @@ BAD_VALUES = [
     (("filter", "P0_diag"), [100.0, -50.0, 100.0, 50.0], "[filter] P0", "symmetric positive definite"),
     (("filter", "P0_diag"), [100.0, 0.0, 100.0, 50.0], "[filter] P0", "symmetric positive definite"),
     (("seed",), -1, "seed = -1", "integer >= 0"),
-    (("durration",), 10.0, "unknown key 'durration'", "allowed keys: Ts, duration"),
+    (("durration",), 10.0, "unknown key 'durration'", "allowed keys: name, description, Ts, duration"),
     (("fleet", "wmax"), 0.3, "[fleet] unknown key 'wmax'", "w_max"),
     (("sensor", "sigma_rng"), 3.0, "[sensor] unknown key 'sigma_rng'", "sigma_range"),
     (("uav", 0, "sensr"), {}, "[uav.1] unknown key 'sensr'", "sensor"),
@@ -93,7 +93,7 @@ def test_examples_load_with_the_papers_values(name, n):
         assert (u.params.v0, u.params.dv_max, u.params.w_max) == (100.0, 10.0, 0.35)
         assert u.sensor.sigma_range == 20.0
         assert u.sensor.sigma_bearing == pytest.approx(math.radians(0.3))
-    np.testing.assert_array_equal(s.filter.P0, np.diag([100.0, 50.0, 100.0, 50.0]))
+    np.testing.assert_array_equal(s.prior_covariance, np.diag([100.0, 50.0, 100.0, 50.0]))
     assert s.target.position == (80000.0, 80000.0)
     assert s.steps == 3000
 

@@ -24,8 +24,9 @@ from uavtrack.estimation.target_model import TargetModel
 from uavtrack.ocp.prediction import normalized_objective, predict
 from uavtrack.ocp.problem import TrackingProblem
 from uavtrack.ocp.uav_model import euler_step
-from uavtrack.ocp.config import ConfigError
-from uavtrack.sim.planners.registry import build_controller, known_controllers
+from uavtrack.core.errors import ConfigError
+from uavtrack.sim.closed_loop.runner import build_controller
+from uavtrack.sim.planners.registry import known_controllers
 from uavtrack.sim.closed_loop.plant import Plant
 from uavtrack.sim.closed_loop.runner import make_filter, run_closed_loop
 from uavtrack.sim.config.scenario import Scenario, load_scenario
@@ -93,7 +94,7 @@ class TestFaultTables:
         s = with_faults(faults)
         again = Scenario.from_dict(tomllib.loads(s.to_toml()))
         assert again.to_dict() == s.to_dict()
-        assert again.to_dict()["fault"] == faults
+        assert again.to_dict()["fault"] == [{**faults[0]}, {"bearing_offset_sigma": 0.0, **faults[1]}]
         assert again.faults == s.faults
         assert Scenario.from_dict(s.to_dict()).faults == s.faults
 
@@ -335,9 +336,9 @@ def replay_with_ekf(r, s: Scenario):
     difference (entry-wise, scaled by sqrt(P_ii P_jj)), and the number of
     gate decisions that differ.
     """
-    ekf = ExtendedKalmanFilter(s.target_model, s.sensors, s.filter.gate_probability)
+    ekf = ExtendedKalmanFilter(s.target_model, s.sensors, s.gate_probability)
     prior = Plant(s, r.meta["seed"]).initial_estimate
-    ek = MomentEstimate(prior.copy(), s.filter.P0.copy())
+    ek = MomentEstimate(prior.copy(), s.prior_covariance.copy())
     K = r["measurement"].shape[0]
     mean, cov = np.empty((K, 4)), np.empty((K, 4, 4))
     status = np.empty((K, s.n_uavs), dtype=np.int8)
@@ -406,7 +407,7 @@ def test_the_eif_mean_is_carried_not_recovered_from_y_at_large_coordinates():
     dm, _, _ = replay_with_ekf(r, s)
     eif = make_filter(s)
     prior = Plant(s, r.meta["seed"]).initial_estimate
-    est = InformationEstimate.from_moments(prior, s.filter.P0)
+    est = InformationEstimate.from_moments(prior, s.prior_covariance)
     recovered = []
     for k in range(r["measurement"].shape[0]):
         if k:

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from uavtrack.sim.cli.main import main
-from uavtrack.sim.planners.registry import build_controller
-from uavtrack.sim.closed_loop.instances import line_of_sight_angle
+from uavtrack.sim.closed_loop.runner import build_controller
+from uavtrack.estimation.geometry import los_angle
 from uavtrack.sim.closed_loop.runner import run_closed_loop
 from uavtrack.sim.config.scenario import load_scenario
 
@@ -25,7 +25,7 @@ def test_two_uavs_open_the_line_of_sight_angle_near_the_kinematic_limit(runs):
     sc, out = runs
     r = out["ipopt"]
     tpos = r["target_state"][:, [0, 2]]
-    los = line_of_sight_angle(r["uav_state"][:, 0, :2], r["uav_state"][:, 1, :2], tpos)
+    los = np.degrees(los_angle(r["uav_state"][:, 0, :2], r["uav_state"][:, 1, :2], tpos))
     rng = np.mean(np.hypot(*(r["uav_state"][:, :, :2].mean(axis=1) - tpos).T))
     v_max = max(u.params.v0 + u.params.dv_max for u in sc.uavs)
     limit = np.degrees(2 * v_max / rng)                 # deg/s: both fly apart across the LOS at v_max

@@ -25,9 +25,10 @@ from uavtrack.estimation.ekf import ExtendedKalmanFilter, MomentEstimate
 from uavtrack.estimation.linalg import symmetrize
 from uavtrack.estimation.sensors import SENSOR_KINDS, SensorModel
 from uavtrack.estimation.target_model import TargetModel
-from uavtrack.ocp.config import ConfigError
+from uavtrack.core.errors import ConfigError
 from uavtrack.sim.cli.main import main as cli_main
-from uavtrack.sim.planners.registry import build_controller, known_controllers
+from uavtrack.sim.closed_loop.runner import build_controller
+from uavtrack.sim.planners.registry import known_controllers
 from uavtrack.sim.config.scenario import Scenario, load_scenario
 
 PROPERTY = settings(max_examples=25, deadline=None, derandomize=True, database=None,
@@ -220,8 +221,8 @@ def valid_scenario_dicts(draw):
 def parsed_fields(s: Scenario) -> dict:
     """Everything a run depends on, as comparable plain values."""
     return {"name": s.name, "Ts": s.Ts, "duration": s.duration, "seed": s.seed, "target": s.target,
-            "P0": s.filter.P0.tolist(), "initial_estimate": s.filter.initial_estimate,
-            "gate": s.filter.gate_probability, "uav_state": s.initial_uav_state.tolist(),
+            "P0": s.prior_covariance.tolist(), "initial_estimate": s.filter.initial_estimate,
+            "gate": s.gate_probability, "uav_state": s.initial_uav_state.tolist(),
             "params": s.uav_params, "sensors": s.sensors,
             "dropout": [u.dropout_probability for u in s.uavs], "controller": s.controller, "faults": s.faults}
 
@@ -293,7 +294,7 @@ MUTATIONS = [
     ("uav_initial_state", _first_uav("initial_state"), [[0.0, 0.0, 0.0, 100.0], [0.0, 0.0, 0.0, 0.0, 0.0]], ["[uav.1]", "initial_state"]),
     ("uav_tau_v", _first_uav("tau_v"), [0.0, "slow"], ["[uav.1]", "tau_v"]),
     ("uav_unknown_key", _first_uav("colour"), ["red"], ["[uav.1]", "unknown key 'colour'"]),
-    ("uav_sensor", _first_uav("sensor"), [{"kind": "sonar"}, {"sigma_range": -1.0}], ["[uav.1].sensor"]),
+    ("uav_sensor", _first_uav("sensor"), [{"kind": "sonar"}, {"sigma_range": -1.0}], ["[uav.1.sensor]"]),
     ("uav_list", _set(["uav"]), [[], "drone"], ["uav"]),
     ("controller_name", _set(["controller", "name"]), ["warp_drive"], ["[controller]", "name", "cruise"]),
     ("fault", _append_fault, [{"kind": "jam"}, {"kind": "dropout", "uavs": [99], "start": 0.0, "end": 1.0},
@@ -373,7 +374,7 @@ def test_python_m_sim_run_on_a_bad_file_exits_2_with_one_line(tmp_path, mutation
 def filter_sequences(draw):
     n = draw(st.integers(1, 3))
     sensors = [SensorModel(kind=draw(st.sampled_from(SENSOR_KINDS)), sigma_range=draw(log_floats(1.0, 100.0)),
-                           sigma_bearing=math.radians(draw(log_floats(0.01, 5.0))), min_range=1.0)
+                           sigma_bearing_deg=draw(log_floats(0.01, 5.0)), min_range=1.0)
                for _ in range(n)]
     model = TargetModel(Ts=draw(floats(0.05, 2.0)), q=draw(log_floats(1e-4, 1.0)))
     P0 = draw(spd_matrices(1e-2, 1e6))

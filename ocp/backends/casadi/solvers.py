@@ -44,7 +44,7 @@ from uavtrack.ocp.backends.base import Backend, BackendSolution, PlanningInstanc
 from uavtrack.ocp.prediction import probe_plans
 from uavtrack.ocp.problem import TrackingProblem
 from uavtrack.ocp.backends.casadi.transcription import LiftedTranscription
-from uavtrack.ocp.config import ConfigError
+from uavtrack.core.errors import ConfigError
 
 _OWN_OPTIONS = ("verbose", "jit", "codegen")
 _ALL_CONSTRAINTS = frozenset({"min_standoff", "min_separation", "state_bounds"})

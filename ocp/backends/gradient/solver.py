@@ -50,58 +50,47 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Any, Mapping
+from typing import Any, Literal, Mapping
 
 import numpy as np
+from pydantic import Field, model_validator
 
 from uavtrack.ocp.backends import register_backend
 from uavtrack.ocp.backends.base import Backend, BackendSolution, PlanningInstance, WarmStart
-from uavtrack.ocp.backends.gradient.costate import GRADIENT_MODES, CostateModel, InstanceContext
+from uavtrack.ocp.backends.gradient.costate import CostateModel, InstanceContext
 from uavtrack.ocp.prediction import normalization_from_values, probe_plans
 from uavtrack.ocp.problem import TrackingProblem
-from uavtrack.ocp.config import ConfigError, as_choice, as_float, as_int
+from uavtrack.core.errors import ConfigError
+from uavtrack.core.settings import Settings, invalid
 
-SCALINGS = ("normalized", "literal")
-DIRECTIONS = ("sign", "scaled")
-ACTIVE_BOUNDS = ("freeze", "penalize")
 _BATCH = 8            # step sizes tried per vectorized forward pass after a failure (normalized scaling)
 
-DEFAULT_OPTIONS: dict[str, Any] = {
-    "gradient": "exact",
-    "scaling": "normalized",
-    "direction": "sign",
-    "active_bounds": "freeze",
-    "step": 0.05,
-    "alpha": 0.9,
-    "epsilon": 0.001,
-    "penalty": 1e5,
-    "max_iterations": 2000,
-}
 
+class GradientOptions(Settings):
+    """``[nmpc.options.gradient]`` (see the module docstring for what each choice does)."""
 
-def parse_options(options: Mapping[str, Any]) -> dict[str, Any]:
-    """Validate the option table (unknown keys are refused by :class:`Backend`)."""
-    w = "[nmpc.options.gradient]"
-    o = {**DEFAULT_OPTIONS, **dict(options)}
-    out = {
-        "gradient": as_choice(o["gradient"], "gradient", GRADIENT_MODES, w),
-        "scaling": as_choice(o["scaling"], "scaling", SCALINGS, w),
-        "direction": as_choice(o["direction"], "direction", DIRECTIONS, w),
-        "active_bounds": as_choice(o["active_bounds"], "active_bounds", ACTIVE_BOUNDS, w),
-        "step": as_float(o["step"], "step", w, gt=0),
-        "alpha": as_float(o["alpha"], "alpha", w, gt=0, lt=1),
-        "epsilon": as_float(o["epsilon"], "epsilon", w, gt=0),
-        "penalty": as_float(o["penalty"], "penalty", w, ge=0),
-        "max_iterations": as_int(o["max_iterations"], "max_iterations", w, ge=1, le=10_000_000),
-    }
-    for key in ("direction", "active_bounds"):
-        if out["scaling"] == "literal" and key in options:
-            raise ConfigError(f"{w} {key} = {o[key]!r}: only applies to scaling = 'normalized' "
+    gradient: Literal["exact", "paper"] = Field("exact", description="total derivative, or the paper's eq. (32)")
+    scaling: Literal["normalized", "literal"] = Field("normalized", description="normalized Phi with range-scaled "
+                                                      "steps, or the paper as written")
+    direction: Literal["sign", "scaled"] = Field("sign", description="step direction (normalized scaling only)")
+    active_bounds: Literal["freeze", "penalize"] = Field("freeze", description="commands on a bound "
+                                                         "(normalized scaling only)")
+    step: float = Field(0.05, gt=0, description="initial step Delta (Table 3)")
+    alpha: float = Field(0.9, gt=0, lt=1, description="step shrink factor (Table 3)")
+    epsilon: float = Field(0.001, gt=0, description="stop once the step is below this (Table 3)")
+    penalty: float = Field(1e5, ge=0, description="penalty weight mu (Table 3)")
+    max_iterations: int = Field(2000, ge=1, le=10_000_000, description="cap on cost evaluations")
+
+    @model_validator(mode="after")
+    def _consistent(self):
+        for key in ("direction", "active_bounds"):
+            if self.scaling == "literal" and key in self.model_fields_set:
+                raise invalid(key, getattr(self, key), "only applies to scaling = 'normalized' "
                               "(the literal method steps along the raw gradient)")
-    if out["epsilon"] >= out["step"]:
-        raise ConfigError(f"{w} epsilon = {o['epsilon']!r}: must be smaller than step = {o['step']!r} "
+        if self.epsilon >= self.step:
+            raise invalid("epsilon", self.epsilon, f"must be smaller than step = {self.step!r} "
                           "(the iteration stops once the step falls below epsilon)")
-    return out
+        return self
 
 
 def bound_violation(problem: TrackingProblem, plan: np.ndarray) -> np.ndarray:
@@ -123,9 +112,9 @@ class PenalizedCost:
         p = backend.problem
         self.problem = p
         self.model = backend.model
-        self.mode = backend.settings["gradient"]
-        self.mu = backend.settings["penalty"]
-        self.literal = backend.settings["scaling"] == "literal"
+        self.mode = backend.settings.gradient
+        self.mu = backend.settings.penalty
+        self.literal = backend.settings.scaling == "literal"
         self.uav_state = np.asarray(instance.uav_state, dtype=float)
         self.ctx: InstanceContext = self.model.prepare(instance.uav_state, instance.target_mean,
                                                        instance.target_information)
@@ -210,16 +199,12 @@ class GradientBackend(Backend):
 
     name = "gradient"
     supported_constraints = frozenset()
-    option_names = frozenset(DEFAULT_OPTIONS)
+    options_model = GradientOptions
     hard_bounds = False
 
     def __init__(self, problem: TrackingProblem, options: Mapping[str, Any] | None = None):
         super().__init__(problem, options)
-        self.settings = parse_options(self.options)
         self.model = CostateModel(problem)
-
-    def describe(self) -> dict[str, Any]:
-        return {"backend": self.name, "options": dict(self.settings)}
 
     # ------------------------------------------------------------------
     def solve(self, instance: PlanningInstance, warm: WarmStart) -> BackendSolution:
@@ -232,7 +217,7 @@ class GradientBackend(Backend):
                               f"got shape {plan0.shape}")
         t0 = time.perf_counter()
         ev = PenalizedCost(self, instance)
-        if self.settings["scaling"] == "literal":
+        if self.settings.scaling == "literal":
             best, best_cost, delta, n_eval, status = self._iterate_literal(ev, plan0, t0)
         else:
             best, best_cost, delta, n_eval, status = self._iterate_normalized(ev, plan0, t0)
@@ -254,12 +239,12 @@ class GradientBackend(Backend):
     def _iterate_literal(self, ev: PenalizedCost, plan: np.ndarray, t0: float):
         """Table 1 as written: evaluate, keep J_min or shrink Delta, step from the current iterate."""
         s = self.settings
-        delta, eps, alpha = s["step"], s["epsilon"], s["alpha"]
+        delta, eps, alpha = s.step, s.epsilon, s.alpha
         J_min, best, best_grad = math.inf, plan.copy(), None
         u = plan.copy()
         n_eval = 0
         while delta >= eps:
-            if n_eval >= s["max_iterations"]:
+            if n_eval >= s.max_iterations:
                 return best, J_min, delta, n_eval, "max_iterations"
             if self._out_of_time(t0):
                 return best, J_min, delta, n_eval, "time_limit"
@@ -293,7 +278,7 @@ class GradientBackend(Backend):
         sequential rule's (up to round-off in comparing nearly equal costs).
         """
         s = self.settings
-        delta, eps, alpha, cap = s["step"], s["epsilon"], s["alpha"], s["max_iterations"]
+        delta, eps, alpha, cap = s.step, s.epsilon, s.alpha, s.max_iterations
         best = plan.copy()
         best_cost, fwd = ev.cost(best)
         n_eval = 1
@@ -338,7 +323,7 @@ class GradientBackend(Backend):
         its largest component moves by ``Delta`` times its range).
         """
         gz = ev.range * ev.gradient(plan, fwd)
-        if self.settings["active_bounds"] == "freeze":
+        if self.settings.active_bounds == "freeze":
             # a command sitting on a bound whose descent direction points outward is left alone
             tol = 1e-12 * ev.range
             blocked = (((plan >= ev.center + ev.half - tol) & (gz < 0))
@@ -347,6 +332,6 @@ class GradientBackend(Backend):
         m = float(np.max(np.abs(gz)))
         if not (m > 0 and math.isfinite(m)):
             return None
-        if self.settings["direction"] == "sign":
+        if self.settings.direction == "sign":
             return ev.range * np.sign(gz)
         return ev.range * gz / m

@@ -1,0 +1,1 @@
+"""What every layer shares: the configuration error and the declared-settings base."""

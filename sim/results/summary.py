@@ -1,0 +1,89 @@
+"""The summary of one run: the few numbers a user reads first, computed in one place.
+
+:func:`run_summary` is what ``uavtrack run`` prints, what ``meta.json`` records under
+``"summary"``, what a campaign keeps of each run and what ``uavtrack bench`` reports.
+"""
+from __future__ import annotations
+
+from typing import Any, Mapping
+
+import numpy as np
+
+from uavtrack.estimation.geometry import pairwise_los_angles
+from uavtrack.estimation.innovations import MeasurementStatus
+from uavtrack.estimation.metrics import position_error
+from uavtrack.estimation.target_model import POSITION_INDEX
+
+
+def time_stats_ms(seconds: np.ndarray | None) -> dict[str, float | None]:
+    """Median, p95, max and mean (ms) of per-step wall times (s); None entries if there are none."""
+    x = np.asarray(seconds if seconds is not None else [], dtype=float) * 1e3
+    x = x[np.isfinite(x)]
+    if x.size == 0:
+        return {"median": None, "p95": None, "max": None, "mean": None}
+    return {"median": float(np.median(x)), "p95": float(np.percentile(x, 95)), "max": float(np.max(x)),
+            "mean": float(np.mean(x))}
+
+
+def run_summary(arrays: Mapping[str, np.ndarray], timing: bool = True) -> dict[str, Any]:
+    """The summary of a run's arrays (see :mod:`uavtrack.sim.results.schema` for their meaning).
+
+    ``position_error_m``: the final error, the time average of |p - p_hat|, the RMSE over time
+    ``sqrt(mean_k |p_k - p_hat_k|^2)`` and the largest; ``entropy_nats``: initial, final, time
+    average; ``final_los_angles_deg``: the angle at the true target between every pair of
+    UAVs at the last sample (pairs 1-2, 1-3, ..., 2-3, ...); ``solver``: failures, fallbacks and
+    the median iterations; ``controller_time_ms``: per-step wall time of the controller call;
+    ``measurements``: the count of each measurement status. ``timing=False`` leaves out the
+    wall-clock figures, which differ between otherwise identical runs.
+    """
+    t = np.asarray(arrays["t"])
+    err = position_error(arrays["target_state"], arrays["target_estimate"])
+    entropy = np.asarray(arrays["entropy"], dtype=float)
+    status = np.asarray(arrays["measurement_status"])
+    success = np.asarray(arrays["solver_success"], dtype=bool)
+    uav_xy = np.asarray(arrays["uav_state"])[-1, :, :2]
+    target_xy = np.asarray(arrays["target_state"])[-1, list(POSITION_INDEX)]
+    n = uav_xy.shape[0]
+    i, j = np.triu_indices(n, k=1)
+    out = {
+        "steps": int(t.shape[0] - 1),
+        "duration_s": float(t[-1] - t[0]),
+        "n_uavs": int(n),
+        "position_error_m": {"final": float(err[-1]), "mean": float(np.mean(err)),
+                             "rmse": float(np.sqrt(np.mean(err ** 2))), "max": float(np.max(err))},
+        "entropy_nats": {"initial": float(entropy[0]), "final": float(entropy[-1]),
+                         "time_average": float(np.mean(entropy))},
+        "final_los_angles_deg": {"pairs": [[int(a) + 1, int(b) + 1] for a, b in zip(i, j)],
+                                 "angles": np.degrees(pairwise_los_angles(uav_xy, target_xy)).tolist()},
+        "solver": {"failures": int(np.sum(~success)), "fallbacks": int(np.sum(arrays["fallback"])),
+                   "iterations_median": float(np.median(arrays["solver_iterations"]))},
+        "measurements": {s.name.lower(): int(np.sum(status == s.value)) for s in MeasurementStatus},
+    }
+    if timing:
+        out["controller_time_ms"] = time_stats_ms(arrays.get("solve_time"))
+    return out
+
+
+def summary_lines(summary: Mapping[str, Any]) -> list[str]:
+    """The summary as the lines ``uavtrack run`` prints."""
+    e, h, s = summary["position_error_m"], summary["entropy_nats"], summary["solver"]
+    c = summary.get("controller_time_ms", {"median": None})
+    lines = [
+        f"steps                {summary['steps']} ({summary['duration_s']:g} s)",
+        f"final position error {e['final']:.2f} m",
+        f"mean position error  {e['mean']:.2f} m (time average of |p - p_hat|)",
+        f"position RMSE        {e['rmse']:.2f} m (over time)",
+        f"entropy              {h['initial']:.3f} -> {h['final']:.3f} nats",
+    ]
+    if c["median"] is not None:
+        lines.append(f"controller time      mean {c['mean']:.2f} ms, median {c['median']:.2f} ms, "
+                     f"max {c['max']:.2f} ms per step")
+    if summary["n_uavs"] > 1:
+        a = summary["final_los_angles_deg"]
+        lines.append("final LOS angles     " + ", ".join(f"{p}-{q} {v:.1f} deg" for (p, q), v in
+                                                      zip(a["pairs"], a["angles"])))
+    lines.append(f"solver failures      {s['failures']}, fallbacks {s['fallbacks']}")
+    skipped = {k: v for k, v in summary["measurements"].items() if k != "used" and v}
+    if skipped:
+        lines.append("measurements skipped " + ", ".join(f"{k} {v}" for k, v in skipped.items()))
+    return lines
