@@ -53,7 +53,8 @@ def serial_time(scenario_path: str, controller: str, runs: int, duration: float 
 
 def campaign_child(args: argparse.Namespace) -> None:
     """Run the campaign in this process and print wall time and peak memory as JSON."""
-    from uavtrack.sim.campaign.execute import plan_campaign, run_campaign
+    from uavtrack.sim.campaign.execute import run_campaign
+    from uavtrack.sim.campaign.plan import plan_campaign
     from uavtrack.sim.config.scenario import load_scenario
 
     plan = plan_campaign(load_scenario(args.scenario), args.runs, [args.controller], args.duration)

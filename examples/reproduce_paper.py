@@ -29,7 +29,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent
 sys.path.insert(0, str(ROOT.parent))
 
-from uavtrack.sim.campaign.execute import plan_campaign, run_campaign  # noqa: E402
+from uavtrack.sim.campaign.plan import plan_campaign  # noqa: E402
+from uavtrack.sim.campaign.execute import run_campaign  # noqa: E402
 from uavtrack.sim.planners.registry import build_controller  # noqa: E402
 from uavtrack.sim.report.campaign_report import aggregate_campaign, write_comparison, write_report  # noqa: E402
 from uavtrack.sim.config.scenario import Scenario, load_scenario  # noqa: E402

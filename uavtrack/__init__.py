@@ -1,10 +1,71 @@
-"""uavtrack: information-driven trajectory optimization of UAV teams tracking a ship at sea."""
+"""uavtrack: information-driven trajectory optimization of UAV teams tracking a ship at sea.
+
+The public API, in the order a study uses it::
+
+    import uavtrack
+
+    scenario = uavtrack.load_scenario("examples/two_uavs.toml")
+    scenario = scenario.replace({"nmpc.horizon": 12}, controller="fatrop")   # any nested setting
+    result = uavtrack.simulate(scenario, duration=100.0, seed=1)             # -> RunResult
+    uavtrack.plot_run(result, "figures/")
+
+    plan = uavtrack.plan_campaign(scenario, runs=20, controllers=["fatrop", "lvfg"])
+    uavtrack.run_campaign(plan, "campaigns/two_uavs", workers=2)
+    uavtrack.write_report("campaigns/two_uavs")
+
+Your own planner plugs in with :func:`register_controller` (or an entry point, see
+``docs/controllers.md``), your own NMPC solver with :func:`register_backend`. Names are loaded
+on first use, so ``import uavtrack`` itself is quick.
+"""
 from __future__ import annotations
 
+import importlib
 from pathlib import Path as _Path
 
-# Installed, the sub-packages ``uavtrack.estimation``, ``uavtrack.ocp`` and ``uavtrack.sim``
-# sit inside this package. In a source checkout they are the folders beside this one.
+# Installed, the sub-packages ``uavtrack.core``, ``uavtrack.estimation``, ``uavtrack.ocp`` and
+# ``uavtrack.sim`` sit inside this package. In a source checkout they are the folders beside this one.
 _checkout = _Path(__file__).resolve().parent.parent
 if not (_Path(__file__).resolve().parent / "ocp").is_dir() and (_checkout / "ocp" / "__init__.py").is_file():
     __path__.append(str(_checkout))
+
+_EXPORTS = {
+    # scenarios
+    "Scenario": "uavtrack.sim.config.scenario", "load_scenario": "uavtrack.sim.config.scenario",
+    "ConfigError": "uavtrack.core.errors",
+    # flying
+    "simulate": "uavtrack.sim.closed_loop.runner", "run_closed_loop": "uavtrack.sim.closed_loop.runner",
+    "build_controller": "uavtrack.sim.closed_loop.runner",
+    "RunResult": "uavtrack.sim.results.run_result", "ResultsError": "uavtrack.sim.results.run_result",
+    # campaigns and reports
+    "plan_campaign": "uavtrack.sim.campaign.plan", "run_campaign": "uavtrack.sim.campaign.execute",
+    "aggregate_campaign": "uavtrack.sim.report.campaign_report", "write_report": "uavtrack.sim.report.campaign_report",
+    # figures
+    "plot_run": "uavtrack.sim.report.figures", "figure": "uavtrack.sim.report.figures",
+    # extending
+    "register_controller": "uavtrack.sim.planners.registry", "known_controllers": "uavtrack.sim.planners.registry",
+    "PlannerContext": "uavtrack.sim.planners.registry",
+    "Controller": "uavtrack.ocp.protocol", "ControlStats": "uavtrack.ocp.protocol",
+    "register_backend": "uavtrack.ocp.backends", "Backend": "uavtrack.ocp.backends",
+    "Settings": "uavtrack.core.settings",
+}
+
+__all__ = sorted(_EXPORTS) + ["__version__"]
+
+
+def __getattr__(name: str):
+    if name == "__version__":
+        from importlib.metadata import PackageNotFoundError, version
+        try:
+            return version("uavtrack")
+        except PackageNotFoundError:
+            return "0+unknown"
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'uavtrack' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return __all__

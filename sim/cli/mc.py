@@ -34,7 +34,8 @@ def add_parser(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from uavtrack.sim.campaign.execute import CampaignError, plan_campaign, run_campaign
+    from uavtrack.sim.campaign.execute import run_campaign
+    from uavtrack.sim.campaign.plan import CampaignError, plan_campaign
     from uavtrack.sim.cli.main import UserError
     from uavtrack.sim.config.scenario import load_scenario
 

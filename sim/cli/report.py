@@ -42,7 +42,7 @@ def _print_summary(s: dict) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from uavtrack.sim.campaign.execute import CampaignError
+    from uavtrack.sim.campaign.plan import CampaignError
     from uavtrack.sim.cli.main import UserError
     from uavtrack.sim.report.campaign_report import write_comparison, write_report
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -25,7 +26,7 @@ from uavtrack.sim.closed_loop.plant import Plant
 from uavtrack.sim.results.run_result import RunResult, environment_info
 from uavtrack.sim.results.schema import allocate
 from uavtrack.sim.results.summary import run_summary
-from uavtrack.sim.config.scenario import Scenario
+from uavtrack.sim.config.scenario import Scenario, load_scenario
 from uavtrack.sim.planners.registry import known_controllers, make_controller
 
 
@@ -33,6 +34,29 @@ def build_controller(scenario: Scenario, name: str | None = None) -> Controller:
     """The controller ``name`` (default: the scenario's), built from what it may know of ``scenario``."""
     name = scenario.controller if name is None else name
     return make_controller(name, scenario.planner_context(name))
+
+
+def simulate(scenario: Scenario | str | Path, controller: str | Controller | None = None, *,
+             seed: int | None = None, duration: float | None = None,
+             progress: bool | None = False) -> RunResult:
+    """Fly a scenario once and return its results.
+
+    Parameters
+    ----------
+    scenario : a :class:`Scenario`, or the path of a scenario TOML file.
+    controller : a registered controller name (default: the scenario's), or a
+        :class:`~uavtrack.ocp.protocol.Controller` object.
+    seed : seed of the run's random streams (default: the scenario's).
+    duration : simulated time (s; default: the scenario's).
+    progress : show a progress bar (None: on a terminal, for long runs).
+    """
+    if not isinstance(scenario, Scenario):
+        scenario = load_scenario(scenario)
+    if controller is None or isinstance(controller, str):
+        if controller is not None:
+            scenario = scenario.replace(controller=controller)
+        controller = build_controller(scenario)
+    return run_closed_loop(scenario, controller, seed=seed, duration=duration, progress=progress)
 
 
 def make_filter(scenario: Scenario) -> ExtendedInformationFilter:

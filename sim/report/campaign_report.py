@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from uavtrack.estimation.target_model import POSITION_INDEX
-from uavtrack.sim.campaign.execute import load_verified_run, manifest_tasks, read_manifest
+from uavtrack.sim.campaign.manifest import load_verified_run, manifest_tasks, read_manifest
 from uavtrack.sim.results.io import atomic_write_bytes
 from uavtrack.sim.results.run_result import ResultsError
 from uavtrack.sim.results.summary import time_stats_ms

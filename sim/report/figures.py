@@ -342,8 +342,8 @@ def save_figure(fig: Figure, path: str | Path) -> Path:
 def run_figures(result, control_lower: np.ndarray, control_upper: np.ndarray) -> dict[str, Figure]:
     """The four figures of one run, keyed by :data:`FIGURE_NAMES`.
 
-    ``result`` is a :class:`sim.results.RunResult` (or any mapping with its
-    arrays); the bounds are (n, 2) as in :attr:`sim.scenario.Scenario.control_lower`.
+    ``result`` is a :class:`~uavtrack.sim.results.run_result.RunResult` (or any mapping with its
+    arrays); the bounds are (n, 2) as in :attr:`~uavtrack.sim.config.scenario.Scenario.control_lower`.
     """
     t = np.asarray(result["t"])
     uav_xy = np.asarray(result["uav_state"])[..., :2]
@@ -363,14 +363,41 @@ def run_figures(result, control_lower: np.ndarray, control_upper: np.ndarray) ->
     }
 
 
-def plot_run(run_dir: str | Path, out_dir: str | Path | None = None) -> list[Path]:
-    """Draw the figures of the saved run in ``run_dir`` as PNG files.
+def _stored_bounds(result, where: str) -> tuple[np.ndarray, np.ndarray]:
+    """The (n, 2) command bounds of the scenario stored with a run."""
+    from uavtrack.core.errors import ConfigError
+    from uavtrack.sim.config.scenario import Scenario
+    from uavtrack.sim.results.run_result import ResultsError
+
+    try:
+        scenario = Scenario.from_dict(result.meta["scenario"])
+    except KeyError:
+        raise ResultsError(f"{where}: meta.json has no 'scenario'; cannot read the control bounds") from None
+    except ConfigError as err:
+        raise ResultsError(f"{where}: the stored scenario is not valid: {err.problems[0]}") from None
+    n = result["uav_state"].shape[1]
+    if scenario.n_uavs != n:
+        raise ResultsError(f"{where}: the stored scenario has {scenario.n_uavs} UAVs but the arrays have {n}")
+    return scenario.control_lower, scenario.control_upper
+
+
+def figure(result, name: str) -> Figure:
+    """One figure of a run (a :class:`~uavtrack.sim.results.run_result.RunResult`): ``name`` in :data:`FIGURE_NAMES`."""
+    if name not in FIGURE_NAMES:
+        raise ValueError(f"figure {name!r} is unknown; allowed: {', '.join(FIGURE_NAMES)}")
+    lower, upper = _stored_bounds(result, "run")
+    return run_figures(result, lower, upper)[name]
+
+
+def plot_run(run, out_dir: str | Path | None = None) -> list[Path]:
+    """Draw the figures of a run as PNG files.
 
     Parameters
     ----------
-    run_dir : a results directory written by :meth:`sim.results.RunResult.save`.
-    out_dir : where to write the PNGs (created if needed); default ``run_dir``.
-        Existing figures of the same names are replaced.
+    run : a results directory written by :meth:`~uavtrack.sim.results.run_result.RunResult.save`,
+        or a :class:`~uavtrack.sim.results.run_result.RunResult` in memory.
+    out_dir : where to write the PNGs (created if needed); default: the run directory
+        (required for a run in memory). Existing figures of the same names are replaced.
 
     Returns
     -------
@@ -378,33 +405,26 @@ def plot_run(run_dir: str | Path, out_dir: str | Path | None = None) -> list[Pat
 
     Raises
     ------
-    sim.results.ResultsError : the run is missing, incomplete or its stored
-        scenario cannot be read (one line).
+    ResultsError : the run is missing, incomplete or its stored scenario cannot be read (one line).
     """
-    from uavtrack.core.errors import ConfigError
     from uavtrack.sim.results.run_result import ResultsError, RunResult
-    from uavtrack.sim.config.scenario import Scenario
 
-    run_dir = Path(run_dir)
-    result = RunResult.load(run_dir)
-    try:
-        scenario = Scenario.from_dict(result.meta["scenario"])
-    except KeyError:
-        raise ResultsError(f"{run_dir}: meta.json has no 'scenario'; cannot read the control bounds") from None
-    except ConfigError as err:
-        raise ResultsError(f"{run_dir}: the stored scenario is not valid: {err}") from None
-    n = result["uav_state"].shape[1]
-    if scenario.n_uavs != n:
-        raise ResultsError(f"{run_dir}: the stored scenario has {scenario.n_uavs} UAVs "
-                           f"but the arrays have {n}")
-    out = Path(out_dir) if out_dir is not None else run_dir
+    if isinstance(run, RunResult):
+        if out_dir is None:
+            raise ResultsError("plot_run: give out_dir for a run that is not on disk")
+        result, where = run, "run"
+    else:
+        result, where = RunResult.load(Path(run)), str(run)
+        out_dir = out_dir if out_dir is not None else run
+    lower, upper = _stored_bounds(result, where)
+    out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise ResultsError(f"{out}: exists and is not a directory")
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         raise ResultsError(f"{out}: cannot create the figure directory: {err.strerror or err}") from None
-    figures = run_figures(result, scenario.control_lower, scenario.control_upper)
+    figures = run_figures(result, lower, upper)
     paths = []
     try:
         for name in FIGURE_NAMES:

@@ -23,9 +23,9 @@ import pytest
 
 from uavtrack.estimation.metrics import position_rmse
 from uavtrack.core.errors import ConfigError
-from uavtrack.sim.campaign.execute import (RUNS_DIR, CampaignError, _directory_lock, config_hash, dask_client,
-                          load_verified_run, merge_manifest, plan_campaign, read_manifest,
-                          run_campaign)
+from uavtrack.sim.campaign.plan import CampaignError, RUNS_DIR, config_hash, plan_campaign
+from uavtrack.sim.campaign.manifest import _directory_lock, load_verified_run, merge_manifest, read_manifest
+from uavtrack.sim.campaign.execute import dask_client, run_campaign
 from uavtrack.sim.cli.main import main as cli_main
 from uavtrack.sim.closed_loop.runner import build_controller
 from uavtrack.estimation.geometry import pairwise_los_angles
