@@ -10,7 +10,7 @@ from __future__ import annotations
 from uavtrack.ocp.backends import available_backends, backend_class, make_backend
 from uavtrack.ocp.nmpc_controller import NMPCController
 from uavtrack.ocp.problem import NMPCSettings, TrackingProblem
-from uavtrack.sim.planners.registry import PlannerContext, register_controller, register_section
+from uavtrack.sim.planners.registry import PlannerContext, register_controller, register_provider, register_section
 
 SECTION = "nmpc"
 
@@ -35,8 +35,16 @@ def _factory(backend: str):
     return build
 
 
+def _register_backends() -> None:
+    """One controller per registered backend (those registered later included)."""
+    for name in available_backends():
+        if name not in _registered:
+            _registered.add(name)
+            doc = (backend_class(name).__doc__ or "").strip().splitlines()
+            register_controller(name, _factory(name), f"NMPC, backend {name}: {doc[0] if doc else ''}",
+                                section=SECTION)
+
+
+_registered: set[str] = set()
 register_section(SECTION, NMPCSettings, _check_options)
-for _name in available_backends():
-    _doc = (backend_class(_name).__doc__ or "").strip().splitlines()
-    register_controller(_name, _factory(_name), f"NMPC, backend {_name}: {_doc[0] if _doc else ''}",
-                        section=SECTION)
+register_provider(_register_backends)

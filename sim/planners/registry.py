@@ -103,6 +103,7 @@ class SectionEntry:
 
 _CONTROLLERS: dict[str, ControllerEntry] = {}
 _SECTIONS: dict[str, SectionEntry] = {}
+_PROVIDERS: list[Callable[[], None]] = []
 
 # Built-in planner families, imported on first use.
 _BUILTIN: tuple[str, ...] = ("uavtrack.sim.planners.cruise", "uavtrack.sim.planners.lvfg",
@@ -145,6 +146,12 @@ def unregister_controller(name: str) -> None:
         _SECTIONS.pop(entry.section, None)
 
 
+def register_provider(provider: Callable[[], None]) -> None:
+    """Call ``provider()`` before every lookup, so it can register controllers that appeared since
+    (the NMPC family adds one controller per backend registered at any time)."""
+    _PROVIDERS.append(provider)
+
+
 def _first_doc_line(obj: Any) -> str:
     doc = (getattr(obj, "__doc__", None) or "").strip().splitlines()
     return doc[0] if doc else ""
@@ -154,6 +161,8 @@ def load_plugins() -> None:
     """Import the built-in families and every installed ``uavtrack.controllers`` entry point (once)."""
     global _loaded
     if _loaded:
+        for provider in _PROVIDERS:
+            provider()
         return
     _loaded = True
     for module in _BUILTIN:
@@ -170,6 +179,8 @@ def load_plugins() -> None:
             continue
         register_controller(ep.name, factory, getattr(factory, "description", ""),
                             settings=getattr(factory, "settings", None))
+    for provider in _PROVIDERS:
+        provider()
 
 
 def known_controllers() -> list[str]:

@@ -34,6 +34,7 @@ from uavtrack.sim.report.campaign_report import (SUMMARY_FILE, TIMESERIES_FILE, 
 from uavtrack.sim.results.run_result import RESULTS_FILE, RunResult
 from uavtrack.sim.closed_loop.runner import run_closed_loop
 from uavtrack.sim.config.scenario import load_scenario
+from tests.dask_cluster import start_scheduler, start_worker, stop
 
 ROOT = Path(__file__).resolve().parents[2]
 SCENARIO = ROOT / "examples" / "two_uavs.toml"
@@ -138,23 +139,12 @@ def test_killed_campaign_reruns_exactly_the_missing_runs_and_reports_the_same(re
 def test_campaign_survives_a_worker_killed_mid_task(plan, tmp_path):
     from distributed import Client
 
-    sched_file = tmp_path / "scheduler.json"
     procs: dict[str, subprocess.Popen] = {}
     observer = None
     try:
-        procs["scheduler"] = subprocess.Popen(
-            ["dask", "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
-             "--scheduler-file", str(sched_file)],
-            cwd=tmp_path, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        deadline = time.monotonic() + 60
-        while not sched_file.exists():
-            assert time.monotonic() < deadline, "dask scheduler did not start"
-            time.sleep(0.05)
+        procs["scheduler"], sched_file = start_scheduler(tmp_path, _env())
         for name in ("w0", "w1"):
-            procs[name] = subprocess.Popen(
-                ["dask", "worker", "--scheduler-file", str(sched_file), "--nthreads", "1", "--nworkers", "1",
-                 "--no-nanny", "--no-dashboard", "--name", name],
-                cwd=tmp_path, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            procs[name] = start_worker(tmp_path, sched_file, _env(), name)
         observer = Client(scheduler_file=str(sched_file), timeout=30, set_as_default=False)
         observer.wait_for_workers(2, timeout=60)
         address = observer.scheduler.address
@@ -188,10 +178,7 @@ def test_campaign_survives_a_worker_killed_mid_task(plan, tmp_path):
     finally:
         if observer is not None:
             observer.close()
-        for p in procs.values():
-            if p.poll() is None:
-                p.kill()
-            p.wait(timeout=30)
+        stop(procs.values())
     plan600 = plan_campaign(plan.scenario, RUNS, ["cruise"], 600.0)
     assert len(_complete_run_dirs(out)) == RUNS + 1
     for task in plan600.tasks():

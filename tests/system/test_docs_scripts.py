@@ -35,3 +35,11 @@ def test_the_api_page_script_flies_two_uavs_with_fatrop_and_plots_the_entropy(tm
     assert proc.returncode == 0, proc.stderr
     assert (tmp_path / "entropy.png").stat().st_size > 1000
     assert "'final'" in proc.stdout
+
+
+def test_the_controllers_page_script_registers_and_flies_its_planner(tmp_path):
+    script = python_blocks(REPO / "docs" / "controllers.md")[0]
+    shutil.copytree(REPO / "examples", tmp_path / "examples")
+    proc = run_script(script, tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert "'angles'" in proc.stdout
