@@ -65,9 +65,17 @@ def _vector_of(n: int):
     return check
 
 
+class _Shape:
+    """Marks a vector or matrix field with its size (for the docs tables)."""
+
+    def __init__(self, text: str):
+        self.text = text
+
+
 def Vector(n: int):
     """A list of ``n`` finite numbers (m, rad, ... as the field says), stored as a tuple."""
-    return Annotated[list[float], AfterValidator(_vector_of(n)), PlainSerializer(list, return_type=list[float])]
+    return Annotated[list[float], AfterValidator(_vector_of(n)), PlainSerializer(list, return_type=list[float]),
+                     _Shape(f"list of {n} numbers")]
 
 
 def _matrix_of(n: int):
@@ -81,7 +89,8 @@ def _matrix_of(n: int):
 def Matrix(n: int):
     """An ``n`` x ``n`` list of lists of finite numbers, stored as nested tuples."""
     return Annotated[list[list[float]], AfterValidator(_matrix_of(n)),
-                     PlainSerializer(lambda rows: [list(r) for r in rows], return_type=list[list[float]])]
+                     PlainSerializer(lambda rows: [list(r) for r in rows], return_type=list[list[float]]),
+                     _Shape(f"{n}x{n} list of lists")]
 
 
 def invalid(field: str, value: Any, text: str) -> PydanticCustomError:
@@ -258,10 +267,8 @@ def _type_name(annotation: Any) -> str:
     origin = typing.get_origin(annotation)
     if origin is Annotated:
         base, *meta = typing.get_args(annotation)
-        name = _type_name(base)
-        if name.startswith("list[list"):
-            return "matrix"
-        return name
+        shapes = [m.text for m in meta if isinstance(m, _Shape)]
+        return shapes[0] if shapes else _type_name(base)
     if origin is typing.Literal:
         return " \\| ".join(f'`"{a}"`' for a in typing.get_args(annotation))
     if origin in (typing.Union, types.UnionType):
@@ -290,14 +297,19 @@ def _bounds(field, sep: str = ", ") -> str:
 
 def markdown_table(model: type[BaseModel], extra_rows: Mapping[str, str] | None = None) -> str:
     """A markdown table (key, type, default, allowed, meaning) of a settings model's fields."""
+    import json
+
     rows = ["| key | type | default | allowed | meaning |", "|---|---|---|---|---|"]
     for name, field in model.model_fields.items():
-        default = "required" if field.is_required() else repr(field.get_default(call_default_factory=True))
-        if default == "None":
-            default = "(none)"
-        default = default.replace("|", "\\|")
-        rows.append(f"| `{name}` | {_type_name(field.annotation)} | {default} | {_bounds(field)} | "
-                    f"{field.description or ''} |")
+        if field.is_required():
+            default = "required"
+        else:
+            value = field.get_default(call_default_factory=True)
+            default = "(none)" if value is None else f"`{json.dumps(_plain(value))}`"
+        doc = (field.description or "").replace("|", "\\|")
+        shapes = [m.text for m in field.metadata if isinstance(m, _Shape)]
+        kind = shapes[0] if shapes else _type_name(field.annotation)
+        rows.append(f"| `{name}` | {kind} | {default} | {_bounds(field)} | {doc} |")
     for name, text in (extra_rows or {}).items():
         rows.append(f"| `{name}` | {text} |")
     return "\n".join(rows)

@@ -58,7 +58,7 @@ from uavtrack.core.errors import ConfigError
 from uavtrack.core.settings import Settings
 
 class NMPCSettings(Settings):
-    """The NMPC problem (the scenario's ``[nmpc]`` table; every key optional).
+    """The NMPC problem of eq. (19)-(20), shared by every backend (every key optional).
 
     ``stage_span > 1`` looks ``horizon * stage_span`` samples ahead with the same number of
     decision variables (move blocking: the command is held over a stage). ``options`` holds one

@@ -119,7 +119,7 @@ class ControllerTable(Settings):
 class DropoutFault(Settings):
     """``[[fault]] kind = "dropout"``: sensors deliver nothing for ``start <= t < end``."""
 
-    kind: Literal["dropout"]
+    kind: Literal["dropout"] = Field(description="which fault")
     uavs: Any = Field(description='1-based UAV numbers, or "all"')
     start: float = Field(ge=0, description="s, first measurement time lost (inclusive)")
     end: float = Field(ge=0, description="s, measurements are back from here (exclusive)")
@@ -148,7 +148,7 @@ class DropoutFault(Settings):
 class OutlierFault(Settings):
     """``[[fault]] kind = "outlier"``: one corrupted measurement of one UAV."""
 
-    kind: Literal["outlier"]
+    kind: Literal["outlier"] = Field(description="which fault")
     uav: int = Field(ge=1, description="1-based UAV number")
     time: float = Field(ge=0, description="s; hits the measurement at step round(time / Ts)")
     range_offset_sigma: float = Field(0.0, description="added to the range, in units of sigma_range")

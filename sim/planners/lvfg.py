@@ -48,7 +48,7 @@ _TINY_RANGE = 1e-9   # m; keeps the field finite exactly at the centre
 
 # ------------------------------------------------------------------ settings
 class LVFGSettings(Settings):
-    """Options of the LVFG baseline (the ``[lvfg]`` scenario table).
+    """The LVFG baseline: Lyapunov vector-field standoff guidance (eq. 38-40).
 
     Attributes
     ----------

@@ -131,3 +131,8 @@ def test_toml_round_trip(tmp_path):
     f = tmp_path / "copy.toml"
     f.write_text(s.to_toml())
     assert load_scenario(f) == s
+
+
+def test_the_scenario_keys_page_is_written_from_the_declarations():
+    from uavtrack.sim.config.docs import PAGE, render
+    assert PAGE.read_text() == render(), "regenerate with: python -m uavtrack.sim.config.docs > docs/scenarios.md"

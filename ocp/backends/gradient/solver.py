@@ -67,7 +67,7 @@ _BATCH = 8            # step sizes tried per vectorized forward pass after a fai
 
 
 class GradientOptions(Settings):
-    """``[nmpc.options.gradient]`` (see the module docstring for what each choice does)."""
+    """Options of the paper's penalty-gradient solver (docs/gradient.md explains each choice)."""
 
     gradient: Literal["exact", "paper"] = Field("exact", description="total derivative, or the paper's eq. (32)")
     scaling: Literal["normalized", "literal"] = Field("normalized", description="normalized Phi with range-scaled "
