@@ -9,7 +9,7 @@ backend's result is also reported as the fraction of the achievable
 improvement ``(Phi_hold - Phi) / (Phi_hold - Phi_ref)`` it recovers
 (``Phi_hold = 0``).
 
-Closed-loop part (needs ``ocp.mpc.NMPCController``): every backend flies the
+Closed-loop part (needs ``uavtrack.ocp.nmpc_controller.NMPCController``): every backend flies the
 scenario for ``--duration`` s on ``--runs`` seeds; we record the position RMSE
 over the runs, the entropy and the per-step bound violation of the raw plans.
 
@@ -112,7 +112,7 @@ def nmpc_controller_class():
     try:
         from uavtrack.ocp.nmpc_controller import NMPCController
     except ImportError:
-        raise ConfigError("the closed-loop comparison needs ocp.mpc.NMPCController, which is not in "
+        raise ConfigError("the closed-loop comparison needs uavtrack.ocp.nmpc_controller.NMPCController, which is not in "
                           "this checkout; run with --no-closed-loop") from None
     return NMPCController
 

@@ -16,7 +16,7 @@ root::
 
     python examples/compare_lvfg.py --controllers ipopt,lvfg --seeds 0-19 --out runs/compare_lvfg
 
-``--controllers`` takes any registered names (``python -m sim controllers``).
+``--controllers`` takes any registered names (``python -m uavtrack controllers``).
 The output directory is written atomically and never silently replaced.
 """
 from __future__ import annotations

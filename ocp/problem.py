@@ -53,7 +53,7 @@ from pydantic import Field
 
 from uavtrack.estimation.sensors import SensorModel
 from uavtrack.estimation.target_model import TargetModel
-from uavtrack.ocp.uav_model import UAVParams
+from uavtrack.ocp.uav_model import UAVParams, fleet_bounds
 from uavtrack.core.errors import ConfigError
 from uavtrack.core.settings import Settings
 
@@ -156,12 +156,12 @@ class TrackingProblem:
     @property
     def control_lower(self) -> np.ndarray:
         """(n, 2) lower command bounds, eq. (2)."""
-        return np.array([u.control_lower for u in self.uavs])
+        return fleet_bounds(self.uavs)[0]
 
     @property
     def control_upper(self) -> np.ndarray:
         """(n, 2) upper command bounds, eq. (2)."""
-        return np.array([u.control_upper for u in self.uavs])
+        return fleet_bounds(self.uavs)[1]
 
     @property
     def control_range(self) -> np.ndarray:

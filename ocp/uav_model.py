@@ -53,6 +53,11 @@ class UAVParams(Settings):
         return np.array([self.v0, 0.0])
 
 
+def fleet_bounds(uavs) -> tuple[np.ndarray, np.ndarray]:
+    """The (n, 2) lower and upper command bounds of eq. (2) of a fleet (a sequence of :class:`UAVParams`)."""
+    return np.array([u.control_lower for u in uavs]), np.array([u.control_upper for u in uavs])
+
+
 def continuous_dynamics(state, control, tau_v: float, tau_w: float):
     """Right-hand side f(x, u) of eq. (1).
 

@@ -33,7 +33,7 @@ from uavtrack.core.errors import ConfigError
 from uavtrack.core.settings import Settings, problems
 from uavtrack.estimation.sensors import SensorModel
 from uavtrack.estimation.target_model import TargetModel
-from uavtrack.ocp.uav_model import UAVParams
+from uavtrack.ocp.uav_model import UAVParams, fleet_bounds
 from uavtrack.sim.config.faults import FaultSchedule, build_schedule
 from uavtrack.sim.config.tables import (ControllerTable, FaultTable, FilterTable, FleetTable, RunTable,
                                         TargetTable, UAVStart)
@@ -149,12 +149,12 @@ class Scenario:
     @property
     def control_lower(self) -> np.ndarray:
         """(n, 2) lower control bounds, eq. (2)."""
-        return np.array([u.params.control_lower for u in self.uavs])
+        return fleet_bounds(self.uav_params)[0]
 
     @property
     def control_upper(self) -> np.ndarray:
         """(n, 2) upper control bounds, eq. (2)."""
-        return np.array([u.params.control_upper for u in self.uavs])
+        return fleet_bounds(self.uav_params)[1]
 
     # ---------------------------------------------------------- planners
     def section(self, name: str) -> Settings | None:

@@ -35,7 +35,7 @@ from uavtrack.core.settings import Settings
 from uavtrack.estimation.sensors import SensorModel
 from uavtrack.estimation.target_model import TargetModel
 from uavtrack.ocp.protocol import Controller
-from uavtrack.ocp.uav_model import UAVParams
+from uavtrack.ocp.uav_model import UAVParams, fleet_bounds
 
 ENTRY_POINT_GROUP = "uavtrack.controllers"
 
@@ -65,12 +65,12 @@ class PlannerContext:
     @property
     def control_lower(self) -> np.ndarray:
         """(n, 2) lower command bounds, eq. (2)."""
-        return np.array([p.control_lower for p in self.uav_params])
+        return fleet_bounds(self.uav_params)[0]
 
     @property
     def control_upper(self) -> np.ndarray:
         """(n, 2) upper command bounds, eq. (2)."""
-        return np.array([p.control_upper for p in self.uav_params])
+        return fleet_bounds(self.uav_params)[1]
 
     @property
     def cruise_controls(self) -> np.ndarray:

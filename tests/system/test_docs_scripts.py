@@ -43,3 +43,12 @@ def test_the_controllers_page_script_registers_and_flies_its_planner(tmp_path):
     proc = run_script(script, tmp_path)
     assert proc.returncode == 0, proc.stderr
     assert "'angles'" in proc.stdout
+
+
+def test_the_campaigns_page_script_runs_a_small_campaign_and_leaves_a_report(tmp_path):
+    script = python_blocks(REPO / "docs" / "campaigns.md")[0]
+    shutil.copytree(REPO / "examples", tmp_path / "examples")
+    proc = run_script(script, tmp_path, env={"OMP_NUM_THREADS": "1"})
+    assert proc.returncode == 0, proc.stderr
+    assert "0 already complete, 4 run now, 0 failed" in proc.stdout
+    assert (tmp_path / "mc" / "two_uavs" / "report" / "summary.json").is_file()
