@@ -1,0 +1,221 @@
+"""Filter consistency over a Monte Carlo campaign: NEES, ANEES with its chi-square band, gate counts.
+
+For a consistent filter the normalized estimation error squared
+``e^T P^-1 e`` of a ``d``-dimensional state is chi-square with ``d``
+degrees of freedom. Over ``M`` independent runs the average NEES at one
+step (ANEES) satisfies ``M * ANEES ~ chi2(M d)``, which gives a two-sided
+95 % band per step (Bar-Shalom, Li and Kirubarajan 2001, sec. 5.4).
+
+The innovation gate of the filter rejects a consistent measurement with
+probability ``1 - gate_probability``, so over ``N`` gate tests the number
+of gated measurements is about ``Binomial(N, 1 - gate_probability)``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Mapping, Sequence
+
+import numpy as np
+from scipy.stats import binom, chi2
+
+from uavtrack.estimation.innovations import MeasurementStatus
+from uavtrack.estimation.metrics import nees
+from uavtrack.estimation.target_model import POSITION_INDEX
+
+BAND_PROBABILITY = 0.95
+"""Coverage of the two-sided ANEES and gate-count bands."""
+
+MIN_FRACTION_INSIDE = 0.5
+"""Default lowest fraction of steps inside the ANEES band before a campaign
+is flagged. For a consistent filter the expected fraction is 0.95 whatever
+the time correlation of the NEES, so by Markov's inequality more than half
+of the steps fall outside with probability at most 0.05 / 0.5 = 10 %."""
+
+
+@dataclass(frozen=True)
+class NEESSummary:
+    """ANEES of a campaign of ``runs`` runs (state dimension ``dim``).
+
+    nees : (M, K+1) NEES of every run at every step.
+    anees : (K+1,) average over the runs.
+    band : ``(lower, upper)`` 95 % band of the ANEES, ``chi2.ppf(0.025 / 0.975, M dim) / M``;
+        None if fewer than 2 runs.
+    inside : (K+1,) bool, ANEES inside the band (None without a band).
+    fraction_inside : share of the steps inside the band (None without a band).
+    time_average : mean of ``anees`` over the steps.
+    flagged : True if the campaign looks inconsistent: the time-averaged
+        ANEES lies outside the band, or fewer than ``min_fraction_inside``
+        of the steps lie inside it. None without a band.
+    note : one line saying why there is no band, else "".
+    """
+
+    nees: np.ndarray
+    anees: np.ndarray
+    dim: int
+    band: tuple[float, float] | None
+    inside: np.ndarray | None
+    fraction_inside: float | None
+    time_average: float
+    flagged: bool | None
+    note: str = ""
+
+    @property
+    def runs(self) -> int:
+        return int(self.nees.shape[0])
+
+    @property
+    def band_available(self) -> bool:
+        return self.band is not None
+
+
+@dataclass(frozen=True)
+class GateSummary:
+    """Gated measurements of a campaign against the count a consistent filter gives.
+
+    gate_tests : measurements that reached the gate (fused or gated).
+    gated : measurements the gate rejected.
+    expected : ``(1 - gate_probability) * gate_tests``.
+    bounds : ``(lower, upper)`` 95 % binomial bounds of ``gated``.
+    flagged : ``gated`` outside ``bounds``.
+
+    The binomial treats gate tests as independent; the innovations of the
+    UAVs at one step share the prior error, so the bounds are approximate.
+    """
+
+    gate_probability: float
+    gate_tests: int
+    gated: int
+    expected: float
+    bounds: tuple[int, int]
+    flagged: bool
+
+
+def anees_band(runs: int, dim: int, probability: float = BAND_PROBABILITY) -> tuple[float, float]:
+    """Two-sided band of the ANEES of ``runs`` runs of a ``dim``-dimensional state."""
+    if runs < 1 or dim < 1:
+        raise ValueError(f"an ANEES band needs runs >= 1 and dim >= 1, got runs={runs}, dim={dim}")
+    a = 0.5 * (1.0 - probability)
+    lo, hi = chi2.ppf([a, 1.0 - a], runs * dim) / runs
+    return float(lo), float(hi)
+
+
+def nees_over_campaign(target_states: np.ndarray, estimates: np.ndarray, covariances: np.ndarray,
+                       indices: Sequence[int] | None = None) -> np.ndarray:
+    """NEES of every run at every step.
+
+    target_states, estimates : (M, K+1, 4) truth and posterior means.
+    covariances : (M, K+1, 4, 4) posterior covariances.
+    indices : state components to assess (e.g. ``(0, 2)`` for the position);
+        None: the whole state.
+    Returns (M, K+1).
+    """
+    T = np.asarray(target_states, dtype=float)
+    E = np.asarray(estimates, dtype=float)
+    P = np.asarray(covariances, dtype=float)
+    if T.ndim != 3 or T.shape != E.shape or P.shape != T.shape + (T.shape[-1],):
+        raise ValueError(f"NEES needs truth and estimates of shape (M, K+1, d) and covariances "
+                         f"(M, K+1, d, d); got {T.shape}, {E.shape}, {P.shape}")
+    if not np.all(np.isfinite(T)):
+        raise ValueError("NEES needs the true target states; these runs have no finite truth")
+    if indices is not None:
+        idx = list(indices)
+        T, E, P = T[..., idx], E[..., idx], P[..., idx, :][..., idx]
+    return nees(T, E, P)
+
+
+def anees_summary(nees_values: np.ndarray, dim: int, *, probability: float = BAND_PROBABILITY,
+                  min_fraction_inside: float = MIN_FRACTION_INSIDE) -> NEESSummary:
+    """ANEES per step, its band, the fraction of steps inside and a verdict.
+
+    nees_values : (M, K+1) NEES of M runs; dim : their degrees of freedom.
+    With fewer than 2 runs the mean is given without a band, ``flagged``
+    is None and ``note`` says so.
+    """
+    N = np.asarray(nees_values, dtype=float)
+    if N.ndim != 2 or N.shape[0] < 1 or N.shape[1] < 1:
+        raise ValueError(f"NEES values must have shape (runs, steps) with both >= 1, got {N.shape}")
+    M = N.shape[0]
+    an = np.mean(N, axis=0)
+    avg = float(np.mean(an))
+    if M < 2:
+        return NEESSummary(nees=N, anees=an, dim=dim, band=None, inside=None, fraction_inside=None,
+                           time_average=avg, flagged=None,
+                           note=f"only {M} run: the ANEES is given without a chi-square band "
+                                "(a band needs at least 2 runs)")
+    lo, hi = anees_band(M, dim, probability)
+    inside = (an >= lo) & (an <= hi)
+    frac = float(np.mean(inside))
+    flagged = bool(not (lo <= avg <= hi) or frac < min_fraction_inside)
+    return NEESSummary(nees=N, anees=an, dim=dim, band=(lo, hi), inside=inside, fraction_inside=frac,
+                       time_average=avg, flagged=flagged)
+
+
+def gate_summary(statuses: np.ndarray, gate_probability: float | None, *,
+                 probability: float = BAND_PROBABILITY) -> GateSummary | None:
+    """Gated count of a campaign against ``(1 - gate_probability) * gate tests``.
+
+    statuses : (..., n) :class:`MeasurementStatus` codes of all runs and steps.
+    gate_probability : the filter's gate (None: no gate, returns None).
+    """
+    if gate_probability is None:
+        return None
+    if not 0.0 < gate_probability < 1.0:
+        raise ValueError(f"gate_probability = {gate_probability!r}: must lie strictly between 0 and 1")
+    st = np.asarray(statuses)
+    gated = int(np.sum(st == MeasurementStatus.GATED))
+    tests = int(gated + np.sum(st == MeasurementStatus.USED))
+    p = 1.0 - gate_probability
+    a = 0.5 * (1.0 - probability)
+    lo, hi = (int(v) for v in binom.ppf([a, 1.0 - a], tests, p))
+    return GateSummary(gate_probability=float(gate_probability), gate_tests=tests, gated=gated,
+                       expected=p * tests, bounds=(lo, hi), flagged=not (lo <= gated <= hi))
+
+
+@dataclass(frozen=True)
+class CampaignConsistency:
+    """NEES of the full state, of the position alone, and the gate counts of a campaign."""
+
+    state: NEESSummary
+    position: NEESSummary
+    gate: GateSummary | None
+
+    @property
+    def flagged(self) -> bool | None:
+        """True if the state NEES or the gate count is flagged; None without an ANEES band."""
+        if self.state.flagged is None:
+            return None
+        return bool(self.state.flagged or (self.gate is not None and self.gate.flagged))
+
+
+def campaign_consistency(runs: Sequence[Mapping[str, np.ndarray] | object],
+                         gate_probability: float | None, *,
+                         probability: float = BAND_PROBABILITY,
+                         min_fraction_inside: float = MIN_FRACTION_INSIDE) -> CampaignConsistency:
+    """Consistency of a campaign from its run records.
+
+    Each run provides the arrays ``target_state`` (K+1, 4), ``target_estimate``
+    (K+1, 4), ``target_covariance`` (K+1, 4, 4) and ``measurement_status``
+    (K+1, n), all runs of equal length (e.g. ``RunResult`` objects).
+    ``gate_probability`` is the filter's gate (None if gating was off).
+    """
+    if len(runs) == 0:
+        raise ValueError("a consistency check needs at least one run")
+
+    def stack(key):
+        arrays = []
+        for j, run in enumerate(runs):
+            try:
+                arrays.append(np.asarray(run[key]))
+            except (KeyError, TypeError):
+                raise ValueError(f"run {j} has no {key}; a consistency check needs simulated runs "
+                                 "with truth, estimates and covariances") from None
+        if len({a.shape for a in arrays}) != 1:
+            raise ValueError(f"runs differ in the shape of {key}; a campaign needs runs of equal duration")
+        return np.stack(arrays)
+
+    T, E, P = stack("target_state"), stack("target_estimate"), stack("target_covariance")
+    kw = dict(probability=probability, min_fraction_inside=min_fraction_inside)
+    state = anees_summary(nees_over_campaign(T, E, P), T.shape[-1], **kw)
+    position = anees_summary(nees_over_campaign(T, E, P, indices=POSITION_INDEX), 2, **kw)
+    gate = gate_summary(stack("measurement_status"), gate_probability, probability=probability)
+    return CampaignConsistency(state=state, position=position, gate=gate)
