@@ -24,12 +24,14 @@ Two evaluations are provided:
 
 * the *conditional* bound of one run (:func:`pcrb_along_run`): the
   expectation is replaced by the value at the run's true target states and
-  flown UAV positions;
+  flown UAV positions. It is the floor for that trajectory, not for the
+  error of one noise draw, which can lie below it;
 * the *Monte Carlo* bound of a campaign (:func:`pcrb_monte_carlo`): the
   expectation is the average of the per-run contributions at each step,
-  which is Tichavsky's estimate of the unconditional PCRB. It is never
-  larger than the mean of the conditional bounds (the prediction map is
-  matrix-concave), and it bounds the campaign's RMSE.
+  which is Tichavsky's estimate of the unconditional PCRB and the floor of
+  the campaign's RMSE. Its position sigma never exceeds the RMS of the
+  runs' conditional sigmas (the prediction map ``J -> (Q + F J^-1 F^T)^-1``
+  is matrix-concave and increasing).
 
 Which measurements count is decided by the filter's measurement status
 (:class:`estimation.innovations.MeasurementStatus`): only those the filter

@@ -9,8 +9,7 @@ import pytest
 from uavtrack.estimation.consistency import (anees_band, anees_summary, campaign_consistency,
                                              gate_summary, nees_over_campaign)
 from uavtrack.estimation.innovations import MeasurementStatus
-from tests.estimation.campaign_data import (close_range_scenario, cruise_campaign, fly_cruise_with_filter,
-                                            mistuned_campaign)
+from tests.estimation.campaign_data import cruise_campaign, fly_cruise_with_filter, mistuned_campaign
 
 
 def test_anees_band_matches_the_chi_square_table():
