@@ -30,7 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from uavtrack.ocp.backends import PlanningInstance, WarmStart, make_backend   # noqa: E402
 from uavtrack.ocp.problem import NMPCSettings, TrackingProblem                # noqa: E402
 from uavtrack.core.errors import ConfigError                               # noqa: E402
-from uavtrack.sim.planners.registry import build_controller                         # noqa: E402
+from uavtrack.sim.closed_loop.runner import build_controller                         # noqa: E402
 from uavtrack.sim.closed_loop.runner import run_closed_loop                               # noqa: E402
 from uavtrack.sim.config.scenario import load_scenario                               # noqa: E402
 

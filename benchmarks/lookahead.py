@@ -18,7 +18,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from uavtrack.sim.planners.registry import build_controller  # noqa: E402
+from uavtrack.sim.closed_loop.runner import build_controller  # noqa: E402
 from uavtrack.estimation.geometry import los_angle  # noqa: E402
 from uavtrack.sim.closed_loop.runner import run_closed_loop  # noqa: E402
 from uavtrack.sim.config.scenario import Scenario, load_scenario  # noqa: E402

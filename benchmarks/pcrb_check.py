@@ -36,7 +36,7 @@ from uavtrack.estimation.metrics import position_rmse  # noqa: E402
 from uavtrack.estimation.pcrb import pcrb_for_runs  # noqa: E402
 from uavtrack.sim.closed_loop.runner import run_closed_loop  # noqa: E402
 from uavtrack.sim.config.scenario import load_scenario  # noqa: E402
-from uavtrack.sim.planners.registry import build_controller  # noqa: E402
+from uavtrack.sim.closed_loop.runner import build_controller  # noqa: E402
 
 
 def _seeds(text: str) -> list[int]:

@@ -11,7 +11,7 @@ from uavtrack.estimation.sensors import SensorModel
 from uavtrack.sim.closed_loop.plant import Plant
 from uavtrack.sim.closed_loop.runner import run_closed_loop
 from uavtrack.sim.config.scenario import Scenario
-from uavtrack.sim.planners.registry import build_controller
+from uavtrack.sim.closed_loop.runner import build_controller
 from tests.scenario_data import close_range_raw
 
 

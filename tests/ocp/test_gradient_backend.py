@@ -20,7 +20,6 @@ from uavtrack.ocp.uav_model import euler_step
 from uavtrack.core.errors import ConfigError
 from uavtrack.sim.closed_loop.runner import build_controller
 from uavtrack.sim.closed_loop.runner import run_closed_loop
-from uavtrack.sim.config.scenario import load_scenario
 
 BENCH_TIMES = (0.0, 50.0, 120.0, 200.0)        # s: instances taken from a cruise closed loop
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
@@ -39,8 +38,8 @@ def instance_at(result, scenario, t: float) -> PlanningInstance:
 
 
 @pytest.fixture(scope="module")
-def scenario():
-    return load_scenario(EXAMPLES / "two_uavs.toml")
+def scenario(two_uavs):
+    return two_uavs
 
 
 @pytest.fixture(scope="module")

@@ -13,19 +13,8 @@ from uavtrack.ocp.problem import NMPCSettings, TrackingProblem
 from uavtrack.core.errors import ConfigError
 from uavtrack.sim.planners.nmpc import build_problem
 from uavtrack.sim.closed_loop.instances import closed_loop_instances
-from uavtrack.sim.config.scenario import load_scenario
 
 BACKENDS = ("ipopt", "sqpmethod", "fatrop")
-
-
-@pytest.fixture(scope="module")
-def two():
-    return load_scenario("examples/two_uavs.toml")
-
-
-@pytest.fixture(scope="module")
-def five():
-    return load_scenario("examples/five_uavs.toml")
 
 
 def _reference(problem):
@@ -55,20 +44,20 @@ def _check_agreement(problem, instances, names):
             assert problem.plan_in_bounds(sol.plan, tol=1e-9)
 
 
-def test_backends_agree_on_two_uav_instances(two):
-    problem = build_problem(two.planner_context("ipopt"))
-    _check_agreement(problem, closed_loop_instances(two, [0.0, 150.0, 400.0]), BACKENDS)
+def test_backends_agree_on_two_uav_instances(two_uavs):
+    problem = build_problem(two_uavs.planner_context("ipopt"))
+    _check_agreement(problem, closed_loop_instances(two_uavs, [0.0, 150.0, 400.0]), BACKENDS)
 
 
-def test_ipopt_and_fatrop_agree_on_five_uav_instances(five):
-    problem = build_problem(five.planner_context("ipopt"))
-    _check_agreement(problem, closed_loop_instances(five, [0.0, 300.0]), ("ipopt", "fatrop"))
+def test_ipopt_and_fatrop_agree_on_five_uav_instances(five_uavs):
+    problem = build_problem(five_uavs.planner_context("ipopt"))
+    _check_agreement(problem, closed_loop_instances(five_uavs, [0.0, 300.0]), ("ipopt", "fatrop"))
 
 
 @pytest.mark.slow
-def test_sqpmethod_agrees_on_five_uav_instances(five):
-    problem = build_problem(five.planner_context("ipopt"))
-    _check_agreement(problem, closed_loop_instances(five, [0.0, 300.0]), ("sqpmethod",))
+def test_sqpmethod_agrees_on_five_uav_instances(five_uavs):
+    problem = build_problem(five_uavs.planner_context("ipopt"))
+    _check_agreement(problem, closed_loop_instances(five_uavs, [0.0, 300.0]), ("sqpmethod",))
 
 
 def _random_instance(scenario, rng):
@@ -86,12 +75,12 @@ def _random_instance(scenario, rng):
 
 
 @pytest.mark.parametrize("name", BACKENDS)
-def test_every_plan_lies_inside_the_bounds_exactly(two, name):
-    problem = build_problem(two.planner_context("ipopt"))
+def test_every_plan_lies_inside_the_bounds_exactly(two_uavs, name):
+    problem = build_problem(two_uavs.planner_context("ipopt"))
     backend = make_backend(name, problem)
     rng = np.random.default_rng(2024)
     for _ in range(4):
-        inst = _random_instance(two, rng)
+        inst = _random_instance(two_uavs, rng)
         guess = problem.control_lower + rng.random((problem.horizon, 2, 2)) * problem.control_range
         sol = backend.solve(inst, WarmStart(guess))
         assert sol.success, sol.status
@@ -109,13 +98,13 @@ def _close_instance(scenario, rng):
 
 
 @pytest.mark.parametrize("name", BACKENDS)
-def test_standoff_and_separation_hold_on_the_predicted_plan(two, name):
+def test_standoff_and_separation_hold_on_the_predicted_plan(two_uavs, name):
     settings = NMPCSettings(min_standoff=1000.0, min_separation=300.0, state_bounds=True)
-    problem = TrackingProblem.build(two.Ts, two.uav_params, two.sensors, two.target_model, settings)
+    problem = TrackingProblem.build(two_uavs.Ts, two_uavs.uav_params, two_uavs.sensors, two_uavs.target_model, settings)
     backend = make_backend(name, problem)
     rng = np.random.default_rng(1)
     for _ in range(2):
-        inst = _close_instance(two, rng)
+        inst = _close_instance(two_uavs, rng)
         x = inst.uav_state
         # without the constraints, both would be violated by holding course
         hold = pr.predict(problem, x, problem.hold_plan(x), inst.target_mean, inst.target_information)
@@ -134,9 +123,9 @@ def test_standoff_and_separation_hold_on_the_predicted_plan(two, name):
 
 
 # ------------------------------------------------------------------- bad input
-def test_unknown_backend_is_refused_with_the_known_names(two):
+def test_unknown_backend_is_refused_with_the_known_names(two_uavs):
     with pytest.raises(ConfigError, match="unknown NMPC backend 'nope'.*ipopt"):
-        make_backend("nope", build_problem(two.planner_context("ipopt")))
+        make_backend("nope", build_problem(two_uavs.planner_context("ipopt")))
 
 
 @pytest.mark.parametrize("name,options,match", [
@@ -145,16 +134,16 @@ def test_unknown_backend_is_refused_with_the_known_names(two):
     ("sqpmethod", {"bogus": 1}, "bogus"),
     ("fatrop", {"fatrop.bogus": 1}, "fatrop.bogus"),
 ])
-def test_unknown_backend_options_are_refused_naming_them(two, name, options, match):
+def test_unknown_backend_options_are_refused_naming_them(two_uavs, name, options, match):
     with pytest.raises(ConfigError, match=match):
-        make_backend(name, build_problem(two.planner_context("ipopt")), options)
+        make_backend(name, build_problem(two_uavs.planner_context("ipopt")), options)
 
 
-def test_scenario_options_for_an_unknown_backend_are_refused(two):
-    raw = two.to_dict()
+def test_scenario_options_for_an_unknown_backend_are_refused(two_uavs):
+    raw = two_uavs.to_dict()
     raw["nmpc"] = {"options": {"ipot": {"ipopt.max_iter": 10}}}
     with pytest.raises(ConfigError, match="ipot"):
-        type(two).from_dict(raw)
+        type(two_uavs).from_dict(raw)
 
 
 @pytest.mark.parametrize("table,match", [({"horizon": 0}, "horizon"), ({"objective": "entropy"}, "objective"),
@@ -164,16 +153,16 @@ def test_bad_nmpc_settings_are_refused_naming_the_value(table, match):
         NMPCSettings.from_table(table)
 
 
-def test_bounds_with_lower_above_upper_are_refused(two):
-    bad = two.uav_params[0].model_copy(update={"dv_max": -5.0})   # unvalidated, as a bug could make it
+def test_bounds_with_lower_above_upper_are_refused(two_uavs):
+    bad = two_uavs.uav_params[0].model_copy(update={"dv_max": -5.0})   # unvalidated, as a bug could make it
     with pytest.raises(ConfigError, match="lower > upper"):
-        TrackingProblem.build(two.Ts, (bad, two.uav_params[1]), two.sensors, two.target_model)
+        TrackingProblem.build(two_uavs.Ts, (bad, two_uavs.uav_params[1]), two_uavs.sensors, two_uavs.target_model)
 
 
-def test_initial_guess_of_the_wrong_shape_is_refused(two):
-    problem = build_problem(two.planner_context("ipopt"))
+def test_initial_guess_of_the_wrong_shape_is_refused(two_uavs):
+    problem = build_problem(two_uavs.planner_context("ipopt"))
     backend = make_backend("ipopt", problem)
-    inst = _random_instance(two, np.random.default_rng(0))
+    inst = _random_instance(two_uavs, np.random.default_rng(0))
     with pytest.raises(ConfigError, match=r"initial guess has shape \(8, 2, 2\)"):
         backend.solve(inst, WarmStart(np.zeros((8, 2, 2))))
 
@@ -184,17 +173,17 @@ def test_initial_guess_of_the_wrong_shape_is_refused(two):
     ("target_information", np.full((4, 4), np.inf), "positive-definite"),
     ("uav_state", np.zeros((3, 5)), r"uav_state must be a finite \(2, 5\)"),
 ])
-def test_bad_estimates_are_refused_by_the_controller(two, field, value, match):
-    problem = build_problem(two.planner_context("ipopt"))
+def test_bad_estimates_are_refused_by_the_controller(two_uavs, field, value, match):
+    problem = build_problem(two_uavs.planner_context("ipopt"))
     ctrl = NMPCController(problem, make_backend("ipopt", problem))
-    inst = _random_instance(two, np.random.default_rng(0))
+    inst = _random_instance(two_uavs, np.random.default_rng(0))
     args = {"uav_state": inst.uav_state, "target_mean": inst.target_mean,
             "target_information": inst.target_information, field: value}
     with pytest.raises(ConfigError, match=match):
         ctrl.compute(0.0, **args)
 
 
-def test_a_backend_that_cannot_impose_a_constraint_says_so_at_construction(two):
+def test_a_backend_that_cannot_impose_a_constraint_says_so_at_construction(two_uavs):
     class NoConstraints(Backend):
         name = "test-no-constraints"
 
@@ -202,48 +191,48 @@ def test_a_backend_that_cannot_impose_a_constraint_says_so_at_construction(two):
             raise AssertionError("never called")
 
     settings = NMPCSettings(min_standoff=500.0)
-    problem = TrackingProblem.build(two.Ts, two.uav_params, two.sensors, two.target_model, settings)
+    problem = TrackingProblem.build(two_uavs.Ts, two_uavs.uav_params, two_uavs.sensors, two_uavs.target_model, settings)
     with pytest.raises(ConfigError, match="cannot impose min_standoff"):
         NoConstraints(problem)
     for name in BACKENDS:
         make_backend(name, problem)      # the CasADi backends impose it
 
 
-def test_backend_base_class_is_abstract(two):
+def test_backend_base_class_is_abstract(two_uavs):
     with pytest.raises(TypeError):
-        Backend(build_problem(two.planner_context("ipopt")))
+        Backend(build_problem(two_uavs.planner_context("ipopt")))
 
 
 @pytest.mark.parametrize("name", BACKENDS)
-def test_solvers_print_nothing_unless_verbose(two, name, capfd):
-    problem = build_problem(two.planner_context("ipopt"))
+def test_solvers_print_nothing_unless_verbose(two_uavs, name, capfd):
+    problem = build_problem(two_uavs.planner_context("ipopt"))
     backend = make_backend(name, problem, {"max_iter": 5} if name == "sqpmethod" else {})
-    inst = _random_instance(two, np.random.default_rng(4))
+    inst = _random_instance(two_uavs, np.random.default_rng(4))
     backend.solve(inst, WarmStart(problem.hold_plan(inst.uav_state)))
     out, err = capfd.readouterr()
     assert out == "" and err == ""
 
 
-def test_verbose_option_shows_the_solver_output(two, capfd):
-    problem = build_problem(two.planner_context("ipopt"))
+def test_verbose_option_shows_the_solver_output(two_uavs, capfd):
+    problem = build_problem(two_uavs.planner_context("ipopt"))
     backend = make_backend("ipopt", problem, {"verbose": True})
-    inst = _random_instance(two, np.random.default_rng(4))
+    inst = _random_instance(two_uavs, np.random.default_rng(4))
     backend.solve(inst, WarmStart(problem.hold_plan(inst.uav_state)))
     out, _ = capfd.readouterr()
     assert "Ipopt" in out
 
 
-def test_codegen_option_must_be_a_bool(two):
+def test_codegen_option_must_be_a_bool(two_uavs):
     with pytest.raises(ConfigError, match="codegen"):
-        make_backend("fatrop", build_problem(two.planner_context("ipopt")), {"codegen": "yes"})
+        make_backend("fatrop", build_problem(two_uavs.planner_context("ipopt")), {"codegen": "yes"})
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["ipopt", "fatrop"])
-def test_compiled_nlp_gives_the_same_plan(two, name, tmp_path, monkeypatch):
+def test_compiled_nlp_gives_the_same_plan(two_uavs, name, tmp_path, monkeypatch):
     monkeypatch.setenv("UAVTRACK_CACHE", str(tmp_path))
-    problem = build_problem(two.planner_context("ipopt"))
-    inst = closed_loop_instances(two, [50.0])[0]
+    problem = build_problem(two_uavs.planner_context("ipopt"))
+    inst = closed_loop_instances(two_uavs, [50.0])[0]
     hold = problem.hold_plan(inst.uav_state)
     a = make_backend(name, problem).solve(inst, WarmStart(hold))
     b = make_backend(name, problem, {"codegen": True}).solve(inst, WarmStart(hold))

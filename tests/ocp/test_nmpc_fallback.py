@@ -13,6 +13,7 @@ from uavtrack.ocp.nmpc_controller import NMPCController, shift_plan
 from uavtrack.sim.planners.nmpc import build_problem
 from uavtrack.sim.closed_loop.instances import closed_loop_instances
 from uavtrack.sim.config.scenario import load_scenario
+from tests.conftest import EXAMPLES
 
 
 class TroubledBackend(Backend):
@@ -58,7 +59,7 @@ class TroubledBackend(Backend):
 
 @pytest.fixture(scope="module")
 def setup():
-    sc = load_scenario("examples/two_uavs.toml")
+    sc = load_scenario(EXAMPLES / "two_uavs.toml")
     raw = sc.to_dict()
     raw["nmpc"] = {"time_limit": 1.0}
     sc = type(sc).from_dict(raw)

@@ -10,12 +10,11 @@ from uavtrack.estimation.linalg import spd_inverse
 from uavtrack.ocp import prediction as pr
 from uavtrack.ocp.problem import NMPCSettings, TrackingProblem
 from uavtrack.ocp.backends.casadi.transcription import LiftedTranscription
-from uavtrack.sim.config.scenario import load_scenario
 
 
 @pytest.fixture(scope="module")
-def scenario():
-    return load_scenario("examples/two_uavs.toml")
+def scenario(two_uavs):
+    return two_uavs
 
 
 def _problem(scenario, **settings):

@@ -30,8 +30,9 @@ from uavtrack.sim.planners.registry import known_controllers
 from uavtrack.sim.closed_loop.plant import Plant
 from uavtrack.sim.closed_loop.runner import make_filter, run_closed_loop
 from uavtrack.sim.config.scenario import Scenario, load_scenario
+from tests.conftest import EXAMPLES
 
-TWO_UAVS = "examples/two_uavs.toml"
+TWO_UAVS = str(EXAMPLES / "two_uavs.toml")
 USED, MISSING, GATED, TOO_CLOSE = (MeasurementStatus.USED, MeasurementStatus.MISSING,
                                    MeasurementStatus.GATED, MeasurementStatus.TOO_CLOSE)
 

@@ -9,11 +9,12 @@ from uavtrack.sim.closed_loop.runner import build_controller
 from uavtrack.estimation.geometry import los_angle
 from uavtrack.sim.closed_loop.runner import run_closed_loop
 from uavtrack.sim.config.scenario import load_scenario
+from tests.conftest import EXAMPLES
 
 
 @pytest.fixture(scope="module")
 def runs():
-    sc = load_scenario("examples/two_uavs.toml")
+    sc = load_scenario(EXAMPLES / "two_uavs.toml")
     out = {}
     for name in ("ipopt", "cruise"):
         s = sc.replace(controller=name)
@@ -44,7 +45,7 @@ def test_nmpc_ends_with_lower_entropy_than_cruise(runs):
 
 
 def test_cli_runs_the_nmpc(tmp_path, capsys):
-    rc = main(["run", "examples/two_uavs.toml", "--controller", "ipopt", "--duration", "5",
+    rc = main(["run", str(EXAMPLES / "two_uavs.toml"), "--controller", "ipopt", "--duration", "5",
                "--out", str(tmp_path / "run"), "--quiet"])
     assert rc == 0
     out = capsys.readouterr().out
@@ -52,6 +53,6 @@ def test_cli_runs_the_nmpc(tmp_path, capsys):
 
 
 def test_cli_refuses_an_unknown_controller_in_one_line(capsys):
-    rc = main(["run", "examples/two_uavs.toml", "--controller", "ipot", "--duration", "5"])
+    rc = main(["run", str(EXAMPLES / "two_uavs.toml"), "--controller", "ipot", "--duration", "5"])
     err = capsys.readouterr().err
     assert rc == 2 and "ipot" in err and "ipopt" in err and len(err.strip().splitlines()) == 1
