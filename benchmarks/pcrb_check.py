@@ -52,11 +52,11 @@ def check(scenario, name: str, seeds: list[int], duration: float) -> dict:
     runs = [run_closed_loop(scenario, build_controller(scenario, name), seed=s, duration=duration,
                             progress=False) for s in seeds]
     wall = time.perf_counter() - t0
-    bound = pcrb_for_runs(runs, scenario.sensors, scenario.target_model, scenario.filter.P0)
+    bound = pcrb_for_runs(runs, scenario.sensors, scenario.target_model, scenario.prior_covariance)
     truth = np.stack([r["target_state"] for r in runs])
     est = np.stack([r["target_estimate"] for r in runs])
     rmse = position_rmse(truth, est, axis=0)
-    cons = campaign_consistency(runs, scenario.filter.gate_probability)
+    cons = campaign_consistency(runs, scenario.gate_probability)
     run_error = np.sqrt(np.mean(np.sum((truth - est)[..., [0, 2]] ** 2, axis=-1), axis=1))   # (M,)
     run_bound = np.sqrt(np.mean(bound.conditional_position_sigma**2, axis=1))            # (M,)
     s = cons.state

@@ -40,13 +40,13 @@ def fly_cruise_with_filter(scenario: Scenario, seed: int, filter_sensors: Sequen
     K = scenario.steps
     plant = Plant(scenario, seed)
     eif = ExtendedInformationFilter(scenario.target_model, filter_sensors,
-                                    gate_probability=scenario.filter.gate_probability)
+                                    gate_probability=scenario.gate_probability)
     cruise = np.array([u.params.cruise_control for u in scenario.uavs])
     out = {"target_state": np.empty((K + 1, 4)), "target_estimate": np.empty((K + 1, 4)),
            "target_covariance": np.empty((K + 1, 4, 4)),
            "uav_state": np.empty((K + 1, scenario.n_uavs, 5)),
            "measurement_status": np.empty((K + 1, scenario.n_uavs), dtype=np.int8)}
-    est = InformationEstimate.from_moments(plant.initial_estimate, scenario.filter.P0)
+    est = InformationEstimate.from_moments(plant.initial_estimate, scenario.prior_covariance)
     for k in range(K + 1):
         if k:
             plant.step(cruise)

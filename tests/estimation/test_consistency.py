@@ -110,7 +110,7 @@ def test_the_helper_loop_is_the_runner():
 
 
 def _assert_consistent(scenario, runs):
-    c = campaign_consistency(runs, scenario.filter.gate_probability)
+    c = campaign_consistency(runs, scenario.gate_probability)
     lo, hi = c.state.band
     assert lo <= c.state.time_average <= hi
     assert c.state.fraction_inside >= 0.75
@@ -131,11 +131,11 @@ def test_closed_loop_campaign_of_20_seeds_is_consistent():
 def _assert_wrong_r_flagged(runs: int, duration: float):
     # Range-only sensors: the filter's R is 9 times the plant's (sigma scaled by 3) ...
     scenario, pessimistic = mistuned_campaign(runs, duration, 3.0)
-    c = campaign_consistency(pessimistic, scenario.filter.gate_probability)
+    c = campaign_consistency(pessimistic, scenario.gate_probability)
     assert c.flagged is True and c.state.time_average < c.state.band[0]
     # ... while the same runs with the right R are not.
     scenario, right = mistuned_campaign(runs, duration, 1.0)
-    assert campaign_consistency(right, scenario.filter.gate_probability).flagged is False
+    assert campaign_consistency(right, scenario.gate_probability).flagged is False
 
 
 def test_a_filter_with_the_wrong_r_is_flagged_fast():
@@ -149,6 +149,6 @@ def test_a_filter_with_the_wrong_r_is_flagged_over_20_seeds():
 
 def test_an_overconfident_filter_is_flagged_by_nees_and_gate_count():
     scenario, runs = mistuned_campaign(4, 30.0, 1.0 / 3.0, kind="range_bearing")
-    c = campaign_consistency(runs, scenario.filter.gate_probability)
+    c = campaign_consistency(runs, scenario.gate_probability)
     assert c.state.flagged and c.state.time_average > c.state.band[1]
     assert c.gate.flagged and c.gate.gated > c.gate.bounds[1]
