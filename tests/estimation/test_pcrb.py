@@ -232,7 +232,7 @@ def _assert_rmse_at_least_the_bound(scenario, runs, checkpoint_s: float, alpha: 
     Time-averaged: each run's mean of |e_k|^2 / sigma_k^2 is independent across runs,
     so their mean must reach 1 - t_{1-alpha, M-1} s / sqrt(M).
     """
-    bound = pcrb_for_runs(runs, scenario.sensors, scenario.target_model, scenario.filter.P0)
+    bound = pcrb_for_runs(runs, scenario.sensors, scenario.target_model, scenario.prior_covariance)
     truth = np.stack([r["target_state"] for r in runs])
     est = np.stack([r["target_estimate"] for r in runs])
     e2 = np.sum((truth - est)[..., [0, 2]] ** 2, axis=-1)           # (M, K+1)
