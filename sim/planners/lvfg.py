@@ -50,46 +50,27 @@ _TINY_RANGE = 1e-9   # m; keeps the field finite exactly at the centre
 class LVFGSettings(Settings):
     """The LVFG baseline: Lyapunov vector-field standoff guidance (eq. 38-40).
 
-    Attributes
-    ----------
-    standoff_radius : float
-        R0 (m), radius of the loiter circle about the estimated target.
-        Paper: 20 km.
-    desired_speed : float
-        v_d (m/s), the speed command of every UAV when ``coordination =
-        "none"``. Paper: 110 m/s, which is exactly the upper speed bound
-        ``v0 + dv_max`` of Table 2. Must lie within every UAV's speed bounds.
-    heading_gain : float
-        k (1/s), proportional gain on the wrapped heading error in eq. (40).
-        The paper does not give it; 0.2 1/s is well damped with the 0.5 s
-        yaw-rate lag (``tau s^2 + s + k`` has damping ratio 1.6).
-    feed_forward : str
-        ``"derived"``: ``4 v R0^3 / (r^2 + R0^2)^2`` with ``v`` the UAV's
-        current speed (the field heading's rate along the field's own flow);
-        ``"paper"``: eq. (40) as printed, ``4 v_d R0 r^2 / (r^2 + R0^2)^2``.
-    coordination : str
-        ``"none"``: the paper's comparison, every UAV commands
-        ``desired_speed``. ``"phase"``: Frew's coordinated standoff; each
-        UAV's speed is ``phase_nominal_speed + phase_gain * R0 *
-        (gap_ahead - gap_behind)`` (clipped), where the gaps (rad) are the
-        phase differences to its neighbours on the circle; this drives ``n``
-        UAVs to equal phase separation ``2 pi / n``.
-    phase_gain : float
-        k_phase (1/s) of the phase-coordination speed law.
-    phase_nominal_speed : float or None
-        Speed (m/s) about which ``"phase"`` coordination adjusts; None: each
-        UAV's cruise speed v0, the middle of its speed range (``desired_speed``
-        = 110 m/s would leave no room to speed up).
-    target_velocity_feedforward : bool
-        True (default): the field lives in the target's frame. The estimated
-        target velocity ``v_T`` is fed forward: the UAV takes the inertial
-        heading whose velocity (at its current speed), minus ``v_T``, lies
-        along the field, and the feed-forward rate is the rate of that
-        heading. A UAV not faster than ``|v_T|`` falls back to False for that
-        step (counted in the stats). False: eq. (38)-(40) literally, the
-        field is steered in the inertial frame around the moving estimated
-        position and the target velocity is ignored; the standoff distance
-        then oscillates by about ``R0 |v_T| / v`` (6 % at 8.5 m/s).
+    Each field's one-line doc is with the field; the choices, in more words:
+
+    * ``desired_speed``: the paper's 110 m/s is exactly the upper speed bound v0 + dv_max of
+      Table 2; it must lie within every UAV's speed bounds.
+    * ``heading_gain``: the paper does not give k; 0.2 1/s is well damped with the 0.5 s
+      yaw-rate lag (``tau s^2 + s + k`` has damping ratio 1.6).
+    * ``feed_forward``: ``"derived"`` is ``4 v R0^3 / (r^2 + R0^2)^2`` with ``v`` the UAV's
+      current speed (the rate of the field's heading along its own flow); ``"paper"`` is
+      eq. (40) as printed, ``4 v_d R0 r^2 / (r^2 + R0^2)^2``, equal to it only on the circle.
+    * ``coordination = "phase"``: each UAV's speed is ``phase_nominal_speed + phase_gain * R0 *
+      (gap_ahead - gap_behind)`` (clipped), with the gaps (rad) the phase differences to its
+      neighbours on the circle; this drives n UAVs to equal phase separation 2 pi / n. The
+      nominal speed defaults to each UAV's v0, the middle of its speed range (110 m/s would
+      leave no room to speed up).
+    * ``target_velocity_feedforward``: true, the field lives in the target's frame: the UAV
+      takes the inertial heading whose velocity (at its current speed) minus the estimated
+      target velocity lies along the field, and the feed-forward is the rate of that heading; a
+      UAV not faster than the target falls back to false for that step (counted in the stats).
+      False is eq. (38)-(40) literally: the field is steered in the inertial frame around the
+      moving estimate, and the standoff distance oscillates by about ``R0 |v_T| / v`` (6 % at
+      8.5 m/s).
     """
 
     standoff_radius: float = Field(20000.0, gt=0, description="m, R0, radius of the loiter circle (paper: 20 km)")
