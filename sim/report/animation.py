@@ -172,6 +172,11 @@ class _Frames:
         ax_ent.set_title("Entropy of the estimate, eq. (17)", fontsize="medium")
         self.clock = ax_map.text(0.02, 0.02, "", transform=ax_map.transAxes, fontsize="small")
 
+    def moving_artists(self) -> list:
+        """The artists :meth:`draw` changes, in drawing order."""
+        return [*self.tracks, *self.los, *self.heads, self.target_track, self.target_head,
+                self.est_track, self.est_head, self.ellipse, *self.sep_lines, self.ent_line, self.clock]
+
     def draw(self, k: int) -> None:
         s, zs = self.s, self.zs
         for i in range(self.n):
@@ -197,16 +202,34 @@ class _Frames:
 
 
 def _write_gif(drawing: "_Frames", frames: np.ndarray, path: str, fps: int) -> None:
-    """Draw each frame on the Agg canvas and write them as one looping GIF (pillow, 128 colours)."""
+    """Draw each frame on the Agg canvas and write them as one looping GIF (pillow, 128 colours).
+
+    The axes, ticks, labels and titles do not change between frames, so they are drawn once and
+    each frame restores that background and draws only the moving artists (then the legends, so
+    that they stay on top): about a tenth of the time of a full redraw per frame.
+    """
     from PIL import Image
 
-    images = []
-    for k in frames:
-        drawing.draw(int(k))
-        drawing.fig.canvas.draw()
-        rgb = Image.frombuffer("RGBA", drawing.fig.canvas.get_width_height(),
-                               bytes(drawing.fig.canvas.buffer_rgba()), "raw", "RGBA", 0, 1).convert("RGB")
-        images.append(rgb.quantize(colors=128, method=Image.Quantize.MEDIANCUT))
+    canvas = drawing.fig.canvas
+    moving = drawing.moving_artists()
+    legends = [ax.get_legend() for ax in drawing.fig.axes if ax.get_legend() is not None]
+    for artist in (*moving, *legends):
+        artist.set_animated(True)
+    try:
+        canvas.draw()
+        background = canvas.copy_from_bbox(drawing.fig.bbox)
+        size = canvas.get_width_height()
+        images = []
+        for k in frames:
+            drawing.draw(int(k))
+            canvas.restore_region(background)
+            for artist in (*moving, *legends):
+                artist.axes.draw_artist(artist)
+            rgb = Image.frombuffer("RGBA", size, bytes(canvas.buffer_rgba()), "raw", "RGBA", 0, 1).convert("RGB")
+            images.append(rgb.quantize(colors=128, method=Image.Quantize.MEDIANCUT))
+    finally:
+        for artist in (*moving, *legends):
+            artist.set_animated(False)
     images[0].save(path, format="GIF", save_all=True, append_images=images[1:], loop=0,
                    duration=int(round(1000 / fps)), optimize=True)
 

@@ -53,7 +53,8 @@ BAD_VALUES = [
 
 
 @pytest.mark.parametrize("path, value, field_text, allowed_text", BAD_VALUES,
-                         ids=["/".join(map(str, c[0])) + f"={c[1]!r}"[:30] for c in BAD_VALUES])
+                         ids=["/".join(map(str, c[0])) + ("=<deleted>" if c[1] is DELETE else f"={c[1]!r}"[:30])
+                              for c in BAD_VALUES])
 def test_bad_value_is_refused_naming_file_field_and_allowed_range(tmp_path, path, value, field_text,
                                                                   allowed_text):
     f = write_toml(tmp_path / "bad.toml", modified(close_range_raw(2), path, value))
