@@ -98,16 +98,33 @@ class ExtendedInformationFilter:
         accepted, status = linearize_measurements(
             self.sensors, measurements, uav_positions, x_pred,
             est._covariance, self.gate_probability)
-        Y = est.Y.copy()
-        y = est.y.copy()
-        b = np.zeros(4)
+        if not accepted:
+            return InformationEstimate(y=est.y.copy(), Y=est.Y.copy(), x=x_pred), status
+        # sum_i H_i^T R_i^-1 H_i (eq. 9, 12) and sum_i H_i^T R_i^-1 nu_i, on the position block
+        # (H_i has no velocity columns), in Python floats
+        ixx = ixy = iyy = bx = by = 0.0
         for m in accepted:
-            HtRinv = m.H.T @ m.R_inverse
-            Y += HtRinv @ m.H                                  # eq. (9), (12)
-            y += HtRinv @ (m.innovation + m.H @ x_pred)        # eq. (10), (13)
-            b += HtRinv @ m.innovation
+            rows, Ri, nu = m.rows, m.R_inverse_rows, m.innovation.tolist()
+            for j, (aj, bj) in enumerate(rows):
+                for l, (al, bl) in enumerate(rows):
+                    r = Ri[j][l]
+                    if r:
+                        ixx += aj * r * al
+                        ixy += aj * r * bl
+                        iyy += bj * r * bl
+                        bx += aj * r * nu[l]
+                        by += bj * r * nu[l]
+        Y = est.Y.copy()
+        Y[0, 0] += ixx
+        Y[0, 2] += ixy
+        Y[2, 0] += ixy
+        Y[2, 2] += iyy
         Y = symmetrize(Y)
+        px, py = float(x_pred[0]), float(x_pred[2])
+        y = est.y.copy()                                       # eq. (10), (13): + H^T R^-1 (nu + H x_pred)
+        y[0] += bx + ixx * px + ixy * py
+        y[2] += by + ixy * px + iyy * py
         # eq. (14) in increment form: Y^-1 y = x_pred + Y^-1 sum_i H_i^T R_i^-1 nu_i,
         # which never subtracts large coordinates.
-        x_post = x_pred + spd_solve(Y, b) if accepted else x_pred
+        x_post = x_pred + spd_solve(Y, np.array([bx, 0.0, by, 0.0]))
         return InformationEstimate(y=y, Y=Y, x=x_post), status

@@ -31,11 +31,19 @@ class MeasurementStatus(IntEnum):
 
 @dataclass(frozen=True)
 class Linearized:
-    """One accepted measurement, linearized at the prior mean."""
+    """One accepted measurement, linearized at the prior mean.
+
+    ``rows``, ``weights`` and ``nu`` carry the same numbers as Python floats for the
+    information filter's fusion: ``rows[j] = (H[j, 0], H[j, 2])`` (the only nonzero columns:
+    range and bearing depend on the target's position only), ``weights[j] = R^-1 nu`` and
+    ``nu = innovation``.
+    """
 
     H: np.ndarray          # (dim, 4)
     R: np.ndarray          # (dim, dim)
     innovation: np.ndarray  # (dim,), bearing wrapped
+    rows: tuple = ()
+    R_inverse_rows: tuple = ()
 
     @property
     def R_inverse(self) -> np.ndarray:
@@ -68,18 +76,28 @@ def _constants_of(sensors: Sequence[SensorModel]) -> list[tuple]:
 
 
 def _sensor_constants(sensor: SensorModel) -> tuple:
-    """(columns as a list, R, dim) of a sensor, computed once per (frozen, hashable) sensor model."""
+    """(columns, R, dim, R^-1 as rows of floats, R as rows of floats, plain) of a sensor, computed
+    once per (frozen, hashable) sensor model. ``plain``: the 2-D sensor of eq. (6), whose range
+    check is ``hypot(target - uav) >= effective_min_range``."""
     try:
         return _cached_sensor_constants(sensor)
     except TypeError:                     # an unhashable sensor model: no caching
-        return list(sensor.columns), sensor.R, sensor.dim
+        return _make_sensor_constants(sensor)
 
 
 @lru_cache(maxsize=64)
 def _cached_sensor_constants(sensor: SensorModel) -> tuple:
-    R = sensor.R
+    return _make_sensor_constants(sensor)
+
+
+def _make_sensor_constants(sensor: SensorModel) -> tuple:
+    R = np.array(sensor.R, dtype=float)
     R.setflags(write=False)
-    return list(sensor.columns), R, sensor.dim
+    R_inv = _inverse_of(R.tobytes(), R.shape)
+    plain = type(sensor) is SensorModel
+    return (list(sensor.columns), R, sensor.dim, tuple(map(tuple, R_inv.tolist())), tuple(map(tuple, R.tolist())),
+            plain, sensor.effective_min_range if plain else None, bool(sensor.has_bearing),
+            int(sensor.has_range))
 
 
 def gate_threshold(probability: float | None, dim: int) -> float:
@@ -150,33 +168,52 @@ def linearize_measurements(
         raise ValueError(f"measurements must have shape ({n}, 2) or ({n}, 3), got {measurements.shape}")
     status = np.zeros(n, dtype=np.int8)
     accepted: list[Linearized] = []
-    target_pos = prior_mean[list(POSITION_INDEX)]
-    # scalar components for the sensor's formulas (Python floats: the same IEEE results as the
-    # 0-d arrays SensorModel.jacobian_target / measure pass, numpy's arctan2 included)
+    # Python floats throughout: a few flops per UAV, without numpy's per-call cost on 2-vectors;
+    # sqrt and atan2 are those of the sensor's own formulas (numpy's, on float arguments)
     mean = np.asarray(prior_mean, dtype=float)
     tx, ty = float(mean[POSITION_INDEX[0]]), float(mean[POSITION_INDEX[1]])
+    target_pos = None
+    P = np.asarray(prior_covariance, dtype=float)
+    pxx, pxy, pyy = float(P[0, 0]), 0.5 * (float(P[0, 2]) + float(P[2, 0])), float(P[2, 2])
     zero = 0.0 * tx
-    for i, (sensor, (columns, R, dim)) in enumerate(zip(sensors, _constants_of(sensors))):
-        z = measurements[i, columns]
-        if np.isnan(z).all():
+    rows_z = measurements.tolist()
+    rows_u = uav_positions.tolist()
+    for i, (sensor, consts) in enumerate(zip(sensors, _constants_of(sensors))):
+        columns, R, dim, R_inv, R_rows, plain, min_range, has_bearing, bearing_at = consts
+        zi = rows_z[i]
+        z = [zi[c] for c in columns]
+        if all(v != v for v in z):                     # all NaN
             status[i] = MeasurementStatus.MISSING
             continue
-        if not np.isfinite(z).all():
+        if not all(math.isfinite(v) for v in z):
             status[i] = MeasurementStatus.NON_FINITE
             continue
-        if not sensor.in_range(target_pos, uav_positions[i]):
+        up = rows_u[i]                                 # (x, y) or, for a 3-D sensor, (x, y, h)
+        if plain:
+            ok = math.hypot(tx - up[0], ty - up[1]) >= min_range
+        else:
+            if target_pos is None:
+                target_pos = mean[list(POSITION_INDEX)]
+            ok = bool(sensor.in_range(target_pos, uav_positions[i]))
+        if not ok:
             status[i] = MeasurementStatus.TOO_CLOSE
             continue
-        # = sensor.jacobian_target(prior_mean, uav_positions[i]) and sensor.measure(target_pos, ...),
-        # from the sensor's own component formulas without the generic stacking
-        ux, uy = float(uav_positions[i, 0]), float(uav_positions[i, 1])
-        up = (ux, uy, *(float(v) for v in uav_positions[i, 2:]))   # (x, y) or, for a 3-D sensor, (x, y, h)
-        H = np.array([[a, zero, b, zero] for a, b in sensor.jacobian_rows(tx, ty, *up)], dtype=float)
-        nu = sensor.residual(z, np.array(sensor.predict_components(tx, ty, *up), dtype=float))
+        # = sensor.jacobian_target(prior_mean, uav) and sensor.measure(target_pos, uav), from the
+        # sensor's own component formulas without the generic stacking
+        rows = tuple((float(a), float(b)) for a, b in sensor.jacobian_rows(tx, ty, *up))
+        pred = [float(v) for v in sensor.predict_components(tx, ty, *up)]
+        nu = [zj - pj for zj, pj in zip(z, pred)]
+        if has_bearing:                                # wrap_angle's formula, on a float
+            j = bearing_at
+            nu[j] = (nu[j] + math.pi) % (2.0 * math.pi) - math.pi
         if gate_probability is not None:
-            S = H @ prior_covariance @ H.T + R
-            if not _mahalanobis2(S, nu) <= gate_threshold(gate_probability, dim):
+            # S = H P H^T + R on the position block of P (H has no velocity columns)
+            hp = [(a * pxx + b * pxy, a * pxy + b * pyy) for a, b in rows]
+            S = np.array([[hp[j][0] * rows[l][0] + hp[j][1] * rows[l][1] + R_rows[j][l] for l in range(dim)]
+                          for j in range(dim)])
+            if not _mahalanobis2(S, np.array(nu)) <= gate_threshold(gate_probability, dim):
                 status[i] = MeasurementStatus.GATED
                 continue
-        accepted.append(Linearized(H=H, R=R, innovation=nu))
+        H = np.array([[a, zero, b, zero] for a, b in rows], dtype=float)
+        accepted.append(Linearized(H=H, R=R, innovation=np.array(nu), rows=rows, R_inverse_rows=R_inv))
     return accepted, status

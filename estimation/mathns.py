@@ -68,4 +68,7 @@ CASADI = SimpleNamespace(
 
 def namespace(*values) -> SimpleNamespace:
     """The primitive set (numpy or CasADi) that fits the given values."""
-    return CASADI if is_symbolic(*values) else NUMPY
+    for v in values:
+        if isinstance(v, _CASADI_TYPES):
+            return CASADI
+    return NUMPY

@@ -44,9 +44,10 @@ from dataclasses import dataclass
 from typing import Mapping, NamedTuple, Sequence
 
 import numpy as np
+from scipy.linalg.lapack import dpotrf, dpotrs
 
 from uavtrack.estimation.innovations import MeasurementStatus
-from uavtrack.estimation.linalg import symmetrize
+from uavtrack.estimation.linalg import spd_inverse, symmetrize
 from uavtrack.estimation.sensors import SensorModel
 from uavtrack.estimation.target_model import POSITION_INDEX, TargetModel
 
@@ -108,6 +109,21 @@ def _spd_inverse_batched(A: np.ndarray) -> np.ndarray:
     eye = np.broadcast_to(np.eye(A.shape[-1]), A.shape)
     Linv = np.linalg.solve(L, eye)
     return symmetrize(np.swapaxes(Linv, -1, -2) @ Linv)
+
+
+_EYE4 = np.eye(4)
+
+
+def _inverse_4(A: np.ndarray) -> np.ndarray:
+    """Inverse of one symmetric positive-definite (4, 4) matrix: potrf/potrs without argument
+    checks (about half the time of :func:`estimation.linalg.spd_inverse`, which it falls back
+    to if the factorization fails or A is not finite)."""
+    c, info = dpotrf(A, lower=1, clean=0)
+    if info == 0:
+        inv, info = dpotrs(c, _EYE4, lower=1)
+        if info == 0 and np.isfinite(inv).all():
+            return 0.5 * (inv + inv.T)
+    return spd_inverse(A)
 
 
 def _check_truth(target_state: np.ndarray, where: str = "run") -> np.ndarray:
@@ -187,6 +203,16 @@ def pcrb_recursion(measurement_info: np.ndarray, target_model: TargetModel,
     F, Q = target_model.F, target_model.Q
     J = np.empty_like(I)
     batch = I.shape[:-3]
+    if not batch:     # one run: 4x4 LAPACK calls without the stacked-array machinery (same formulas)
+        FT = np.ascontiguousarray(F.T)
+        Jk = symmetrize(spd_inverse(P0) + I[0])
+        J[0] = Jk
+        for k in range(1, I.shape[0]):
+            P_pred = F @ _inverse_4(Jk) @ FT + Q                             # eq. (7) at the truth
+            Jk = _inverse_4(P_pred) + I[k]
+            Jk = 0.5 * (Jk + Jk.T)
+            J[k] = Jk
+        return J
     Jk = symmetrize(np.broadcast_to(_spd_inverse_batched(P0), batch + (4, 4)) + I[..., 0, :, :])
     J[..., 0, :, :] = Jk
     for k in range(1, I.shape[-3]):

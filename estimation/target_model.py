@@ -5,6 +5,7 @@ State ordering is ``[x, vx, y, vy]`` (m, m/s, m, m/s), as in the paper.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -48,19 +49,34 @@ class TargetModel:
 
     @property
     def F(self) -> np.ndarray:
-        return transition_matrix(self.Ts)
+        """Transition matrix (4, 4), eq. (4) (a new array per access)."""
+        return self._F.copy()
 
     @property
     def G(self) -> np.ndarray:
-        return noise_gain(self.Ts)
+        """Noise gain (4, 2), eq. (5) (a new array per access)."""
+        return self._G.copy()
 
     @property
     def Q(self) -> np.ndarray:
+        """Process-noise covariance (4, 4), eq. (5) (a new array per access)."""
         return process_noise(self.Ts, self.q)
+
+    @cached_property
+    def _F(self) -> np.ndarray:
+        F = transition_matrix(self.Ts)
+        F.setflags(write=False)
+        return F
+
+    @cached_property
+    def _G(self) -> np.ndarray:
+        G = noise_gain(self.Ts)
+        G.setflags(write=False)
+        return G
 
     def step(self, state: np.ndarray, accel_noise: np.ndarray | None = None) -> np.ndarray:
         """Advance ``state`` (4,) by one sample; ``accel_noise`` is w(k), shape (2,)."""
-        nxt = self.F @ np.asarray(state, dtype=float)
+        nxt = self._F @ np.asarray(state, dtype=float)
         if accel_noise is not None:
-            nxt = nxt + self.G @ np.asarray(accel_noise, dtype=float)
+            nxt = nxt + self._G @ np.asarray(accel_noise, dtype=float)
         return nxt

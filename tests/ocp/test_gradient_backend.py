@@ -482,6 +482,7 @@ def los_separation_deg(result) -> np.ndarray:
     return np.degrees(np.abs((a[:, 0] - a[:, 1] + np.pi) % (2 * np.pi) - np.pi))
 
 
+@pytest.mark.slow   # about 25 s; the golden close_gradient run flies the same controller in the default suite
 def test_closed_loop_200s_two_uavs_separates_the_lines_of_sight(scenario, cruise_run):
     """The gradient backend flown by the NMPC controller (warm starts, clipping, fallbacks included)."""
     sc = scenario.replace(controller="gradient")

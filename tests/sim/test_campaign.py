@@ -140,6 +140,7 @@ def test_killed_campaign_reruns_exactly_the_missing_runs_and_reports_the_same(re
         (tmp_path / "report_reference" / TIMESERIES_FILE).read_bytes()
 
 
+@pytest.mark.slow   # about 25 s: a scheduler, two workers and two campaign processes
 def test_campaign_survives_a_worker_killed_mid_task(plan, tmp_path):
     from distributed import Client
 

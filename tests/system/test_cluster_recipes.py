@@ -65,6 +65,7 @@ def test_the_slurm_job_script_runs_one_single_threaded_worker_per_core_in_the_gi
     assert "--nthreads 1" in lines[worker] and sys.executable in lines[worker]
 
 
+@pytest.mark.slow   # about 10 s: a scheduler and job-script workers as separate processes
 @pytest.mark.filterwarnings("ignore:Port 8787 is already in use")
 def test_the_recipe_runs_a_campaign_through_job_scripts_and_its_runs_reproduce(tmp_path):
     from uavtrack.sim.closed_loop.rerun import rerun

@@ -86,9 +86,9 @@ def spd_matrices(draw, lo=1e-8, hi=1e4):
 
 
 @st.composite
-def planning_instances(draw):
-    n = draw(st.integers(1, 3))
-    fleet = draw(st.sampled_from(sorted(FLEETS)))
+def planning_instances(draw, max_uavs: int = 3, fleets: tuple[str, ...] = tuple(sorted(FLEETS))):
+    n = draw(st.integers(1, max_uavs))
+    fleet = draw(st.sampled_from(fleets))
     p = FLEETS[fleet]
     states = []
     for _ in range(n):
@@ -104,10 +104,24 @@ def planning_instances(draw):
     return n, fleet, states, mean, draw(spd_matrices()), draw(floats(0.0, 1e4))
 
 
-@pytest.mark.parametrize("name", known_controllers())
+# The deadline planner compiles an exact-Hessian NLP of the whole coarse horizon per team size and
+# envelope (4-12 s each, 6 of them): its full matrix is in the slow set, and the default suite
+# draws its instances for one UAV of the paper's envelope.
+@pytest.mark.parametrize("name", [pytest.param(c, marks=pytest.mark.slow) if c == "deadline" else c
+                                  for c in known_controllers()])
 @PROPERTY
 @given(instance=planning_instances())
 def test_every_controller_returns_finite_commands_inside_the_bounds(name, instance):
+    _commands_are_finite_and_inside_the_bounds(name, instance)
+
+
+@settings(PROPERTY, max_examples=12)
+@given(instance=planning_instances(max_uavs=1, fleets=("paper",)))
+def test_the_deadline_planner_returns_finite_commands_inside_the_bounds_for_one_uav(instance):
+    _commands_are_finite_and_inside_the_bounds("deadline", instance)
+
+
+def _commands_are_finite_and_inside_the_bounds(name, instance):
     n, fleet, states, mean, Y, t = instance
     scenario, controller = cached_controller(name, n, fleet)
     assume(controller is not None)
