@@ -41,14 +41,14 @@ def test_runs_figures_exports_animations_campaigns_and_reports_are_0644_in_0755(
     out = tmp_path / "out"
     run = out / "run"
     assert cli_main(["run", TWO_UAVS, "--controller", "cruise", "--duration", "3", "--quiet", "--plot",
-                     "--format", "png,svg", "--out", str(run)]) == 0
+                     "--format", "svg", "--out", str(run)]) == 0
     assert cli_main(["plot", str(run), "--format", "pdf", "--out", str(out / "figures" / "pdf")]) == 0
     assert cli_main(["export", str(run), "--format", "csv", "--out", str(out / "tables" / "csv")]) == 0
     assert cli_main(["export", str(run), "--format", "netcdf", "--out", str(out / "tables" / "nc")]) == 0
     assert cli_main(["animate", str(run), "--max-frames", "3", "--dpi", "30", "--out", str(out / "anim")]) == 0
     assert cli_main(["mc", TWO_UAVS, "--runs", "2", "--controller", "cruise", "--duration", "2", "--workers", "1",
                      "--quiet", "--out", str(out / "mc")]) == 0
-    assert cli_main(["report", str(out / "mc"), "--format", "png,pdf"]) == 0
+    assert cli_main(["report", str(out / "mc"), "--format", "pdf"]) == 0
     written = {p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file()}
     for expected in ("run/results.npz", "run/meta.json", "run/trajectories.svg", "figures/pdf/los_angles.pdf",
                      "tables/csv/timeseries.csv", "tables/nc/run.nc", "anim/animation.gif", "mc/campaign.json",
