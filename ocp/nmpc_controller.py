@@ -57,7 +57,7 @@ class NMPCController:
         self._lower = problem.control_lower
         self._upper = problem.control_upper
         self._time_limit = problem.settings.time_limit
-        self._floors = np.array([s.planning_min_range for s in problem.sensors])
+        self._floor_list = [float(s.planning_min_range) for s in problem.sensors]
         self._shape = (problem.horizon, problem.n_uavs, 2)
         # a backend that computes the normalization inside its solve reports it in the solution's extra
         self._normalizes_in_solve = bool(getattr(backend, "normalizes_in_solve", False))
@@ -113,9 +113,9 @@ class NMPCController:
 
     def _uavs_over_target(self, inst: PlanningInstance) -> list[int]:
         """Indices of UAVs within their sensor's planning floor of the estimated target."""
-        x, m = inst.uav_state, inst.target_mean
-        close = np.hypot(x[:, 0] - m[0], x[:, 1] - m[2]) < self._floors
-        return [int(i) for i in np.flatnonzero(close)] if close.any() else []
+        mx, my = float(inst.target_mean[0]), float(inst.target_mean[2])
+        return [i for i, ((ux, uy, *_), floor) in enumerate(zip(inst.uav_state.tolist(), self._floor_list))
+                if math.hypot(ux - mx, uy - my) < floor]
 
     def _checked_instance(self, uav_state, target_mean, target_information) -> PlanningInstance:
         """The instance as float arrays, after the checks of :meth:`TrackingProblem.check_instance`.
@@ -129,11 +129,13 @@ class NMPCController:
         Y = np.array(target_information, dtype=float)
         ok = x.shape == (self.problem.n_uavs, 5) and m.shape == (4,) and Y.shape == (4, 4)
         if ok:
-            absY = np.abs(Y)
-            # finite x, m and Y (a NaN or inf makes the sum non-finite) and Y symmetric to 1e-9
-            ok = math.isfinite(float(x.sum() + m.sum() + absY.sum())) and \
-                float(np.abs(Y - Y.T).max()) <= 1e-9 * max(float(absY.max()), 1e-300)
-            ok = ok and cholesky_succeeds(0.5 * (Y + Y.T))
+            # on Python floats (a few dozen numbers: cheaper than numpy's per-call cost):
+            # finite x, m and Y (a NaN or inf makes the sum non-finite), Y symmetric to 1e-9
+            y = Y.ravel().tolist()
+            ok = math.isfinite(sum(x.ravel().tolist()) + sum(m.tolist()) + sum(map(abs, y)))
+            if ok:
+                asym = max(abs(y[4 * i + j] - y[4 * j + i]) for i in range(4) for j in range(i + 1, 4))
+                ok = asym <= 1e-9 * max(max(map(abs, y)), 1e-300) and cholesky_succeeds(0.5 * (Y + Y.T))
         if not ok:
             self.problem.check_instance(uav_state, target_mean, target_information)
         return PlanningInstance(x, m, Y)
