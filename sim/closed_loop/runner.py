@@ -64,6 +64,9 @@ def simulate(scenario: Scenario | str | Path, controller: str | Controller | Non
     if controller is None or isinstance(controller, str):
         if controller is not None:
             scenario = scenario.replace(controller=controller)
+        if duration is not None and math.isfinite(float(duration)) and round(float(duration) / scenario.Ts) >= 1:
+            # the duration's own checks (e.g. a deadline or a fault past the end) before any build
+            scenario.replace(duration=round(float(duration) / scenario.Ts) * scenario.Ts)
         controller = build_controller(scenario)
     return run_closed_loop(scenario, controller, seed=seed, duration=duration, progress=progress)
 
