@@ -138,10 +138,12 @@ def test_plot_writes_png_pdf_and_svg_at_the_asked_resolution(run20, tmp_path):
                            for f in ("png", "pdf", "svg"))
     assert (out / "los_angles.pdf").read_bytes()[:5] == b"%PDF-"
     assert b"<svg" in (out / "los_angles.svg").read_bytes()[:1000]
+    # the PNG is the figure's size in inches times the asked dpi
+    from uavtrack.sim.report.figures import figure
+    from uavtrack.sim.results.run_result import RunResult
+    width_in, height_in = figure(RunResult.load(run20), "los_angles").get_size_inches()
     small = imread(out / "los_angles.png")
-    assert cli_main(["plot", str(run20), "--out", str(tmp_path / "big"), "--dpi", "120"]) == 0
-    big = imread(tmp_path / "big" / "los_angles.png")
-    assert big.shape[1] == pytest.approx(2 * small.shape[1], abs=2)
+    assert small.shape[:2] == (round(height_in * 60), round(width_in * 60))
 
 
 def test_a_short_run_zooms_on_the_uavs_and_the_target(run20):

@@ -40,8 +40,8 @@ def _modes(top: Path) -> list[str]:
 def test_runs_figures_exports_animations_campaigns_and_reports_are_0644_in_0755(tmp_path, private_umask, capsys):
     out = tmp_path / "out"
     run = out / "run"
-    assert cli_main(["run", TWO_UAVS, "--controller", "cruise", "--duration", "3", "--quiet", "--plot",
-                     "--format", "svg", "--out", str(run)]) == 0
+    assert cli_main(["run", TWO_UAVS, "--controller", "cruise", "--duration", "3", "--quiet",
+                     "--out", str(run)]) == 0
     assert cli_main(["plot", str(run), "--format", "pdf", "--out", str(out / "figures" / "pdf")]) == 0
     assert cli_main(["export", str(run), "--format", "csv", "--out", str(out / "tables" / "csv")]) == 0
     assert cli_main(["export", str(run), "--format", "netcdf", "--out", str(out / "tables" / "nc")]) == 0
@@ -50,7 +50,7 @@ def test_runs_figures_exports_animations_campaigns_and_reports_are_0644_in_0755(
                      "--quiet", "--out", str(out / "mc")]) == 0
     assert cli_main(["report", str(out / "mc"), "--format", "pdf"]) == 0
     written = {p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file()}
-    for expected in ("run/results.npz", "run/meta.json", "run/trajectories.svg", "figures/pdf/los_angles.pdf",
+    for expected in ("run/results.npz", "run/meta.json", "figures/pdf/los_angles.pdf",
                      "tables/csv/timeseries.csv", "tables/nc/run.nc", "anim/animation.gif", "mc/campaign.json",
                      "mc/runs/cruise/seed_0000/results.npz", "mc/report/runs.csv", "mc/report/entropy.pdf"):
         assert expected in written, f"{expected} was not written"

@@ -1,12 +1,13 @@
 """An installed copy works with no checkout: bundled examples, bench, --version, the commit in meta.json.
 
-Two variants:
+Two variants, both in the slow set (``pytest -m slow``; CI's own fresh ``pip install ".[test]"``
+makes the same build before every run of the default suite):
 
-* default suite (fast, about 30 s): a fresh virtual environment that sees this environment's
-  packages through a ``.pth`` file, and ``pip install --no-deps .`` of the checkout (a real
-  build with setuptools-scm in pip's isolated build environment);
-* ``-m slow``: a plain ``pip install .`` in a fresh virtual environment, dependencies included,
-  then the full default ``uavtrack bench --steps 5``.
+* about 30 s: a fresh virtual environment that sees this environment's packages through a
+  ``.pth`` file, and ``pip install --no-deps .`` of the checkout (a real build with
+  setuptools-scm in pip's isolated build environment);
+* several minutes: a plain ``pip install .`` in a fresh virtual environment, dependencies
+  included, then the full default ``uavtrack bench --steps 5``.
 
 Both run the installed command from an empty directory, with nothing of the checkout on the
 path. The build needs the build requirements (setuptools, setuptools-scm) from the package index.
@@ -91,6 +92,7 @@ def _check_installed_copy(bin_dir: Path, empty: Path, bench_args: list[str]) -> 
     assert sorted(p.name for p in empty.iterdir()) == ["r"], "bench writes nothing without --out"
 
 
+@pytest.mark.slow
 def test_an_installed_copy_runs_bundled_examples_and_bench_from_an_empty_directory(tmp_path):
     bin_dir = _install(tmp_path, with_deps=False)
     empty = tmp_path / "empty"
