@@ -55,3 +55,17 @@ def test_step_moves_the_target_by_its_velocity_and_the_noise_by_G():
 
 def test_position_components_are_x_and_y():
     assert POSITION_INDEX == (0, 2)
+
+
+def test_the_model_is_immutable_and_hands_out_copies_of_its_matrices():
+    import dataclasses
+    model = TargetModel(Ts=0.5, q=0.01)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        model.q = 1.0
+    assert hash(model) == hash(TargetModel(Ts=0.5, q=0.01))     # usable as a cache key
+    F, G = model.F, model.G
+    F[0, 1] = 99.0
+    G[0, 0] = 99.0
+    np.testing.assert_array_equal(model.F, [[1, 0.5, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0.5], [0, 0, 0, 1]])
+    np.testing.assert_array_equal(model.G, [[0.125, 0], [0.5, 0], [0, 0.125], [0, 0.5]])
+    np.testing.assert_array_equal(model.step(np.array([0.0, 1.0, 0.0, 2.0])), [0.5, 1.0, 1.0, 2.0])
