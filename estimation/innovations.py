@@ -33,10 +33,9 @@ class MeasurementStatus(IntEnum):
 class Linearized:
     """One accepted measurement, linearized at the prior mean.
 
-    ``rows``, ``weights`` and ``nu`` carry the same numbers as Python floats for the
-    information filter's fusion: ``rows[j] = (H[j, 0], H[j, 2])`` (the only nonzero columns:
-    range and bearing depend on the target's position only), ``weights[j] = R^-1 nu`` and
-    ``nu = innovation``.
+    ``rows`` and ``R_inverse_rows`` carry the same numbers as Python floats for the information
+    filter's fusion: ``rows[j] = (H[j, 0], H[j, 2])`` (the only nonzero columns: every sensor
+    measures the target's position only) and ``R_inverse_rows[j][l] = R^-1[j, l]``.
     """
 
     H: np.ndarray          # (dim, 4)
@@ -76,9 +75,10 @@ def _constants_of(sensors: Sequence[SensorModel]) -> list[tuple]:
 
 
 def _sensor_constants(sensor: SensorModel) -> tuple:
-    """(columns, R, dim, R^-1 as rows of floats, R as rows of floats, plain) of a sensor, computed
-    once per (frozen, hashable) sensor model. ``plain``: the 2-D sensor of eq. (6), whose range
-    check is ``hypot(target - uav) >= effective_min_range``."""
+    """(columns, R, dim, R^-1 and R as rows of floats, plain, its min range, has a bearing, index of
+    the bearing) of a sensor, computed once per (frozen, hashable) sensor model. ``plain``: the 2-D
+    sensor of eq. (6), whose range check (``hypot(target - uav) >= effective_min_range``) and
+    residual (bearing wrapped) the linearization evaluates inline on floats."""
     try:
         return _cached_sensor_constants(sensor)
     except TypeError:                     # an unhashable sensor model: no caching
@@ -202,10 +202,12 @@ def linearize_measurements(
         # sensor's own component formulas without the generic stacking
         rows = tuple((float(a), float(b)) for a, b in sensor.jacobian_rows(tx, ty, *up))
         pred = [float(v) for v in sensor.predict_components(tx, ty, *up)]
-        nu = [zj - pj for zj, pj in zip(z, pred)]
-        if has_bearing:                                # wrap_angle's formula, on a float
-            j = bearing_at
-            nu[j] = (nu[j] + math.pi) % (2.0 * math.pi) - math.pi
+        if plain:
+            nu = [zj - pj for zj, pj in zip(z, pred)]
+            if has_bearing:                            # = sensor.residual: wrap_angle's formula, on a float
+                nu[bearing_at] = (nu[bearing_at] + math.pi) % (2.0 * math.pi) - math.pi
+        else:
+            nu = sensor.residual(np.array(z), np.array(pred)).tolist()
         if gate_probability is not None:
             # S = H P H^T + R on the position block of P (H has no velocity columns)
             hp = [(a * pxx + b * pxy, a * pxy + b * pyy) for a, b in rows]
