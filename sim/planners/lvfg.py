@@ -30,6 +30,8 @@ forward. Commands are always clipped to the actuator bounds of eq. (2).
 """
 from __future__ import annotations
 
+import math
+
 import time
 from typing import Any, Literal
 
@@ -117,9 +119,10 @@ def guidance_field(rel_position: np.ndarray, standoff_radius: float, speed) -> n
     r = np.maximum(np.hypot(x, y), _TINY_RANGE)
     R0 = float(standoff_radius)
     c = np.asarray(speed, dtype=float) / (r * (r**2 + R0**2))
-    gx = c * (-x * (r**2 - R0**2) - y * (2.0 * r * R0))
-    gy = c * (-y * (r**2 - R0**2) + x * (2.0 * r * R0))
-    return np.stack([gx, gy], axis=-1)
+    out = np.empty(np.broadcast_shapes(p.shape, np.shape(c) + (2,)))
+    out[..., 0] = c * (-x * (r**2 - R0**2) - y * (2.0 * r * R0))
+    out[..., 1] = c * (-y * (r**2 - R0**2) + x * (2.0 * r * R0))
+    return out
 
 
 def field_heading(rel_position: np.ndarray, standoff_radius: float) -> np.ndarray:
@@ -174,9 +177,8 @@ def moving_frame_heading(rel_position: np.ndarray, target_velocity: np.ndarray, 
     vT = np.asarray(target_velocity, dtype=float)
     s = np.asarray(speed, dtype=float)
     d = guidance_field(p, standoff_radius, 1.0)
-    d_perp = np.stack([-d[..., 1], d[..., 0]], axis=-1)
     c = d @ vT                                   # component of v_T along the field
-    e = d_perp @ vT                              # component across it
+    e = d[..., 0] * vT[1] - d[..., 1] * vT[0]    # component across it (d rotated by +90 deg, dot v_T)
     root = np.sqrt(c**2 - vT @ vT + s**2)
     lam = -c + root
     w = vT + lam[..., None] * d
@@ -255,29 +257,34 @@ class LVFGController:
         psi, speed = uav_state[:, 2], uav_state[:, 3]
         speed = np.maximum(speed, 1e-6)
 
-        heading = field_heading(rel, R0)                                  # eq. (39)
+        n = len(r)
+        vT = target_mean[[1, 3]]
+        ok = speed > math.hypot(float(vT[0]), float(vT[1])) if st.target_velocity_feedforward else None
+        everywhere = ok is not None and bool(ok.all())
+        if everywhere:                # the usual case: every UAV flies the moving-frame heading
+            heading, rate_mf, _ = moving_frame_heading(rel, vT, speed, R0)
+        else:
+            heading = field_heading(rel, R0)                              # eq. (39)
         if st.feed_forward == "derived":
-            rate = field_heading_rate(r, R0, speed)
+            rate = rate_mf if everywhere else field_heading_rate(r, R0, speed)
         else:
             rate = paper_heading_rate(r, R0, st.desired_speed)            # eq. (40) as printed
-        fallback = np.zeros(len(r), dtype=bool)
-        if st.target_velocity_feedforward:
-            vT = target_mean[[1, 3]]
-            ok = speed > np.hypot(vT[0], vT[1])
-            fallback = ~ok
-            if np.any(ok):
-                h, hr, _ = moving_frame_heading(rel[ok], vT, speed[ok], R0)
-                heading[ok] = h
-                if st.feed_forward == "derived":
-                    rate[ok] = hr
-        u_omega = rate + st.heading_gain * wrap_angle(heading - psi)      # eq. (40), stable sign
-        u_v = self._speed_command(rel)
+        if ok is not None and not everywhere and ok.any():
+            h, hr, _ = moving_frame_heading(rel[ok], vT, speed[ok], R0)
+            heading[ok] = h
+            if st.feed_forward == "derived":
+                rate[ok] = hr
+        fallback = 0 if ok is None else n - int(np.count_nonzero(ok))
+        err = wrap_angle(heading - psi)
+        u = np.empty((n, 2))
+        u[:, 0] = self._speed_command(rel)
+        u[:, 1] = rate + st.heading_gain * err                            # eq. (40), stable sign
         diag = {
             "standoff_error_max": float(np.max(np.abs(r - R0))),
-            "heading_error_max": float(np.max(np.abs(wrap_angle(heading - psi)))),
-            "feedforward_fallback": float(np.mean(fallback)),
+            "heading_error_max": float(np.max(np.abs(err))),
+            "feedforward_fallback": fallback / n,
         }
-        return np.stack([u_v, u_omega], axis=1), diag
+        return u, diag
 
     def compute(self, t: float, uav_state: np.ndarray, target_mean: np.ndarray,
                 target_information: np.ndarray) -> tuple[np.ndarray, ControlStats]:
@@ -303,10 +310,12 @@ class LVFGController:
         t0 = time.perf_counter()
         raw, diag = self.commands(uav_state, target_mean)
         u = saturate(raw, self._lower, self._upper)
-        clipped = u != raw
-        extra = {"saturated": float(np.mean(clipped)),
-                 "saturated_speed": float(np.mean(clipped[:, 0])),
-                 "saturated_yaw_rate": float(np.mean(clipped[:, 1])), **diag}
+        clipped = (u != raw).tolist()
+        n = len(clipped)
+        speed_clipped = sum(row[0] for row in clipped)
+        rate_clipped = sum(row[1] for row in clipped)
+        extra = {"saturated": (speed_clipped + rate_clipped) / (2 * n), "saturated_speed": speed_clipped / n,
+                 "saturated_yaw_rate": rate_clipped / n, **diag}
         return u, ControlStats(solve_time=time.perf_counter() - t0, iterations=0, status="ok",
                                extra=extra)
 
