@@ -44,3 +44,18 @@ def test_los_angle_of_two_uavs_is_symmetric_and_unsigned():
     assert np.degrees(los_angle(a, b, t)) == pytest.approx(135.0)
     assert np.degrees(los_angle(b, a, t)) == pytest.approx(135.0)
     assert np.degrees(unsigned_angle(np.array([0.0, 1.0]), np.array([0.0, -1.0]))) == pytest.approx(180.0)
+
+
+def test_angles_of_skew_vectors_about_a_target_away_from_the_origin():
+    """Expectations by hand: (1, 2) and (3, 1) enclose 45 deg (cos = 5 / sqrt(5 * 10)); lines of
+    sight along +x and +y from a target at (1000, 2000) enclose 90 deg; in a batch of 3 instants
+    of 2 UAVs (3 != 2) each instant has its own single pair."""
+    assert np.degrees(unsigned_angle(np.array([1.0, 2.0]), np.array([3.0, 1.0]))) == pytest.approx(45.0, abs=1e-12)
+    target = np.array([1000.0, 2000.0])
+    assert np.degrees(los_angle(target + [100.0, 0.0], target + [0.0, 50.0], target)) == pytest.approx(90.0, abs=1e-12)
+    uavs = np.array([[[1100.0, 2000.0], [1000.0, 2050.0]],      # 90 deg
+                     [[1100.0, 2000.0], [900.0, 2000.0]],       # 180 deg
+                     [[1100.0, 2000.0], [1100.0, 2100.0]]])     # 45 deg
+    angles = np.degrees(pairwise_los_angles(uavs, np.tile(target, (3, 1))))
+    assert angles.shape == (3, 1)
+    np.testing.assert_allclose(angles[:, 0], [90.0, 180.0, 45.0], atol=1e-9)
