@@ -119,10 +119,9 @@ def guidance_field(rel_position: np.ndarray, standoff_radius: float, speed) -> n
     r = np.maximum(np.hypot(x, y), _TINY_RANGE)
     R0 = float(standoff_radius)
     c = np.asarray(speed, dtype=float) / (r * (r**2 + R0**2))
-    out = np.empty(np.broadcast_shapes(p.shape, np.shape(c) + (2,)))
-    out[..., 0] = c * (-x * (r**2 - R0**2) - y * (2.0 * r * R0))
-    out[..., 1] = c * (-y * (r**2 - R0**2) + x * (2.0 * r * R0))
-    return out
+    gx = c * (-x * (r**2 - R0**2) - y * (2.0 * r * R0))
+    gy = c * (-y * (r**2 - R0**2) + x * (2.0 * r * R0))
+    return np.stack([gx, gy], axis=-1)
 
 
 def field_heading(rel_position: np.ndarray, standoff_radius: float) -> np.ndarray:
