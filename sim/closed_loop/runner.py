@@ -94,6 +94,8 @@ def run_closed_loop(scenario: Scenario, controller: Controller, *, seed: int | N
     """
     seed = scenario.seed if seed is None else int(seed)
     duration = scenario.duration if duration is None else float(duration)
+    if not math.isfinite(duration):
+        raise ValueError(f"duration = {duration!r} s: must be a finite number of seconds (at least Ts = {scenario.Ts} s)")
     K = int(round(duration / scenario.Ts))
     if K < 1:
         raise ValueError(f"duration = {duration!r} s is shorter than one sample time Ts = {scenario.Ts} s")

@@ -380,3 +380,10 @@ def test_the_readme_table_of_result_arrays_is_written_from_the_schema():
     begin = text.index("<!-- result schema: written from uavtrack.sim.results.schema.markdown_table() -->\n")
     end = text.index("\n<!-- end of result schema -->")
     assert text[begin:end].split("\n", 1)[1] == markdown_table()
+
+
+@pytest.mark.parametrize("duration", [float("nan"), float("inf"), -float("inf")])
+def test_a_non_finite_duration_is_refused_in_one_line_before_anything_is_flown(two_uavs, duration):
+    from uavtrack.sim.closed_loop.runner import simulate
+    with pytest.raises(ValueError, match=r"must be a finite number of seconds"):
+        simulate(two_uavs, "cruise", duration=duration)
