@@ -75,6 +75,15 @@ def euler_step(state, control, Ts: float, tau_v: float, tau_w: float):
     return state + Ts * continuous_dynamics(state, control, tau_v, tau_w)
 
 
+FIRST_STEERED_SAMPLE = 3
+"""The first sample after the current one whose UAV position the yaw-rate command moves.
+
+Under eq. (3) the position at sample 1 follows from the current state alone, the one at
+sample 2 from the state and the speed command (v_1), and the yaw-rate command first turns the
+heading that sample 3's position is stepped with (psi_2 = psi_1 + Ts omega_1). Position
+constraints of the NMPC (standoff, separation) start here."""
+
+
 def state_jacobian(state, Ts: float, tau_v: float, tau_w: float) -> np.ndarray:
     """d f_d / d x of the Euler step (the matrix after eq. 33), shape (..., 5, 5)."""
     _, _, psi, v, _ = components(state, NX)

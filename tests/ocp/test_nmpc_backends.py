@@ -10,6 +10,7 @@ from uavtrack.ocp.backends import Backend, make_backend
 from uavtrack.ocp.backends.base import PlanningInstance, WarmStart
 from uavtrack.ocp.nmpc_controller import NMPCController
 from uavtrack.ocp.problem import NMPCSettings, TrackingProblem
+from uavtrack.ocp.uav_model import FIRST_STEERED_SAMPLE
 from uavtrack.core.errors import ConfigError
 from uavtrack.sim.planners.nmpc import build_problem
 from uavtrack.sim.closed_loop.instances import closed_loop_instances
@@ -113,14 +114,53 @@ def test_standoff_and_separation_hold_on_the_predicted_plan(two_uavs, name):
         sol = backend.solve(inst, WarmStart(problem.hold_plan(x)))
         assert sol.success, sol.status
         pred = pr.predict(problem, x, sol.plan, inst.target_mean, inst.target_information)
-        tpos = pred.target_mean[1:][:, [0, 2]]
+        k0 = FIRST_STEERED_SAMPLE
+        tpos = pred.target_mean[k0:][:, [0, 2]]
         for i in range(2):
-            dist = np.hypot(*(pred.uav_state[1:, i, :2] - tpos).T)
+            dist = np.hypot(*(pred.uav_state[k0:, i, :2] - tpos).T)
             assert np.all(dist >= 1000.0 * (1 - 1e-6))
-        sep = np.hypot(*(pred.uav_state[1:, 0, :2] - pred.uav_state[1:, 1, :2]).T)
+        sep = np.hypot(*(pred.uav_state[k0:, 0, :2] - pred.uav_state[k0:, 1, :2]).T)
         assert np.all(sep >= 300.0 * (1 - 1e-6))
         vw = pred.uav_state[1:, :, 3:5]
         assert np.all(vw >= problem.control_lower - 1e-9) and np.all(vw <= problem.control_upper + 1e-9)
+
+
+@pytest.mark.parametrize("name", BACKENDS)
+def test_a_uav_riding_its_standoff_gets_a_plan_when_the_estimate_moves_towards_it(two_uavs, name):
+    """UAV 1 flies along its 1000 m standoff circle, 10 m inside it after the estimate moved:
+    its positions at samples 1 and 2 are inside whatever the commands (measured before the rule
+    of FIRST_STEERED_SAMPLE: Infeasible_Problem_Detected from ipopt, Search_Direction_Becomes_Too_Small
+    from sqpmethod, Maximum_Iterations_Exceeded from fatrop), and the plan keeps
+    the standoff from sample 3 on."""
+    settings = NMPCSettings(min_standoff=1000.0)
+    problem = TrackingProblem.build(two_uavs.Ts, two_uavs.uav_params, two_uavs.sensors, two_uavs.target_model, settings)
+    m = np.array([10000.0, 0.0, 0.0, 0.0])       # a target at rest: the circle does not move
+    x = np.array([[10000.0, -990.0, 0.0, 100.0, 0.0],       # on the circle's tangent, 10 m inside
+                  [4000.0, -3000.0, 0.5, 100.0, 0.0]])
+    inst = PlanningInstance(x, m, np.diag([1 / 50.0, 1 / 2.0, 1 / 60.0, 1 / 3.0]))
+    pred_hold = pr.predict(problem, x, problem.hold_plan(x), m, inst.target_information)
+    early = np.hypot(*(pred_hold.uav_state[1:FIRST_STEERED_SAMPLE, 0, :2] - [10000.0, 0.0]).T)
+    assert np.all(early < 1000.0)                           # no command can change these
+    sol = make_backend(name, problem).solve(inst, WarmStart(problem.hold_plan(x)))
+    assert sol.success, sol.status
+    pred = pr.predict(problem, x, sol.plan, m, inst.target_information)
+    dist = np.hypot(*(pred.uav_state[FIRST_STEERED_SAMPLE:, 0, :2] - pred.target_mean[FIRST_STEERED_SAMPLE:][:, [0, 2]]).T)
+    assert np.all(dist >= 1000.0 * (1 - 1e-6))
+
+
+def test_the_first_steered_sample_is_the_first_one_the_yaw_command_moves(two_uavs):
+    """Eq. (3) by hand: two yaw-rate commands give the same positions at samples 1 and 2 and
+    different ones at sample 3."""
+    problem = TrackingProblem.build(two_uavs.Ts, two_uavs.uav_params, two_uavs.sensors, two_uavs.target_model,
+                                    NMPCSettings())
+    x = two_uavs.initial_uav_state.copy()
+    plans = [problem.hold_plan(x), problem.hold_plan(x)]
+    plans[1][:, :, 1] = 0.35
+    m, Y = two_uavs.target.initial_state, np.diag([1 / 100.0, 1 / 50.0, 1 / 100.0, 1 / 50.0])
+    a, b = (pr.predict(problem, x, plan, m, Y).uav_state[:, 0, :2] for plan in plans)
+    assert FIRST_STEERED_SAMPLE == 3
+    np.testing.assert_array_equal(a[:FIRST_STEERED_SAMPLE], b[:FIRST_STEERED_SAMPLE])
+    assert np.hypot(*(a[FIRST_STEERED_SAMPLE] - b[FIRST_STEERED_SAMPLE])) > 1.0
 
 
 # ------------------------------------------------------------------- bad input

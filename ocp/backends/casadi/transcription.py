@@ -48,6 +48,7 @@ import numpy as np
 from uavtrack.ocp.backends.casadi.stage_model import (  # noqa: F401  (re-exported)
     NP_, SYM_INDEX, ScaledModel, ScaledTarget, _det4, _sym_entries, sym_to_vec, vec_to_sym)
 from uavtrack.ocp.problem import TrackingProblem
+from uavtrack.ocp.uav_model import FIRST_STEERED_SAMPLE
 
 _UAV_NX = 5
 
@@ -164,7 +165,13 @@ class LiftedTranscription:
         return self.model.stage_cost(P, self._target)
 
     def _path_constraints(self, x_hat, target_rel):
-        """Standoff and separation constraints at one sample (scaled so the bound is 1)."""
+        """Standoff and separation constraints at one sample (scaled so the bound is 1).
+
+        Imposed from sample :data:`FIRST_STEERED_SAMPLE` on: the positions at samples 1 and 2
+        follow from the current state (and the speed command) alone, whatever the yaw-rate
+        command, so a bound there cannot be met by planning and makes the problem infeasible
+        as soon as the estimate moves the target a metre towards a UAV riding its standoff.
+        """
         s = self.problem.settings
         out = []
         if s.min_standoff > 0:
@@ -257,7 +264,8 @@ class LiftedTranscription:
                 j = k * span + m
                 if j >= 1:
                     P = self._cov_step(P, self._gain(x_hat, target_at(j), d), Ft, Qt)
-                    cons += self._path_constraints(x_hat, target_at(j))
+                    if j >= FIRST_STEERED_SAMPLE:
+                        cons += self._path_constraints(x_hat, target_at(j))
                     if m < span - 1:
                         cost = cost + self._stage_cost(P, log_scale, det_scale, d2)
                 x_hat = self._uav_step(x_hat, uu)
@@ -323,7 +331,8 @@ class LiftedTranscription:
         x_N, P_N = split_state(s_k, N, P_carry)
         P_S = self._cov_step(P_N, self._gain(x_N, target_at(self.S), d), Ft, Qt)
         J = J + self._stage_cost(P_S, log_scale, det_scale, d2)
-        add_constraints(self._path_constraints(x_N, target_at(self.S)), 1.0, np.inf, "path", N)
+        if self.S >= FIRST_STEERED_SAMPLE:
+            add_constraints(self._path_constraints(x_N, target_at(self.S)), 1.0, np.inf, "path", N)
         # multiplier shift: row (kind, k, i) takes the value of row (kind, k+1, i) when it exists
         where = {key: r for r, key in enumerate(g_keys)}
         self.g_shift_source = np.array([where.get((kind, k + 1, i), r)
