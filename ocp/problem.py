@@ -73,8 +73,9 @@ class NMPCSettings(Settings):
     smoothing: float = Field(1e-4, ge=0, description="weight rho of the control-change penalty, normalized units")
     min_standoff: float | None = Field(
         None, ge=0, description="m, every predicted UAV keeps this distance from the predicted target mean (hard "
-                                "constraint; 0 = off); unset: the sensors' default, with a bearing-only sensor the "
-                                "closest distance the look-ahead can keep (ocp.problem.close_range_standoff), else 0")
+                                "constraint from the third predicted sample, the first the yaw command moves; 0 = off); unset: the sensors' default, with a bearing-only sensor the "
+                                "radius it circles at full speed on a third of its yaw-rate limit "
+                                "(ocp.problem.close_range_standoff), else 0")
     min_separation: float = Field(0.0, ge=0, description="m, every pair of UAVs keeps this distance (0 = off)")
     state_bounds: bool = Field(False, description="the predicted speed and yaw-rate states also obey eq. (2)")
     time_limit: float = Field(0.0, ge=0, description="s of wall time per solve (0 = none); over it the step falls back")
@@ -93,7 +94,12 @@ CLOSE_RANGE_KINDS: frozenset[str] = frozenset({"bearing"})
 range shrinks, so that the planner's optimum is always closer: they get a default standoff."""
 
 
-def close_range_standoff(uavs: Sequence[UAVParams], sensors: Sequence[SensorModel], lookahead: float) -> float:
+CLOSE_RANGE_TURN_SHARE = 1.0 / 3.0
+"""The share of its yaw-rate limit a bearing-only UAV needs to circle the target on its
+default standoff at full speed; the rest is left for moving along the circle."""
+
+
+def close_range_standoff(uavs: Sequence[UAVParams], sensors: Sequence[SensorModel]) -> float:
     """The default ``min_standoff`` (m) of a fleet: its close-range rule.
 
     A bearing-only sensor's information about the target, ``u u^T / (r^2 sigma_b^2)`` with u
@@ -102,26 +108,25 @@ def close_range_standoff(uavs: Sequence[UAVParams], sensors: Sequence[SensorMode
     closes in further. Without a floor the planner stops only where the geometry breaks down:
     the UAV flies over the target and the bearing sweeps 180 degrees within a few samples.
 
-    The floor is the closest distance a UAV can be sure to keep with the look-ahead it has:
-    a UAV flying straight at the target at full speed ``v = v0 + dv_max`` first sees the disc
-    ``lookahead`` seconds ahead, and after the yaw-rate lag ``tau_w`` it turns away on a circle
-    of radius ``R = v / w_max``, whose closest approach to the target is ``sqrt(R^2 + L^2) - R``
-    with ``L = v (lookahead - tau_w)``. Any larger standoff can make the planning problem
-    infeasible before the planner sees it coming (the hard constraint then fails and the
-    fallback flies on). The fleet takes the smallest value of its bearing-only UAVs, so every
-    UAV can keep it. Range and range-bearing sensors keep 0: a range's information
-    ``1 / sigma_r^2`` does not depend on the distance, so it never draws a UAV in on its own,
-    and the paper's range-bearing problem has no standoff.
+    With a floor, two bearing-only UAVs end on it, circling the ship, and they hold their
+    lines of sight 90 degrees apart only by circling it in the same sense at the same
+    angular rate, adjusting speed and turn to stay in step. The floor is the radius of the
+    circle a UAV flies at full speed ``v = v0 + dv_max`` with :data:`CLOSE_RANGE_TURN_SHARE`
+    of its yaw-rate limit, ``r = v / (w_max / 3)`` (942.9 m for the paper's UAVs); the rest
+    of the turn rate keeps it in step. Measured on the paper's geometry with bearing-only
+    sensors (docs/reproduction.md, "Sensor kinds"): at 226 m the UAVs could not circle at all,
+    at 500 m they circled in opposite senses, at 942.9 m with a 9 s look-ahead they ended
+    within 2.5 degrees of 90 on four seeds.
+    The fleet takes the largest value of its bearing-only UAVs. Range and range-bearing
+    sensors keep 0: a range's information ``1 / sigma_r^2`` does not depend on the distance,
+    so it never draws a UAV in on its own, and the paper's range-bearing problem has no
+    standoff.
 
-    uavs, sensors : the n UAVs and their sensors; lookahead : s (``horizon * stage_span * Ts``).
+    uavs, sensors : the n UAVs and their sensors.
     """
-    values = []
-    for u, s in zip(uavs, sensors):
-        if s.kind in CLOSE_RANGE_KINDS:
-            v = u.v0 + u.dv_max
-            R, L = v / u.w_max, v * max(lookahead - u.tau_w, 0.0)
-            values.append(float(np.hypot(R, L) - R))
-    return min(values, default=0.0)
+    values = [(u.v0 + u.dv_max) / (CLOSE_RANGE_TURN_SHARE * u.w_max)
+              for u, s in zip(uavs, sensors) if s.kind in CLOSE_RANGE_KINDS]
+    return float(max(values, default=0.0))
 
 
 @dataclass(frozen=True)
@@ -164,8 +169,7 @@ class TrackingProblem:
         """The problem; an unset ``min_standoff`` becomes :func:`close_range_standoff` of the fleet."""
         settings = settings or NMPCSettings()
         if settings.min_standoff is None:
-            lookahead = settings.horizon * settings.stage_span * float(Ts)
-            settings = settings.model_copy(update={"min_standoff": close_range_standoff(uavs, sensors, lookahead)})
+            settings = settings.model_copy(update={"min_standoff": close_range_standoff(uavs, sensors)})
         return cls(Ts=float(Ts), uavs=tuple(uavs), sensors=tuple(sensors), target_model=target_model,
                    settings=settings)
 

@@ -24,35 +24,33 @@ def _problem(kinds, settings=None, uavs=None):
     return TrackingProblem.build(0.5, uavs, [SensorModel(kind=k) for k in kinds], TargetModel(0.5, 0.01), settings)
 
 
-def _turn_away(v, w_max, lookahead, tau):
-    """Closest approach to the target of a UAV flying straight at it from the distance it covers in
-    the look-ahead, turning away at full rate after the lag, by integrating the turn (m)."""
+def _circle_radius(v, yaw_rate):
+    """Radius (m) of the track a UAV flies at speed v (m/s) and constant yaw rate (rad/s), from
+    integrating one full turn: half the track's extent across."""
     dt = 1e-3
-    x, y, psi = 0.0, 0.0, 0.0
-    start = v * (lookahead - tau)          # target at (start, 0)
-    best = start
-    for _ in range(int(2 * np.pi / w_max / dt)):
-        x, y, psi = x + v * np.cos(psi) * dt, y + v * np.sin(psi) * dt, psi + w_max * dt
-        best = min(best, np.hypot(start - x, y))
-    return best
+    psi = np.arange(0.0, 2 * np.pi, yaw_rate * dt)
+    x = np.cumsum(v * np.cos(psi) * dt)
+    return 0.5 * (x.max() - x.min())
 
 
-def test_the_default_standoff_is_what_the_look_ahead_can_keep_for_bearing_only_sensors_and_zero_otherwise():
-    lookahead = 9 * 0.5
+def test_the_default_standoff_is_the_circle_flown_on_a_third_of_the_turn_rate_for_bearing_only_sensors():
     standoff = _problem(["bearing", "bearing"]).settings.min_standoff
-    assert standoff == pytest.approx(_turn_away(110.0, 0.35, lookahead, 0.5), abs=0.5)
-    assert standoff == pytest.approx(226.43, abs=0.01)
+    assert standoff == pytest.approx(_circle_radius(110.0, 0.35 / 3), rel=1e-4)
+    assert standoff == pytest.approx(942.86, abs=0.01)
     assert _problem(["range", "range"]).settings.min_standoff == 0.0
     assert _problem(["range_bearing", "range_bearing"]).settings.min_standoff == 0.0
-    # A longer look-ahead keeps a larger standoff.
-    assert _problem(["bearing"] * 2, NMPCSettings(stage_span=2)).settings.min_standoff > 2 * standoff
-    # A mixed fleet keeps the smallest of its bearing-only UAVs' values, which every UAV can keep.
+    # The same for any look-ahead.
+    assert _problem(["bearing"] * 2, NMPCSettings(stage_span=2)).settings.min_standoff == standoff
+    # A mixed fleet takes the largest value of its bearing-only UAVs; other kinds do not count.
     agile = UAVParams(v0=60.0, dv_max=10.0, w_max=0.5)
-    mixed = _problem(["range_bearing", "bearing", "bearing"], uavs=[UAVParams(), UAVParams(), agile])
-    assert mixed.settings.min_standoff == pytest.approx(close_range_standoff([agile], [SensorModel(kind="bearing")],
-                                                                            lookahead))
-    assert mixed.settings.min_standoff < standoff
-    assert close_range_standoff([agile, UAVParams()], [SensorModel(kind="range"), SensorModel()], lookahead) == 0.0
+    sluggish = UAVParams(w_max=0.1)
+    mixed = _problem(["range_bearing", "bearing", "bearing"], uavs=[sluggish, UAVParams(), agile])
+    assert mixed.settings.min_standoff == pytest.approx(standoff)
+    assert close_range_standoff([agile], [SensorModel(kind="bearing")]) == pytest.approx(_circle_radius(70.0, 0.5 / 3),
+                                                                                      rel=1e-4)
+    assert close_range_standoff([sluggish, agile], [SensorModel(kind="bearing")] * 2) == pytest.approx(
+        _circle_radius(110.0, 0.1 / 3), rel=1e-4)
+    assert close_range_standoff([agile, UAVParams()], [SensorModel(kind="range"), SensorModel()]) == 0.0
 
 
 def test_an_explicit_standoff_overrides_the_rule_either_way():
@@ -74,10 +72,10 @@ def test_a_backend_that_cannot_keep_the_default_standoff_is_refused_in_one_line(
     with pytest.raises(ConfigError) as err:
         build_controller(scenario, "rti")
     text = str(err.value)
-    assert "default standoff of a bearing-only sensor" in text and "226.4 m" in text and "\n" not in text
+    assert "default standoff of a bearing-only sensor" in text and "942.9 m" in text and "\n" not in text
     # Switched off explicitly, the backend flies.
     build_controller(scenario.replace({"nmpc.min_standoff": 0.0}), "rti")
-    assert build_controller(scenario, "ipopt").problem.settings.min_standoff == pytest.approx(226.43, abs=0.01)
+    assert build_controller(scenario, "ipopt").problem.settings.min_standoff == pytest.approx(942.86, abs=0.01)
 
 
 @functools.lru_cache(maxsize=2)
@@ -92,26 +90,22 @@ def _fly(name: str):
 
 
 @pytest.mark.slow
-def test_bearing_only_two_uavs_keep_their_distance_without_iteration_limit_failures_over_1500_s():
-    """Measured (seed 0, ipopt): without the rule UAV 2 flew over the target (3.2 m); with it the
-    closest approach is 222.4 m (the standoff 226.4 m, violated only by fallback plans flown
-    after infeasible solves) and no solve hits the iteration limit."""
+def test_bearing_only_two_uavs_keep_the_standoff_and_end_at_90_degrees_with_every_solve_feasible():
+    """Measured (seed 0, ipopt, 942.9 m standoff, 9 s look-ahead): closest approach 939.2 m to the
+    estimate and 932.7 m to the true target, 87.8 deg at 1500 s, no failed solve. The standoff is
+    a constraint on the predicted estimate from sample 3 of every plan on: the flown track meets
+    it to within the estimate's movement between two solves (against the estimate) and the
+    estimation error (against the truth)."""
     scenario, result, ranges, final, status = _fly("bearing_only")
-    standoff = close_range_standoff(scenario.uav_params, scenario.sensors, 9 * scenario.Ts)
+    standoff = close_range_standoff(scenario.uav_params, scenario.sensors)
+    assert scenario.sections["nmpc"].stage_span == 2 and standoff == pytest.approx(942.86, abs=0.01)
     assert result.steps == int(round(1500.0 / scenario.Ts))
-    assert np.min(ranges) > 0.95 * standoff
-    assert not np.any(np.char.find(status.astype(str), "Maximum_Iterations") >= 0)
-
-
-@pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="measured (seed 0, ipopt): once both UAVs orbit near the standoff the "
-                   "4.5 s look-ahead cannot hold the geometry; the final angle is 78.1 deg and 56 solves are "
-                   "infeasible (a look-ahead of 9 s was worse: 15.2 deg, 253 infeasible)")
-def test_bearing_only_two_uavs_end_at_90_degrees_on_the_standoff_with_every_solve_feasible():
-    scenario, result, ranges, final, status = _fly("bearing_only")
-    standoff = close_range_standoff(scenario.uav_params, scenario.sensors, 9 * scenario.Ts)
-    assert np.min(ranges) >= standoff - 1.0
+    estimate = result["target_estimate"][:, [0, 2]]
+    to_estimate = np.hypot(*(result["uav_state"][:, :, :2] - estimate[:, None, :]).transpose(2, 0, 1))
+    assert np.min(to_estimate) >= 0.99 * standoff
+    assert np.min(ranges) >= 0.98 * standoff
     assert abs(final - 90.0) <= 5.0
+    assert not np.any(np.char.find(status.astype(str), "Maximum_Iterations") >= 0)
     assert int(np.sum(~result["solver_success"])) == 0
 
 
