@@ -73,8 +73,9 @@ class NMPCSettings(Settings):
     smoothing: float = Field(1e-4, ge=0, description="weight rho of the control-change penalty, normalized units")
     min_standoff: float | None = Field(
         None, ge=0, description="m, every predicted UAV keeps this distance from the predicted target mean (hard "
-                                "constraint from the third predicted sample, the first the yaw command moves; 0 = off); unset: the sensors' default, with a bearing-only sensor the "
-                                "radius it circles at full speed on a third of its yaw-rate limit "
+                                "constraint from the third predicted sample, the first the yaw command moves; "
+                                "0 = off); unset: the sensors' default, with a bearing-only sensor the radius it "
+                                "circles at full speed on a third of its yaw-rate limit "
                                 "(ocp.problem.close_range_standoff), else 0")
     min_separation: float = Field(0.0, ge=0, description="m, every pair of UAVs keeps this distance (0 = off)")
     state_bounds: bool = Field(False, description="the predicted speed and yaw-rate states also obey eq. (2)")
