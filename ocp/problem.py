@@ -77,7 +77,8 @@ class NMPCSettings(Settings):
                                 "0 = off); unset: the sensors' default, with a bearing-only sensor the radius it "
                                 "circles at full speed on a third of its yaw-rate limit "
                                 "(ocp.problem.close_range_standoff), else 0")
-    min_separation: float = Field(0.0, ge=0, description="m, every pair of UAVs keeps this distance (0 = off)")
+    min_separation: float = Field(0.0, ge=0, description="m, every pair of UAVs keeps this distance from the third "
+                                                         "predicted sample on (0 = off)")
     state_bounds: bool = Field(False, description="the predicted speed and yaw-rate states also obey eq. (2)")
     time_limit: float = Field(0.0, ge=0, description="s of wall time per solve (0 = none); over it the step falls back")
     options: dict[str, dict[str, Any]] = Field(default_factory=dict,
