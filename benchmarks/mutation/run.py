@@ -51,7 +51,7 @@ TARGETS: dict[str, tuple[str, ...]] = {
                                   f"{_E}/test_consistency.py"),
     "estimation/linalg.py": (f"{_E}/test_linalg.py", f"{_E}/test_eif.py", f"{_E}/test_metrics.py"),
     "estimation/metrics.py": (f"{_E}/test_metrics.py", f"{_E}/test_eif.py", f"{_E}/test_consistency.py"),
-    "estimation/mathns.py": (f"{_E}/test_sensors.py", f"{_O}/test_uav_model.py"),
+    "estimation/mathns.py": (f"{_E}/test_mathns.py", f"{_E}/test_sensors.py", f"{_O}/test_uav_model.py"),
     "estimation/geometry.py": (f"{_E}/test_geometry.py", f"{_E}/test_sensors.py"),
     "estimation/consistency.py": (f"{_E}/test_consistency.py",),
     "estimation/pcrb.py": (f"{_E}/test_pcrb.py",),

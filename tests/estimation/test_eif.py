@@ -189,6 +189,34 @@ def test_gate_rejects_an_outlier():
     assert st[0] == MeasurementStatus.USED
 
 
+@pytest.mark.parametrize("make", [
+    lambda: ExtendedInformationFilter(TargetModel(Ts=0.5, q=0.01), [SensorModel()]),
+    lambda: ExtendedKalmanFilter(TargetModel(Ts=0.5, q=0.01), [SensorModel()]),
+], ids=["eif", "ekf"])
+def test_both_filters_gate_by_default_at_the_documented_probability(make):
+    """Without a gate_probability argument each filter gates at 0.9999 (chi-square, 2 dof:
+    d^2 = 18.42): a 2 km range outlier is gated, a 10 m innovation is used."""
+    filt = make()
+    assert filt.gate_probability == 0.9999
+    mean = np.array([3000.0, 0.0, 0.0, 0.0])
+    prior = (InformationEstimate.from_moments(mean, P0) if isinstance(filt, ExtendedInformationFilter)
+             else MomentEstimate(mean, P0))
+    _, st = filt.update(prior, np.array([[3000.0 + 2000.0, 0.0]]), np.zeros((1, 2)))
+    assert st[0] == MeasurementStatus.GATED
+    _, st = filt.update(prior, np.array([[3010.0, 0.0]]), np.zeros((1, 2)))
+    assert st[0] == MeasurementStatus.USED
+
+
+def test_estimates_are_values_that_cannot_be_changed_in_place():
+    import dataclasses
+    est = MomentEstimate(np.zeros(4), P0)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        est.mean = np.ones(4)
+    info = InformationEstimate.from_moments(np.zeros(4), P0)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        info.y = np.ones(4)
+
+
 def test_one_prediction_step_by_hand():
     """eq. (7)-(8) with Ts = 0.5 s, q = 0.01: per axis F P F^T + Q with P = diag(100, 50)
     is [[100 + 0.25 * 50 + 1.5625e-4, 0.5 * 50 + 6.25e-4], [., 50 + 2.5e-3]]."""
