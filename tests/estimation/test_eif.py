@@ -217,6 +217,46 @@ def test_estimates_are_values_that_cannot_be_changed_in_place():
         info.y = np.ones(4)
 
 
+def test_the_information_vector_stays_consistent_with_the_mean_after_an_update():
+    """Eq. (14): Y^-1 y = x for the posterior, with the target away from the origin on both axes
+    and a UAV off both axes, so that every term of y's update (eq. 10, 13) is exercised."""
+    eif = ExtendedInformationFilter(TargetModel(Ts=0.5, q=0.01), [SensorModel(), SensorModel(kind="bearing")])
+    mean = np.array([4000.0, 3.0, -2500.0, -1.0])
+    prior = InformationEstimate.from_moments(mean, P0)
+    uavs = np.array([[-1000.0, 700.0], [6000.0, -6000.0]])
+    z = np.array([[np.hypot(5000.0, 3200.0) + 3.0, math.atan2(-3200.0, 5000.0) + 1e-3],
+                  [np.nan, math.atan2(3500.0, -2000.0) - 2e-3]])
+    post, st = eif.update(prior, z, uavs)
+    assert list(st) == [MeasurementStatus.USED, MeasurementStatus.USED]
+    x_from_y = np.linalg.solve(post.Y, post.y)
+    kappa = np.linalg.cond(post.Y)
+    np.testing.assert_array_less(np.abs(x_from_y - post.x), 64 * EPS * kappa * (np.abs(post.x) + 1.0))
+    assert np.max(np.abs(post.x - mean)) > 0.1          # the update moved the mean
+
+
+def test_an_estimate_without_its_carried_mean_updates_and_predicts_like_one_with_it():
+    """An estimate given as (y, Y) alone (x recovered by Y^-1 y) goes through both steps like the
+    same estimate carrying x, to the round-off of recovering x."""
+    eif = ExtendedInformationFilter(TargetModel(Ts=0.5, q=0.01), [SensorModel()])
+    mean = np.array([3000.0, 1.0, 500.0, 0.0])
+    full = InformationEstimate.from_moments(mean, P0)
+    bare = InformationEstimate(y=full.y.copy(), Y=full.Y.copy())
+    assert bare.x is None
+    z, uav = np.array([[np.hypot(3000.0, 500.0) + 2.0, math.atan2(500.0, 3000.0)]]), np.zeros((1, 2))
+    for step in (lambda e: eif.update(e, z, uav)[0], eif.predict):
+        a, b = step(full), step(bare)
+        np.testing.assert_allclose(b.mean, a.mean, rtol=0, atol=1e-9 * np.max(np.abs(mean)))
+        np.testing.assert_allclose(b.Y, a.Y, rtol=1e-12)
+
+
+def test_the_carried_mean_is_a_cache_not_part_of_the_estimate():
+    """Equality and repr are those of (y, Y): the carried x neither enters a comparison nor the repr."""
+    full = InformationEstimate.from_moments(np.array([1.0, 2.0, 3.0, 4.0]), P0)
+    bare = InformationEstimate(y=full.y, Y=full.Y)
+    assert full == bare                                  # the same y and Y objects, different x
+    assert "x=" not in repr(full) and "y=" in repr(full) and "Y=" in repr(full)
+
+
 def test_one_prediction_step_by_hand():
     """eq. (7)-(8) with Ts = 0.5 s, q = 0.01: per axis F P F^T + Q with P = diag(100, 50)
     is [[100 + 0.25 * 50 + 1.5625e-4, 0.5 * 50 + 6.25e-4], [., 50 + 2.5e-3]]."""
