@@ -59,6 +59,9 @@ class NMPCController:
         self._time_limit = problem.settings.time_limit
         self._floor_list = [float(s.planning_min_range) for s in problem.sensors]
         self._shape = (problem.horizon, problem.n_uavs, 2)
+        # the bounds broadcast to a whole plan and flattened, for the per-step check on floats
+        self._bound_lists = tuple(np.broadcast_to(b, self._shape).ravel().tolist()
+                                  for b in (self._lower, self._upper))
         # a backend that computes the normalization inside its solve reports it in the solution's extra
         self._normalizes_in_solve = bool(getattr(backend, "normalizes_in_solve", False))
         self._prepares = callable(getattr(backend, "prepare", None)) and bool(getattr(backend, "prepares", False))
@@ -134,7 +137,8 @@ class NMPCController:
             y = Y.ravel().tolist()
             ok = math.isfinite(sum(x.ravel().tolist()) + sum(m.tolist()) + sum(map(abs, y)))
             if ok:
-                asym = max(abs(y[4 * i + j] - y[4 * j + i]) for i in range(4) for j in range(i + 1, 4))
+                asym = max(abs(y[1] - y[4]), abs(y[2] - y[8]), abs(y[3] - y[12]),
+                           abs(y[6] - y[9]), abs(y[7] - y[13]), abs(y[11] - y[14]))
                 ok = asym <= 1e-9 * max(max(map(abs, y)), 1e-300) and cholesky_succeeds(0.5 * (Y + Y.T))
         if not ok:
             self.problem.check_instance(uav_state, target_mean, target_information)
@@ -188,7 +192,9 @@ class NMPCController:
         elif self._time_limit > 0 and sol.solve_time > self._time_limit:
             reason = "time_limit"
         else:
-            violation = max(float(np.maximum(self._lower - plan, plan - self._upper).max()), 0.0)
+            # on Python floats: the largest excess over the bounds of the (N, n, 2) plan
+            violation = max(max(max(lo - u, u - hi) for u, lo, hi in zip(plan.ravel().tolist(), *self._bound_lists)),
+                            0.0)
             extra["bound_violation"] = violation
             if violation > BOUND_TOL:
                 if self.backend.hard_bounds:

@@ -333,7 +333,7 @@ class RTIBackend(Backend):
         if error is not None:
             return self._failed_plan(f"QP failed: {error}", t0, 1)
         np.add(self.U, self.du, out=self.Utry)
-        np.clip(self.Utry, -1.0, 1.0, out=self.Utry)
+        self.Utry.clip(-1.0, 1.0, out=self.Utry)
         self._obj()
         return BackendSolution(plan=self.plan_out.reshape(self._plan_shape).copy(), objective=float(self.phi_try[0]),
                                success=True, status="rti (prepared)", iterations=1,
@@ -414,12 +414,12 @@ class RTIBackend(Backend):
         """
         U, du, Utry = self.U, self.du, self.Utry
         phi0 = float(self.phi[0])
-        slope = min(float(self.g @ du), 0.0)
+        slope = min(float(self.g.dot(du)), 0.0)
         noise = 1e-12 * (1.0 + abs(self.c[0])) * self.c[1]
         alpha = 1.0
         for _ in range(_BACKTRACKS + 1 if self._line_search else 1):
             np.add(U, du if alpha == 1.0 else alpha * du, out=Utry)
-            np.clip(Utry, -1.0, 1.0, out=Utry)
+            Utry.clip(-1.0, 1.0, out=Utry)
             self._obj()
             phi = float(self.phi_try[0])
             if not self._line_search or phi <= phi0 + _ARMIJO * alpha * slope + noise:
