@@ -53,7 +53,7 @@ from pydantic import Field
 
 from uavtrack.estimation.sensors import SensorModel
 from uavtrack.estimation.target_model import TargetModel
-from uavtrack.ocp.uav_model import UAVParams, fleet_bounds
+from uavtrack.ocp.uav_model import FIRST_STEERED_SAMPLE, UAVParams, fleet_bounds
 from uavtrack.core.errors import ConfigError
 from uavtrack.core.settings import Settings
 
@@ -118,7 +118,8 @@ def close_range_standoff(uavs: Sequence[UAVParams], sensors: Sequence[SensorMode
     of the turn rate keeps it in step. Measured on the paper's geometry with bearing-only
     sensors (docs/reproduction.md, "Sensor kinds"): at 226 m the UAVs could not circle at all,
     at 500 m they circled in opposite senses, at 942.9 m with a 9 s look-ahead they ended
-    within 2.5 degrees of 90 on four seeds.
+    within 2.5 degrees of 90 on four seeds (with the paper's 4.5 s, two of those four seeds
+    locked them 15 degrees apart: bearing-only scenarios want ``stage_span = 2``).
     The fleet takes the largest value of its bearing-only UAVs. Range and range-bearing
     sensors keep 0: a range's information ``1 / sigma_r^2`` does not depend on the distance,
     so it never draws a UAV in on its own, and the paper's range-bearing problem has no
@@ -161,6 +162,12 @@ class TrackingProblem:
                               f"and {len(self.sensors)} sensors")
         if abs(self.target_model.Ts - self.Ts) > 1e-12:
             raise ConfigError(f"target model Ts = {self.target_model.Ts!r} differs from the problem's Ts = {self.Ts!r}")
+        s = self.settings
+        if (s.min_standoff > 0 or s.min_separation > 0) and s.horizon * s.stage_span < FIRST_STEERED_SAMPLE:
+            raise ConfigError(f"nmpc: a look-ahead of horizon * stage_span = {s.horizon * s.stage_span} sample(s) "
+                              f"is too short for min_standoff / min_separation, which hold from sample "
+                              f"{FIRST_STEERED_SAMPLE} on; allowed: horizon * stage_span >= {FIRST_STEERED_SAMPLE}, "
+                              f"or both 0")
         lo, hi = self.control_lower, self.control_upper
         if np.any(lo > hi):
             raise ConfigError(f"control bounds have lower > upper: lower {lo.tolist()}, upper {hi.tolist()}")

@@ -138,9 +138,12 @@ def test_a_uav_riding_its_standoff_gets_a_plan_when_the_estimate_moves_towards_i
     x = np.array([[10000.0, -990.0, 0.0, 100.0, 0.0],       # on the circle's tangent, 10 m inside
                   [4000.0, -3000.0, 0.5, 100.0, 0.0]])
     inst = PlanningInstance(x, m, np.diag([1 / 50.0, 1 / 2.0, 1 / 60.0, 1 / 3.0]))
-    pred_hold = pr.predict(problem, x, problem.hold_plan(x), m, inst.target_information)
-    early = np.hypot(*(pred_hold.uav_state[1:FIRST_STEERED_SAMPLE, 0, :2] - [10000.0, 0.0]).T)
-    assert np.all(early < 1000.0)                           # no command can change these
+    for v, w in [(90.0, -0.35), (90.0, 0.35), (110.0, -0.35), (110.0, 0.35)]:   # the corners of eq. (2)
+        plan = problem.hold_plan(x)
+        plan[:, 0] = [v, w]
+        pred = pr.predict(problem, x, plan, m, inst.target_information)
+        early = np.hypot(*(pred.uav_state[1:FIRST_STEERED_SAMPLE, 0, :2] - [10000.0, 0.0]).T)
+        assert np.all(early < 1000.0)                       # no command gets these out
     sol = make_backend(name, problem).solve(inst, WarmStart(problem.hold_plan(x)))
     assert sol.success, sol.status
     pred = pr.predict(problem, x, sol.plan, m, inst.target_information)
@@ -149,8 +152,8 @@ def test_a_uav_riding_its_standoff_gets_a_plan_when_the_estimate_moves_towards_i
 
 
 def test_the_first_steered_sample_is_the_first_one_the_yaw_command_moves(two_uavs):
-    """Eq. (3) by hand: two yaw-rate commands give the same positions at samples 1 and 2 and
-    different ones at sample 3."""
+    """Two yaw-rate commands give the same predicted positions at samples 1 and 2 and different
+    ones at sample 3 (eq. 3: the yaw command enters the heading that sample 3 is stepped with)."""
     problem = TrackingProblem.build(two_uavs.Ts, two_uavs.uav_params, two_uavs.sensors, two_uavs.target_model,
                                     NMPCSettings())
     x = two_uavs.initial_uav_state.copy()
@@ -158,7 +161,6 @@ def test_the_first_steered_sample_is_the_first_one_the_yaw_command_moves(two_uav
     plans[1][:, :, 1] = 0.35
     m, Y = two_uavs.target.initial_state, np.diag([1 / 100.0, 1 / 50.0, 1 / 100.0, 1 / 50.0])
     a, b = (pr.predict(problem, x, plan, m, Y).uav_state[:, 0, :2] for plan in plans)
-    assert FIRST_STEERED_SAMPLE == 3
     np.testing.assert_array_equal(a[:FIRST_STEERED_SAMPLE], b[:FIRST_STEERED_SAMPLE])
     assert np.hypot(*(a[FIRST_STEERED_SAMPLE] - b[FIRST_STEERED_SAMPLE])) > 1.0
 

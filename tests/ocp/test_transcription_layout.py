@@ -1,4 +1,4 @@
-"""The lifted transcription's named parameter layout: contiguous blocks, filled as documented."""
+"""The lifted transcription: its named parameter layout and where its constraint rows sit."""
 from __future__ import annotations
 
 import dataclasses
@@ -6,6 +6,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from uavtrack.core.errors import ConfigError
 from uavtrack.ocp.backends.casadi.transcription import NP_, LiftedTranscription, ParamLayout
 from uavtrack.ocp.problem import NMPCSettings, TrackingProblem
 from uavtrack.sim.config.scenario import load_scenario
@@ -49,3 +50,37 @@ def test_parameters_are_filled_block_by_block(two):
     np.testing.assert_allclose(p[pl.sep], (x[0, :2] - x[1, :2]))
     rel = p[pl.target_rel].reshape(problem.n_samples, 2, 2)
     np.testing.assert_allclose(rel[0, 1], [m[0] + problem.Ts * m[1] - x[1, 0], m[2] - x[1, 1]])
+
+
+@pytest.mark.parametrize("horizon,span,fatrop", [(9, 1, False), (9, 2, False), (4, 2, True), (3, 1, True)])
+def test_position_constraints_hold_on_samples_3_to_S_and_their_multipliers_shift_by_one_stage(
+        two, horizon, span, fatrop):
+    """One standoff row per UAV and one separation row per pair at every sample j = 3 .. S
+    (S = horizon * stage_span), none at samples 1 and 2; shifting one stage takes a row's multiplier
+    from the row stage_span samples later (the last rows keep their own)."""
+    settings = NMPCSettings(min_standoff=1000.0, min_separation=100.0, horizon=horizon, stage_span=span)
+    problem = TrackingProblem.build(two.Ts, two.uav_params, two.sensors, two.target_model, settings)
+    tr = LiftedTranscription(problem, fatrop_layout=fatrop)
+    S = horizon * span
+    path = [(r, j, i) for r, (kind, j, i) in enumerate(tr.g_keys) if kind == "path"]
+    per_sample = {}
+    for _, j, _ in path:
+        per_sample[j] = per_sample.get(j, 0) + 1
+    assert per_sample == {j: 2 + 1 for j in range(3, S + 1)}
+    assert len(path) == 3 * (S - 2)
+    for r, j, i in path:
+        kind, j_src, i_src = tr.g_keys[tr.g_shift_source[r]]
+        assert (kind, i_src) == ("path", i)
+        assert j_src == (j + span if j + span <= S else j)
+
+
+@pytest.mark.parametrize("horizon,span", [(1, 1), (2, 1), (1, 2)])
+def test_a_look_ahead_too_short_for_the_position_constraints_is_refused_in_one_line(two, horizon, span):
+    for settings in (NMPCSettings(min_standoff=500.0, horizon=horizon, stage_span=span),
+                     NMPCSettings(min_separation=100.0, horizon=horizon, stage_span=span)):
+        with pytest.raises(ConfigError, match="too short for min_standoff / min_separation") as err:
+            TrackingProblem.build(two.Ts, two.uav_params, two.sensors, two.target_model, settings)
+        assert "\n" not in str(err.value) and "horizon * stage_span >= 3" in str(err.value)
+    # without them, any look-ahead is fine
+    TrackingProblem.build(two.Ts, two.uav_params, two.sensors, two.target_model,
+                          NMPCSettings(horizon=horizon, stage_span=span))

@@ -254,8 +254,8 @@ class LiftedTranscription:
             variables, so the update's Hessian does not chain through the
             Euler step), then the UAVs step. Returns s_{k+1}, the stage cost
             of the samples except the last one (charged on the lifted
-            covariance of s_{k+1}), the path constraints of its samples, and the
-            covariance after the stage (an expression).
+            covariance of s_{k+1}), the path constraints of its samples as
+            (sample, rows) pairs, and the covariance after the stage (an expression).
             """
             x_hat, P = split_state(s, k, P_carry)
             uu = [[u[2 * i], u[2 * i + 1]] for i in range(n)]
@@ -265,7 +265,7 @@ class LiftedTranscription:
                 if j >= 1:
                     P = self._cov_step(P, self._gain(x_hat, target_at(j), d), Ft, Qt)
                     if j >= FIRST_STEERED_SAMPLE:
-                        cons += self._path_constraints(x_hat, target_at(j))
+                        cons.append((j, self._path_constraints(x_hat, target_at(j))))
                     if m < span - 1:
                         cost = cost + self._stage_cost(P, log_scale, det_scale, d2)
                 x_hat = self._uav_step(x_hat, uu)
@@ -324,7 +324,8 @@ class LiftedTranscription:
                 J = J + self._stage_cost(P_next, log_scale, det_scale, d2)
             start = g_off
             add_constraints([s_next[i] - s_next_expr[i] for i in range(ns)], 0.0, 0.0, "gap", k)
-            add_constraints(cons, 1.0, np.inf, "path", k)
+            for j, rows in cons:
+                add_constraints(rows, 1.0, np.inf, "path", j)
             g_stage.append((start, g_off))
             s_k = s_next
         # terminal sample S: update with the positions of s_N
@@ -332,10 +333,14 @@ class LiftedTranscription:
         P_S = self._cov_step(P_N, self._gain(x_N, target_at(self.S), d), Ft, Qt)
         J = J + self._stage_cost(P_S, log_scale, det_scale, d2)
         if self.S >= FIRST_STEERED_SAMPLE:
-            add_constraints(self._path_constraints(x_N, target_at(self.S)), 1.0, np.inf, "path", N)
-        # multiplier shift: row (kind, k, i) takes the value of row (kind, k+1, i) when it exists
+            add_constraints(self._path_constraints(x_N, target_at(self.S)), 1.0, np.inf, "path", self.S)
+        # Constraint rows are keyed (kind, stage, i) for the gaps and (kind, sample, i) for the path
+        # constraints. Multiplier shift by one stage: a row takes the value of the row one stage
+        # (gaps) or stage_span samples (path) later when it exists, else keeps its own.
+        self.g_keys = tuple(g_keys)
         where = {key: r for r, key in enumerate(g_keys)}
-        self.g_shift_source = np.array([where.get((kind, k + 1, i), r)
+        step = {"gap": 1, "path": span}
+        self.g_shift_source = np.array([where.get((kind, k + step[kind], i), r)
                                         for r, (kind, k, i) in enumerate(g_keys)], dtype=int)
         self.J_expr = J
         phi = (J - J_hold) * inv_sigma + rho * smooth_sum
