@@ -66,3 +66,59 @@ def test_entropy_of_a_diagonal_covariance_by_hand():
     h = 0.5 * (4 * math.log(2 * math.pi * math.e) + math.log(100.0 * 50.0 * 100.0 * 50.0))
     assert gaussian_entropy(P) == pytest.approx(h, rel=4 * EPS)
     assert gaussian_entropy_from_information(np.diag([0.01, 0.02, 0.01, 0.02])) == pytest.approx(h, rel=8 * EPS)
+
+
+def test_nees_uses_the_symmetric_part_of_a_covariance_stored_with_round_off():
+    """A covariance whose two triangles differ (as stored after round-off) enters through its
+    symmetric part (P + P^T) / 2, not through one triangle: by hand, e^T S^-1 e with
+    S = [[4, 1], [1, 2]] and e = (1, 1) is (2 - 2 + 4) / 7 = 4 / 7."""
+    P = np.array([[4.0, 1.5], [0.5, 2.0]])               # lower 0.5, upper 1.5: symmetric part 1.0
+    assert nees(np.array([1.0, 1.0]), np.zeros(2), P) == pytest.approx(4.0 / 7.0, rel=8 * EPS)
+
+
+def _diagonal_stack(rng, shape, d):
+    """States (shape + (d,)) and diagonal covariances, and their NEES by hand: sum e_i^2 / p_i."""
+    e = rng.normal(size=shape + (d,))
+    p = rng.uniform(0.5, 4.0, size=shape + (d,))
+    P = np.zeros(shape + (d, d))
+    idx = np.arange(d)
+    P[..., idx, idx] = p
+    return e, P, np.sum(e**2 / p, axis=-1)
+
+
+def test_nees_of_a_stack_with_a_matrix_that_does_not_factor_keeps_the_others_and_the_shape():
+    """One indefinite matrix in a (2, 3, 5) stack of 4-state estimates sends the whole stack through
+    the element-by-element fallback: the other entries keep their values by hand, the result its
+    (2, 3, 5) shape (three stack axes of sizes other than the state's, so no axis stands in for
+    another)."""
+    e, P, expected = _diagonal_stack(np.random.default_rng(5), (2, 3, 5), 4)
+    P[1, 2, 3] = np.diag([1.0, -1.0, 1.0, 1.0])             # indefinite
+    out = nees(e, np.zeros_like(e), P)
+    assert out.shape == (2, 3, 5)
+    mask = np.ones((2, 3, 5), dtype=bool)
+    mask[1, 2, 3] = False
+    np.testing.assert_allclose(out[mask], expected[mask], rtol=16 * EPS)
+    assert np.isfinite(out[1, 2, 3])
+
+
+def test_nees_of_a_stack_that_factors_is_evaluated_at_once(monkeypatch):
+    """A positive-definite stack is evaluated through its Cholesky factors in one call, never
+    through the element-by-element fallback (replaced here by one that fails)."""
+    import uavtrack.estimation.metrics as metrics
+
+    def fail(*args):
+        raise AssertionError("the fallback was used")
+    monkeypatch.setattr(metrics, "spd_solve", fail)
+    e, P, expected = _diagonal_stack(np.random.default_rng(6), (3, 5), 4)
+    P[..., 0, 1] += 1e-3                                     # one triangle off by round-off-like noise
+    P[..., 1, 0] -= 1e-3
+    np.testing.assert_allclose(metrics.nees(e, np.zeros_like(e), P), expected, rtol=1e-12)
+
+
+def test_position_rmse_averages_over_the_runs_axis_by_default():
+    """(runs, K, 4) -> (K,): run 1 is off by 3 m at k = 0 and 4 m at k = 1, run 2 exact."""
+    truth = np.zeros((2, 2, 4))
+    est = np.zeros((2, 2, 4))
+    est[0, 0, 0], est[0, 1, 2] = 3.0, 4.0
+    np.testing.assert_allclose(position_rmse(truth, est), [3.0 / math.sqrt(2.0), 4.0 / math.sqrt(2.0)],
+                               rtol=4 * EPS)
