@@ -7,6 +7,8 @@ point becomes a controller of the same name.
 """
 from __future__ import annotations
 
+import logging
+
 from uavtrack.core.errors import ConfigError
 from uavtrack.ocp.backends import available_backends, backend_class, make_backend
 from uavtrack.ocp.nmpc_controller import NMPCController
@@ -14,6 +16,7 @@ from uavtrack.ocp.problem import NMPCSettings, TrackingProblem
 from uavtrack.sim.planners.registry import PlannerContext, register_controller, register_provider, register_section
 
 SECTION = "nmpc"
+log = logging.getLogger("uavtrack.nmpc")
 
 
 def build_problem(context: PlannerContext) -> TrackingProblem:
@@ -39,6 +42,11 @@ def _factory(backend: str):
             raise ConfigError(f"controller {backend!r} cannot keep the default standoff of a bearing-only sensor "
                               f"(nmpc.min_standoff = {problem.settings.min_standoff:.1f} m); "
                               f"use {' or '.join(able)}, or set nmpc.min_standoff = 0 to fly without it")
+        if unset and problem.settings.min_standoff > 0 and problem.settings.stage_span == 1:
+            log.warning("uavtrack: bearing-only sensors on the default standoff (%.1f m) with nmpc.stage_span = 1; "
+                        "for the paper's UAVs that look-ahead let two of them lock 15 degrees apart on the standoff "
+                        "on two of four seeds, nmpc.stage_span = 2 held 90 degrees (docs/reproduction.md)",
+                        problem.settings.min_standoff)
         return NMPCController(problem, make_backend(backend, problem, problem.settings.backend_options(backend)))
     return build
 

@@ -62,6 +62,19 @@ def test_an_explicit_standoff_overrides_the_rule_either_way():
                         settings=NMPCSettings())
 
 
+def test_a_bearing_only_default_standoff_with_the_short_look_ahead_gets_one_warning_line(caplog):
+    scenario = load_scenario(ROOT / "examples" / "bearing_only.toml")
+    with caplog.at_level("WARNING", logger="uavtrack.nmpc"):
+        build_controller(scenario, "ipopt")                                  # stage_span = 2: silent
+        assert not caplog.records
+        build_controller(scenario.replace({"nmpc.min_standoff": 942.86, "nmpc.stage_span": 1}), "ipopt")
+        assert not caplog.records                                           # an explicit standoff: silent
+        build_controller(scenario.replace({"nmpc.stage_span": 1}), "ipopt")
+    assert len(caplog.records) == 1
+    text = caplog.records[0].getMessage()
+    assert "stage_span = 1" in text and "942.9 m" in text and "stage_span = 2" in text and "\n" not in text
+
+
 def test_the_papers_scenario_keeps_no_standoff(two_uavs):
     controller = build_controller(two_uavs)
     assert controller.problem.settings.min_standoff == 0.0
