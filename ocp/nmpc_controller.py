@@ -59,9 +59,6 @@ class NMPCController:
         self._time_limit = problem.settings.time_limit
         self._floor_list = [float(s.planning_min_range) for s in problem.sensors]
         self._shape = (problem.horizon, problem.n_uavs, 2)
-        # the bounds broadcast to a whole plan and flattened, for the per-step check on floats
-        self._bound_lists = tuple(np.broadcast_to(b, self._shape).ravel().tolist()
-                                  for b in (self._lower, self._upper))
         # a backend that computes the normalization inside its solve reports it in the solution's extra
         self._normalizes_in_solve = bool(getattr(backend, "normalizes_in_solve", False))
         self._prepares = callable(getattr(backend, "prepare", None)) and bool(getattr(backend, "prepares", False))
@@ -192,9 +189,7 @@ class NMPCController:
         elif self._time_limit > 0 and sol.solve_time > self._time_limit:
             reason = "time_limit"
         else:
-            # on Python floats: the largest excess over the bounds of the (N, n, 2) plan
-            violation = max(max(max(lo - u, u - hi) for u, lo, hi in zip(plan.ravel().tolist(), *self._bound_lists)),
-                            0.0)
+            violation = max(float(np.maximum(self._lower - plan, plan - self._upper).max()), 0.0)
             extra["bound_violation"] = violation
             if violation > BOUND_TOL:
                 if self.backend.hard_bounds:

@@ -36,13 +36,13 @@ def _factory(backend: str):
     def build(context: PlannerContext) -> NMPCController:
         problem = build_problem(context)
         unset = context.settings is None or context.settings.min_standoff is None
-        if unset and problem.settings.min_standoff > 0 \
-                and "min_standoff" not in backend_class(backend).supported_constraints:
+        default_standoff = unset and problem.settings.min_standoff > 0      # a bearing-only fleet's rule
+        if default_standoff and "min_standoff" not in backend_class(backend).supported_constraints:
             able = [n for n in available_backends() if "min_standoff" in backend_class(n).supported_constraints]
             raise ConfigError(f"controller {backend!r} cannot keep the default standoff of a bearing-only sensor "
                               f"(nmpc.min_standoff = {problem.settings.min_standoff:.1f} m); "
                               f"use {' or '.join(able)}, or set nmpc.min_standoff = 0 to fly without it")
-        if unset and problem.settings.min_standoff > 0 and problem.settings.stage_span == 1:
+        if default_standoff and problem.settings.stage_span == 1:
             log.warning("uavtrack: bearing-only sensors on the default standoff (%.1f m) with nmpc.stage_span = 1; "
                         "for the paper's UAVs that look-ahead let two of them lock 15 degrees apart on the standoff "
                         "on two of four seeds, nmpc.stage_span = 2 held 90 degrees (docs/reproduction.md)",
