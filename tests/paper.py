@@ -19,7 +19,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import chi2
 
 from uavtrack.estimation.innovations import MeasurementStatus
 
@@ -139,6 +138,8 @@ def ekf_update(mean, P, z, uav_xy, sensors, gate_probability):
         nu = residual(s, zi, s.h(txy, uav_xy[i]))
         if gate_probability is not None:
             S = H @ P @ H.T + s.R
+            from scipy.stats import chi2   # here: scipy.stats takes about 2 s to import
+
             if not float(nu @ np.linalg.solve(S, nu)) <= chi2.ppf(gate_probability, len(s.columns)):
                 status[i] = MeasurementStatus.GATED
                 continue

@@ -55,12 +55,12 @@ TARGETS: dict[str, tuple[str, ...]] = {
     "estimation/geometry.py": (f"{_E}/test_geometry.py", f"{_E}/test_sensors.py"),
     "estimation/consistency.py": (f"{_E}/test_consistency.py",),
     "estimation/pcrb.py": (f"{_E}/test_pcrb.py",),
-    "ocp/problem.py": (f"{_O}/test_nmpc_controller.py", f"{_O}/test_nmpc_prediction.py", f"{_O}/test_problem.py"),
+    "ocp/problem.py": (f"{_O}/test_transcription_layout.py", f"{_O}/test_nmpc_controller.py", f"{_O}/test_nmpc_prediction.py", f"{_O}/test_problem.py"),
     "ocp/prediction.py": (f"{_O}/test_nmpc_prediction.py", f"{_O}/test_nmpc_controller.py",
                           f"{_O}/test_gradient_backend.py"),
     "ocp/backends/gradient/costate.py": (f"{_O}/test_gradient_backend.py",),
     # changed by the real-time work: run last
-    "ocp/backends/casadi/transcription.py": (f"{_O}/test_nmpc_prediction.py", f"{_O}/test_nmpc_backends.py"),
+    "ocp/backends/casadi/transcription.py": (f"{_O}/test_transcription_layout.py", f"{_O}/test_nmpc_prediction.py", f"{_O}/test_nmpc_backends.py"),
     "ocp/nmpc_controller.py": (f"{_O}/test_nmpc_controller.py", f"{_O}/test_nmpc_fallback.py"),
 }
 
@@ -79,8 +79,10 @@ def export_tree(dest: Path) -> str:
 
 def config_text(module: str, tests: tuple[str, ...], timeout: float) -> str:
     existing = " ".join(t for t in tests)
-    pytest = (f"{shlex.quote(sys.executable)} -m pytest -x -q -p no:cacheprovider -o addopts= -m 'not slow' "
-              f"{existing}")
+    # plain asserts: without a bytecode cache (PYTHONDONTWRITEBYTECODE) pytest would rewrite every
+    # test module's asserts again for each mutant, about 3 s of a 5-10 s run
+    pytest = (f"{shlex.quote(sys.executable)} -m pytest -x -q -p no:cacheprovider -p no:hypothesispytest "
+              f"-p no:xdist --assert=plain -o addopts= -m 'not slow' {existing}")
     excluded = ", ".join(json.dumps(e) for e in EXCLUDED_OPERATORS)
     return (f'[cosmic-ray]\nmodule-path = "{module}"\ntimeout = {timeout}\nexcluded-modules = []\n'
             f'test-command = "{pytest}"\n\n[cosmic-ray.distributor]\nname = "local"\n\n'
