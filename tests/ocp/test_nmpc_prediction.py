@@ -71,6 +71,35 @@ def test_lifted_rollout_reproduces_numpy_prediction_to_1e10(scenario, span, fatr
         assert np.max(np.abs(g[tr.equality])) < 1e-10                 # the rollout closes every gap
 
 
+@pytest.mark.parametrize("fatrop_layout", [False, True])
+def test_a_rollout_on_deviations_from_a_nominal_gives_the_raw_rollouts_covariances(scenario, fatrop_layout):
+    """The lifted covariance variables measured from a nominal trajectory and scaled by eps
+    (the backends' setting) decode to the covariances of the raw rollout, and the rollout
+    closes every gap."""
+    problem = _problem(scenario, horizon=4, stage_span=2)
+    tr = LiftedTranscription(problem, fatrop_layout=fatrop_layout)
+    rng = np.random.default_rng(17)
+    x, m, Y = _instance(scenario, rng)
+    base = tr.base_parameters(x, m, Y)
+    plan = _random_plan(problem, rng)
+    P_raw = tr.lifted_covariances(tr.initial_guess(base, plan), base)
+    nom = np.asarray(tr.initial_guess(base, problem.hold_plan(x)))[tr.layout.cov]   # (N+1, 10)
+    eps = np.linspace(0.5, 3.0, problem.horizon + 1)
+    p = tr.with_normalization(base, 1.0, 2.0, nominal=(nom, eps))
+    pl = tr.params
+    assert p[pl.eps][0] == 1.0 and p[pl.inv_eps][0] == 1.0          # row 0 is the posterior itself
+    np.testing.assert_array_equal(p[pl.eps][1:], eps[1:])
+    np.testing.assert_allclose(p[pl.inv_eps][1:], 1.0 / eps[1:], rtol=1e-15)
+    np.testing.assert_array_equal(p[pl.nom].reshape(-1, 10)[0], base[pl.nom].reshape(-1, 10)[0])
+    w = tr.initial_guess(p, plan)
+    dev = np.asarray(w)[tr.layout.cov[1:]]
+    assert np.max(np.abs(dev)) > 1e-6                               # the plan moves the covariances
+    P = tr.lifted_covariances(w, p)
+    assert np.max(np.abs(P - P_raw) / np.max(np.abs(P_raw), axis=(1, 2))[:, None, None]) < 1e-10
+    g = np.asarray(tr.constraint_fn(w, p)).ravel()
+    assert np.max(np.abs(g[tr.equality])) < 1e-10
+
+
 def test_symbolic_prediction_agrees_with_the_estimation_eif(scenario):
     """The EIF of :mod:`estimation` (predict, then add H^T R^-1 H at the predicted positions)."""
     problem = _problem(scenario, horizon=6)
@@ -100,8 +129,11 @@ def test_symbolic_prediction_agrees_with_the_estimation_eif(scenario):
 
 
 @pytest.mark.parametrize("objective", ["logdet", "det", "trace"])
-def test_transcription_objective_is_the_reference_phi(scenario, objective):
-    problem = _problem(scenario, objective=objective, stage_span=2, horizon=4)
+@pytest.mark.parametrize("span", [1, 2])
+def test_transcription_objective_is_the_reference_phi(scenario, objective, span):
+    """J and Phi of the NLP at the rollout of a random plan; with stage_span = 1 the first stage
+    ends on the current sample, whose cost no plan changes and neither side counts."""
+    problem = _problem(scenario, objective=objective, stage_span=span, horizon=4)
     tr = LiftedTranscription(problem)
     rng = np.random.default_rng(11)
     x, m, Y = _instance(scenario, rng)

@@ -17,7 +17,7 @@ def two():
     return load_scenario("examples/two_uavs.toml")
 
 
-@pytest.mark.parametrize("separation,fatrop", [(0.0, False), (300.0, True)])
+@pytest.mark.parametrize("separation,fatrop", [(0.0, False), (300.0, True), (0.5, False)])
 def test_the_blocks_tile_the_parameter_vector_in_order(two, separation, fatrop):
     settings = NMPCSettings(min_separation=separation, horizon=4)
     problem = TrackingProblem.build(two.Ts, two.uav_params, two.sensors, two.target_model, settings)
@@ -84,3 +84,36 @@ def test_a_look_ahead_too_short_for_the_position_constraints_is_refused_in_one_l
     # without them, any look-ahead is fine
     TrackingProblem.build(two.Ts, two.uav_params, two.sensors, two.target_model,
                           NMPCSettings(horizon=horizon, stage_span=span))
+
+
+@pytest.mark.parametrize("state_bounds", [False, True])
+@pytest.mark.parametrize("fatrop", [False, True])
+def test_simple_bounds_box_the_scaled_commands_and_only_with_state_bounds_the_speed_and_yaw_rate(
+        two, state_bounds, fatrop):
+    """Scaled variables: every command in [-1, 1]; with ``state_bounds`` the predicted speed and
+    yaw-rate states of stages 1..N as well (eq. 2 on the states), never positions or headings."""
+    problem = TrackingProblem.build(two.Ts, two.uav_params, two.sensors, two.target_model,
+                                    NMPCSettings(horizon=4, state_bounds=state_bounds))
+    tr = LiftedTranscription(problem, fatrop_layout=fatrop)
+    lay = tr.layout
+    u = lay.u.ravel()
+    assert np.all(tr.lbx[u] == -1.0) and np.all(tr.ubx[u] == 1.0)
+    vw = lay.uav[1:, :, 3:5].ravel()
+    free = np.setdiff1d(np.arange(lay.n_w), np.concatenate([u, vw] if state_bounds else [u]))
+    if state_bounds:
+        assert np.all(tr.lbx[vw] == -1.0) and np.all(tr.ubx[vw] == 1.0)
+    assert np.all(tr.lbx[free] == -np.inf) and np.all(tr.ubx[free] == np.inf)
+    assert free.size >= lay.uav[1:, :, :3].size + lay.cov[1:].size
+
+
+def test_the_initial_guess_of_a_plan_outside_the_bounds_is_the_guess_of_the_clipped_plan(two):
+    problem = TrackingProblem.build(two.Ts, two.uav_params, two.sensors, two.target_model, NMPCSettings(horizon=4))
+    tr = LiftedTranscription(problem)
+    x = two.initial_uav_state.copy()
+    p = tr.parameters(x, two.target.initial_state, np.diag([1e-2, 1.0, 1e-2, 1.0]))
+    centre = 0.5 * (problem.control_lower + problem.control_upper)
+    plan = centre + np.array([2.0, -3.0]) * problem.control_range * np.ones((4, 2, 2))   # far outside
+    w = np.asarray(tr.initial_guess(p, plan)).ravel()
+    clipped = np.clip(plan, problem.control_lower, problem.control_upper)
+    np.testing.assert_array_equal(w, np.asarray(tr.initial_guess(p, clipped)).ravel())
+    np.testing.assert_array_equal(w[tr.layout.u.ravel()], np.tile([1.0, -1.0], 8))

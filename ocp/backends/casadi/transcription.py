@@ -519,13 +519,6 @@ class LiftedTranscription:
         dev[1:] = np.asarray(w)[self.layout.cov[1:]]
         return vec_to_sym(nom + eps[:, None] * dev) * np.outer(d, d)
 
-    def raw_lifted_covariances(self, w: np.ndarray) -> np.ndarray:
-        """The covariance part (N+1, 10) of a raw rollout (row 0 left as zeros unless in w)."""
-        out = np.zeros((self.N + 1, NP_))
-        if self.lift_covariance:
-            out[1:] = np.asarray(w)[self.layout.cov[1:]]
-        return out
-
     def lifted_uav_states(self, w: np.ndarray, p: np.ndarray, uav_state: np.ndarray) -> np.ndarray:
         """Physical UAV states (N+1, n, 5) at the stage ends stored in w (row 0: current)."""
         x0 = np.asarray(uav_state, dtype=float)
