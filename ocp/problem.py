@@ -169,8 +169,8 @@ class TrackingProblem:
                               f"{FIRST_STEERED_SAMPLE} on; allowed: horizon * stage_span >= {FIRST_STEERED_SAMPLE}, "
                               f"or both 0")
         lo, hi = self.control_lower, self.control_upper
-        if np.any(lo > hi):
-            raise ConfigError(f"control bounds have lower > upper: lower {lo.tolist()}, upper {hi.tolist()}")
+        if np.any(lo >= hi):         # an empty range would divide the scaled commands by zero
+            raise ConfigError(f"control bounds must have lower < upper: lower {lo.tolist()}, upper {hi.tolist()}")
 
     @classmethod
     def build(cls, Ts: float, uavs: Sequence[UAVParams], sensors: Sequence[SensorModel],

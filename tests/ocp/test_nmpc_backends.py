@@ -227,7 +227,7 @@ def test_bad_nmpc_settings_are_refused_naming_the_value(table, match):
 
 def test_bounds_with_lower_above_upper_are_refused(two_uavs):
     bad = two_uavs.uav_params[0].model_copy(update={"dv_max": -5.0})   # unvalidated, as a bug could make it
-    with pytest.raises(ConfigError, match="lower > upper"):
+    with pytest.raises(ConfigError, match="lower < upper"):
         TrackingProblem.build(two_uavs.Ts, (bad, two_uavs.uav_params[1]), two_uavs.sensors, two_uavs.target_model)
 
 

@@ -105,6 +105,8 @@ def test_a_fleet_without_uavs_or_with_unequal_sensor_count_is_refused():
         TrackingProblem.build(TS, [], [], TargetModel(Ts=TS, q=0.01))
     with pytest.raises(ConfigError, match="got 2 UAVs and 1 sensors"):
         TrackingProblem.build(TS, [UAVParams()] * 2, [RB], TargetModel(Ts=TS, q=0.01))
+    with pytest.raises(ConfigError, match="got 1 UAVs and 2 sensors"):
+        TrackingProblem.build(TS, [UAVParams()], [RB, RB], TargetModel(Ts=TS, q=0.01))
 
 
 def test_a_target_model_on_another_sample_time_is_refused():
@@ -115,9 +117,10 @@ def test_a_target_model_on_another_sample_time_is_refused():
 
 @pytest.mark.parametrize("horizon, span", [(1, 1), (2, 1), (1, 2)])
 def test_a_look_ahead_under_three_samples_with_a_position_constraint_is_refused(horizon, span):
-    for key in ("min_standoff", "min_separation"):
+    for key, value in (("min_standoff", 100.0), ("min_separation", 100.0), ("min_standoff", 0.5),
+                       ("min_separation", 0.5)):
         with pytest.raises(ConfigError, match=rf"horizon \* stage_span = {horizon * span} sample\(s\)"):
-            problem(horizon=horizon, stage_span=span, **{key: 100.0})
+            problem(horizon=horizon, stage_span=span, **{key: value})
     problem(horizon=horizon, stage_span=span)                     # without one it is a valid problem
 
 
@@ -127,11 +130,12 @@ def test_three_samples_are_enough_for_the_position_constraints(horizon, span):
     assert p.n_samples == horizon * span
 
 
-def test_params_whose_lower_command_bound_exceeds_the_upper_are_refused():
-    # a validated UAVParams cannot have dv_max < 0; one built without validation is caught here
-    bad = UAVParams.model_construct(v0=100.0, dv_max=-5.0, w_max=0.35, tau_v=0.5, tau_w=0.5)
-    with pytest.raises(ConfigError, match="lower > upper"):
-        TrackingProblem.build(TS, [bad], [RB], TargetModel(Ts=TS, q=0.01))
+@pytest.mark.parametrize("dv_max, w_max", [(-5.0, 0.35), (0.0, 0.35), (10.0, 0.0)])
+def test_params_without_a_positive_command_range_are_refused(dv_max, w_max):
+    # a validated UAVParams has dv_max > 0 and w_max > 0; one built without validation is caught here
+    bad = UAVParams.model_construct(v0=100.0, dv_max=dv_max, w_max=w_max, tau_v=0.5, tau_w=0.5)
+    with pytest.raises(ConfigError, match="control bounds must have lower < upper"):
+        TrackingProblem.build(TS, [UAVParams(), bad], [RB, RB], TargetModel(Ts=TS, q=0.01))
 
 
 # --------------------------------------------------------- sizes and plans
