@@ -218,6 +218,17 @@ def test_second_construction_loads_the_compile_cache(two, tmp_path, monkeypatch,
     np.testing.assert_allclose(a.plan, b.plan, atol=1e-9 * np.max(problem.control_range))
 
 
+def test_without_a_codegen_option_the_environment_decides_and_an_explicit_option_wins(two, tmp_path, monkeypatch):
+    monkeypatch.setenv("UAVTRACK_CACHE", str(tmp_path))
+    problem = TrackingProblem.build(two.Ts, two.uav_params, two.sensors, two.target_model, NMPCSettings(horizon=3))
+    for value in ("0", "off", "False"):
+        monkeypatch.setenv("UAVTRACK_CODEGEN", value)
+        assert not make_backend("rti", problem).compiled
+    monkeypatch.setenv("UAVTRACK_CODEGEN", "1")
+    assert not make_backend("rti", problem, {"codegen": False}).compiled
+    assert not list(tmp_path.glob("codegen/rti_*.so"))               # nothing was compiled
+
+
 def test_without_a_c_compiler_the_functions_run_uncompiled_and_one_line_says_so(two, tmp_path, monkeypatch, caplog):
     from uavtrack.ocp.backends.casadi import codegen
 

@@ -58,7 +58,7 @@ from pydantic import Field
 
 from uavtrack.ocp.backends import register_backend
 from uavtrack.ocp.backends.base import Backend, BackendSolution, PlanningInstance, WarmStart
-from uavtrack.ocp.backends.casadi.codegen import BufferedCall, cached_functions, problem_structure
+from uavtrack.ocp.backends.casadi.codegen import BufferedCall, cached_functions, codegen_default, problem_structure
 from uavtrack.ocp.backends.casadi.condensed import CondensedModel
 from uavtrack.ocp.backends.casadi.solvers import _first_line, _silenced
 from uavtrack.ocp.backends.casadi.stage_model import NP_, SYM_INDEX
@@ -108,7 +108,8 @@ class RTIOptions(Settings):
     iterations: int = Field(1, ge=1, le=1000, description="SQP iterations per sample (1 = real-time iteration)")
     line_search: bool = Field(True, description="Armijo backtracking on the step (1, 1/2, ..., 1/16)")
     prepare: bool = Field(False, description="linearize around the shifted guess before the new estimate arrives")
-    codegen: bool = Field(True, description="compile the QP data functions to C (cached per problem structure)")
+    codegen: bool = Field(True, description="compile the QP data functions to C (cached per problem structure; "
+                          "unset: true unless UAVTRACK_CODEGEN=0)")
     verbose: bool = Field(False, description="print the QP solver's output")
 
 
@@ -137,7 +138,8 @@ class RTIBackend(Backend):
         fns, self.compiled = cached_functions(
             "rti", structure, names,
             lambda: CondensedModel(problem, hessian=blocks, curvature=self.curvature).functions(),
-            compile=self.settings.codegen, what=f"the RTI functions of a {cm.n}-UAV problem")
+            compile=self.settings.codegen if "codegen" in self.settings.model_fields_set else codegen_default(),
+            what=f"the RTI functions of a {cm.n}-UAV problem")
         self._build_buffers(fns)
         self._build_qps()
         self._instance_key: bytes | None = None
