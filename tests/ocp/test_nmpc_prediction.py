@@ -315,3 +315,41 @@ def test_numpy_prediction_is_the_papers(scenario, objective, span):
                                                            abs=2 * paper.stage_cost_error(objective, Yp, j))
         J, err = paper.raw_objective(objective, Ys), paper.raw_objective_error(objective, Ys)
         assert pr.raw_objective(problem, x, plan, m, Y) == pytest.approx(J, rel=0, abs=2 * err)
+
+
+# ------------------------------------------------- the module's small pieces, by hand
+def test_expand_plan_repeats_each_stage_stage_span_times_and_refuses_any_other_shape(scenario):
+    problem = _problem(scenario, horizon=3, stage_span=2)
+    plan = np.arange(12.0).reshape(3, 2, 2)
+    out = pr.expand_plan(problem, plan)
+    assert out.shape == (6, 2, 2)
+    for j in range(6):
+        np.testing.assert_array_equal(out[j], plan[j // 2])
+    for shape in [(2, 2, 2), (4, 2, 2), (3, 1, 2), (3, 3, 2), (3, 2, 1), (3, 2, 3), (6, 2), (3, 2, 2, 1)]:
+        with pytest.raises(ValueError, match=r"plan must have shape \(3, 2, 2\)"):
+            pr.expand_plan(problem, np.zeros(shape))
+
+
+def test_stage_cost_of_each_objective_by_hand_and_an_unknown_name_refused():
+    Y = np.diag([1.0, 2.0, 4.0, 8.0])
+    assert pr.stage_cost("logdet", Y) == pytest.approx(-math.log(64.0), rel=1e-15)
+    assert pr.stage_cost("det", Y) == pytest.approx(-64.0, rel=1e-15)
+    assert pr.stage_cost("trace", Y) == pytest.approx(1.875, rel=1e-15)        # 1 + 1/2 + 1/4 + 1/8
+    name = "".join(["tr", "ace"])                                             # equal, not the same object
+    assert pr.stage_cost(name, Y) == pytest.approx(1.875, rel=1e-15)
+    for bad in ("entropy", "a", "zzz", "Trace", ""):
+        with pytest.raises(ValueError, match="unknown objective"):
+            pr.stage_cost(bad, Y)
+
+
+def test_the_normalization_of_given_probe_values_by_hand(scenario):
+    problem = _problem(scenario, objective_scale=0.01)
+    norm = pr.normalization_from_values(problem, [10.0, 10.5, 9.0, 10.0, 12.0])
+    assert norm.J_hold == 10.0 and norm.sigma == pytest.approx(0.01 * 2.0, rel=1e-15)
+    # no probe changes J: sigma is the floor 1e-12 * max(1, |J_hold|), times the scale
+    assert pr.normalization_from_values(problem, [1e6] * 5).sigma == pytest.approx(0.01 * 1e-6, rel=1e-12)
+    assert pr.normalization_from_values(problem, [-1e6] * 5).sigma == pytest.approx(0.01 * 1e-6, rel=1e-12)
+    assert pr.normalization_from_values(problem, [0.5] * 5).sigma == pytest.approx(0.01 * 1e-12, rel=1e-12)
+    for bad in ([1.0] * 4, [1.0] * 6, [[1.0] * 5], [1.0, 2.0, np.nan, 1.0, 1.0], [1.0, np.inf, 1.0, 1.0, 1.0]):
+        with pytest.raises(ValueError, match="need the 5 finite probe objectives"):
+            pr.normalization_from_values(problem, bad)
