@@ -347,9 +347,9 @@ def test_the_normalization_of_given_probe_values_by_hand(scenario):
     norm = pr.normalization_from_values(problem, [10.0, 10.5, 9.0, 10.0, 12.0])
     assert norm.J_hold == 10.0 and norm.sigma == pytest.approx(0.01 * 2.0, rel=1e-15)
     # no probe changes J: sigma is the floor 1e-12 * max(1, |J_hold|), times the scale
-    assert pr.normalization_from_values(problem, [1e6] * 5).sigma == pytest.approx(0.01 * 1e-6, rel=1e-12)
-    assert pr.normalization_from_values(problem, [-1e6] * 5).sigma == pytest.approx(0.01 * 1e-6, rel=1e-12)
-    assert pr.normalization_from_values(problem, [0.5] * 5).sigma == pytest.approx(0.01 * 1e-12, rel=1e-12)
+    assert pr.normalization_from_values(problem, [1e6] * 5).sigma == pytest.approx(0.01 * 1e-6, rel=1e-12, abs=0)
+    assert pr.normalization_from_values(problem, [-1e6] * 5).sigma == pytest.approx(0.01 * 1e-6, rel=1e-12, abs=0)
+    assert pr.normalization_from_values(problem, [0.5] * 5).sigma == pytest.approx(0.01 * 1e-12, rel=1e-12, abs=0)
     for bad in ([1.0] * 4, [1.0] * 6, [[1.0] * 5], [1.0, 2.0, np.nan, 1.0, 1.0], [1.0, np.inf, 1.0, 1.0, 1.0]):
         with pytest.raises(ValueError, match="need the 5 finite probe objectives"):
             pr.normalization_from_values(problem, bad)
