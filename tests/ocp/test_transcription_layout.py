@@ -117,3 +117,118 @@ def test_the_initial_guess_of_a_plan_outside_the_bounds_is_the_guess_of_the_clip
     clipped = np.clip(plan, problem.control_lower, problem.control_upper)
     np.testing.assert_array_equal(w, np.asarray(tr.initial_guess(p, clipped)).ravel())
     np.testing.assert_array_equal(w[tr.layout.u.ravel()], np.tile([1.0, -1.0], 8))
+
+
+def _problem(two, n=2, **settings):
+    return TrackingProblem.build(two.Ts, [two.uav_params[0]] * n, [two.sensors[0]] * n, two.target_model,
+                                 NMPCSettings(**settings))
+
+
+def _state(n, rng):
+    x = np.zeros((n, 5))
+    x[:, 0] = 1000.0 * np.arange(n) + rng.normal(0, 100, n)
+    x[:, 1] = rng.normal(0, 100, n)
+    x[:, 2] = rng.uniform(-np.pi, np.pi, n)
+    x[:, 3] = rng.uniform(92, 108, n)
+    x[:, 4] = rng.uniform(-0.3, 0.3, n)
+    return x
+
+
+def test_the_layouts_are_frozen_and_count_every_variable_and_constraint(two):
+    tr = LiftedTranscription(_problem(two, horizon=4, min_separation=50.0))
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        tr.layout.n_w = 0
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        tr.params.size = 0
+    assert tr.layout.n_w == tr.nlp["x"].numel() == tr.lbx.size
+    assert tr.layout.n_g == tr.nlp["g"].numel() == tr.lbg.size == len(tr.g_keys)
+    assert np.all(tr.layout.s[0] == -1)                       # s_0 is data here, not a variable
+    fat = LiftedTranscription(_problem(two, horizon=4), fatrop_layout=True)
+    assert np.all(fat.layout.s[0] >= 0) and fat.layout.s[0].size == fat.ns
+
+
+@pytest.mark.parametrize("n", [1, 3])
+@pytest.mark.parametrize("fatrop", [False, True])
+def test_teams_of_one_and_three_uavs_roll_out_as_the_numpy_prediction(two, n, fatrop):
+    """Sizes that depend on the team (2 n commands per stage, the lifted previous command of the
+    interleaved layout) are exercised with n != 2, where 2 n and 2 ** n differ."""
+    from uavtrack.ocp import prediction as pr
+
+    problem = _problem(two, n=n, horizon=4, stage_span=2)
+    tr = LiftedTranscription(problem, fatrop_layout=fatrop)
+    assert tr.layout.u.shape == (4, n, 2)
+    assert tr.ns == n * 5 + NP_ + (2 * n if fatrop else 0)
+    rng = np.random.default_rng(5 + n)
+    x = _state(n, rng)
+    m = np.array([3000.0, 5.0, 2000.0, -3.0])
+    Y = np.linalg.inv(np.diag([400.0, 4.0, 300.0, 2.0]))
+    plan = problem.control_lower + rng.random((4, n, 2)) * problem.control_range
+    p = tr.parameters(x, m, Y)
+    w = np.asarray(tr.initial_guess(p, plan)).ravel()
+    assert w.size == tr.layout.n_w
+    g = np.asarray(tr.constraint_fn(w, p)).ravel()
+    assert np.max(np.abs(g[tr.equality])) < 1e-9
+    pred = pr.predict(problem, x, plan, m, Y)
+    assert np.max(np.abs(tr.lifted_uav_states(w, p, x) - pred.uav_state[::2])) < 1e-8
+
+
+@pytest.mark.parametrize("sep", [40.0, 2500.0])
+def test_separation_rows_are_the_squared_distance_over_the_squared_separation(two, sep):
+    problem = _problem(two, n=3, horizon=5, min_separation=sep)
+    tr = LiftedTranscription(problem)
+    rng = np.random.default_rng(21)
+    x = _state(3, rng)
+    plan = problem.control_lower + rng.random((5, 3, 2)) * problem.control_range
+    p = tr.parameters(x, np.array([3000.0, 5.0, 2000.0, -3.0]), np.eye(4) * 1e-2)
+    w = np.asarray(tr.initial_guess(p, plan)).ravel()
+    g = np.asarray(tr.constraint_fn(w, p)).ravel()
+    X = tr.lifted_uav_states(w, p, x)                         # stage ends = samples (stage_span 1)
+    pairs = [(0, 1), (0, 2), (1, 2)]
+    rows = [(r, j, i) for r, (kind, j, i) in enumerate(tr.g_keys) if kind == "path"]
+    assert len(rows) == 3 * (5 - 2)
+    for r, j, i in rows:
+        a, b = pairs[i]
+        d2 = float(np.sum((X[j, a, :2] - X[j, b, :2]) ** 2))
+        assert g[r] == pytest.approx(d2 / sep**2, rel=1e-9)
+    assert np.all(tr.lbg[[r for r, _, _ in rows]] == 1.0)
+
+
+def test_base_parameters_carry_no_normalization_and_raw_covariances(two):
+    tr = LiftedTranscription(_problem(two, horizon=4))
+    pl = tr.params
+    base = tr.base_parameters(_state(2, np.random.default_rng(2)), np.array([3000.0, 5.0, 2000.0, -3.0]),
+                              np.eye(4) * 1e-2)
+    assert base[pl.J_hold][0] == 0.0 and base[pl.inv_sigma][0] == 1.0
+    assert np.all(base[pl.eps] == 1.0) and np.all(base[pl.inv_eps] == 1.0)
+    assert np.all(base[pl.nom][NP_:] == 0.0)                  # rows k >= 1: no nominal
+    p = tr.with_normalization(base, 3.0, 0.25)
+    assert p[pl.J_hold][0] == 3.0 and p[pl.inv_sigma][0] == 4.0
+    assert base[pl.inv_sigma][0] == 1.0                       # a copy
+
+
+def test_deviation_scaling_by_hand(two):
+    tr = LiftedTranscription(_problem(two, horizon=3))
+    N1 = 4
+    covs = np.zeros((5, N1, NP_))
+    covs[:, :, :] = 2.0                                       # nominal: every entry 2
+    covs[1, 2, 3] = 2.5                                       # row 2 spread 0.5
+    covs[3, 3, 0] = -4.0                                      # row 3 spread 6
+    nom, eps = tr.deviation_scaling(covs)
+    np.testing.assert_array_equal(nom, covs[0])
+    # rows 0 and 1 do not move: floored at 1e-3 of the largest spread of rows 1.. (6), which is above
+    # 1e-12 of their size (2)
+    np.testing.assert_allclose(eps, [6e-3, 6e-3, 0.5, 6.0], rtol=1e-15)
+    covs[:] = 2.0                                             # nothing moves: 1e-12 of each row's size
+    covs[0, 1] = 5.0
+    covs[1:, 1] = 5.0
+    _, eps = tr.deviation_scaling(covs)
+    np.testing.assert_allclose(eps, [2e-12, 5e-12, 2e-12, 2e-12], rtol=1e-15)
+
+
+def test_shift_stages_moves_every_block_one_stage_earlier_and_keeps_the_last(two):
+    tr = LiftedTranscription(_problem(two, horizon=3))
+    v = np.arange(10.0)
+    blocks = np.array([[1, 2], [4, 5], [7, 8]])
+    out = tr.shift_stages(v, blocks)
+    np.testing.assert_array_equal(out, [0, 4, 5, 3, 7, 8, 6, 7, 8, 9])
+    np.testing.assert_array_equal(v, np.arange(10.0))        # the input is left alone

@@ -67,7 +67,6 @@ class Layout:
     cov: np.ndarray
     n_w: int
     n_g: int
-    g_stage: np.ndarray   # (N, 2) [start, stop) of stage k's constraint block
 
 
 @dataclass(frozen=True)
@@ -289,7 +288,7 @@ class LiftedTranscription:
             s_k = s0_par
             idx_s.append(np.full(ns, -1))
         u_last = u_prev
-        g_off, g_stage = 0, []
+        g_off = 0
         P0 = _sym_entries(nom[:NP_])        # the current posterior P~_0 (nom row 0, eps_0 = 1)
         P_carry = P0
 
@@ -322,11 +321,9 @@ class LiftedTranscription:
             J = J + c_int
             if (k + 1) * span - 1 >= 1:
                 J = J + self._stage_cost(P_next, log_scale, det_scale, d2)
-            start = g_off
             add_constraints([s_next[i] - s_next_expr[i] for i in range(ns)], 0.0, 0.0, "gap", k)
             for j, rows in cons:
                 add_constraints(rows, 1.0, np.inf, "path", j)
-            g_stage.append((start, g_off))
             s_k = s_next
         # terminal sample S: update with the positions of s_N
         x_N, P_N = split_state(s_k, N, P_carry)
@@ -354,8 +351,7 @@ class LiftedTranscription:
         idx_s = np.array(idx_s)
         uav = idx_s[:, :n * _UAV_NX].reshape(N + 1, n, _UAV_NX)
         cov = idx_s[:, n * _UAV_NX:n * _UAV_NX + self.ncov]
-        self.layout = Layout(u=idx_u, s=idx_s, uav=uav, cov=cov, n_w=off, n_g=g_off,
-                             g_stage=np.array(g_stage))
+        self.layout = Layout(u=idx_u, s=idx_s, uav=uav, cov=cov, n_w=off, n_g=g_off)
         # simple bounds
         lbx = np.full(off, -np.inf)
         ubx = np.full(off, np.inf)
