@@ -335,8 +335,9 @@ def test_stage_cost_of_each_objective_by_hand_and_an_unknown_name_refused():
     assert pr.stage_cost("logdet", Y) == pytest.approx(-math.log(64.0), rel=1e-15)
     assert pr.stage_cost("det", Y) == pytest.approx(-64.0, rel=1e-15)
     assert pr.stage_cost("trace", Y) == pytest.approx(1.875, rel=1e-15)        # 1 + 1/2 + 1/4 + 1/8
-    name = "".join(["tr", "ace"])                                             # equal, not the same object
-    assert pr.stage_cost(name, Y) == pytest.approx(1.875, rel=1e-15)
+    for name, value in (("logdet", -math.log(64.0)), ("det", -64.0), ("trace", 1.875)):
+        built = "".join(list(name))                                            # equal, not the same object
+        assert built is not name and pr.stage_cost(built, Y) == pytest.approx(value, rel=1e-15)
     for bad in ("entropy", "a", "zzz", "Trace", ""):
         with pytest.raises(ValueError, match="unknown objective"):
             pr.stage_cost(bad, Y)
@@ -353,3 +354,28 @@ def test_the_normalization_of_given_probe_values_by_hand(scenario):
     for bad in ([1.0] * 4, [1.0] * 6, [[1.0] * 5], [1.0, 2.0, np.nan, 1.0, 1.0], [1.0, np.inf, 1.0, 1.0, 1.0]):
         with pytest.raises(ValueError, match="need the 5 finite probe objectives"):
             pr.normalization_from_values(problem, bad)
+
+
+def test_normalized_objective_is_the_scaled_change_plus_rho_times_the_smoothing_penalty(scenario):
+    problem = _problem(scenario, horizon=3, smoothing=0.5)
+    rng = np.random.default_rng(4)
+    x, m, Y = _instance(scenario, rng)
+    plan = _random_plan(problem, rng)
+    norm = pr.Normalization(J_hold=1.25, sigma=0.125)
+    J = pr.raw_objective(problem, x, plan, m, Y)
+    pen = pr.smoothing_penalty(problem, x, plan)
+    assert pen > 0.05
+    assert pr.normalized_objective(problem, x, plan, m, Y, norm) == pytest.approx(
+        (J - 1.25) / 0.125 + 0.5 * pen, rel=1e-14)
+
+
+def test_a_prediction_has_one_row_per_sample_and_the_current_one(scenario):
+    problem = _problem(scenario, horizon=3, stage_span=2)
+    rng = np.random.default_rng(6)
+    x, m, Y = _instance(scenario, rng)
+    pred = pr.predict(problem, x, _random_plan(problem, rng), m, Y)
+    assert pred.uav_state.shape == (7, 2, 5) and pred.target_mean.shape == (7, 4)
+    assert pred.information.shape == (7, 4, 4) and pred.stage_cost.shape == (6,)
+    np.testing.assert_array_equal(pred.target_mean[0], m)
+    F = problem.target_model.F
+    np.testing.assert_allclose(pred.target_mean[6], np.linalg.matrix_power(F, 6) @ m, rtol=1e-14)
