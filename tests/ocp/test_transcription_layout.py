@@ -201,6 +201,8 @@ def test_base_parameters_carry_no_normalization_and_raw_covariances(two):
     assert base[pl.J_hold][0] == 0.0 and base[pl.inv_sigma][0] == 1.0
     assert np.all(base[pl.eps] == 1.0) and np.all(base[pl.inv_eps] == 1.0)
     assert np.all(base[pl.nom][NP_:] == 0.0)                  # rows k >= 1: no nominal
+    np.testing.assert_array_equal(tr.parameters(_state(2, np.random.default_rng(2)), np.array([3000.0, 5.0, 2000.0, -3.0]),
+                                                np.eye(4) * 1e-2), base)   # parameters' defaults: the same
     p = tr.with_normalization(base, 3.0, 0.25)
     assert p[pl.J_hold][0] == 3.0 and p[pl.inv_sigma][0] == 4.0
     assert base[pl.inv_sigma][0] == 1.0                       # a copy
