@@ -17,8 +17,6 @@ from uavtrack.estimation.linalg import logdet_spd, spd_inverse, symmetrize
 from uavtrack.ocp.problem import TrackingProblem
 from uavtrack.ocp.uav_model import euler_step
 
-_TINY = 1e-300
-
 
 @dataclass(frozen=True)
 class Prediction:
@@ -165,7 +163,7 @@ def normalization_from_values(problem: TrackingProblem, J_probes) -> Normalizati
         raise ValueError(f"need the 5 finite probe objectives, got {J!r}")
     spread = float(np.max(np.abs(J[1:] - J[0])))
     floor = 1e-12 * max(1.0, abs(float(J[0])))
-    return Normalization(J_hold=float(J[0]), sigma=problem.settings.objective_scale * max(spread, floor, _TINY))
+    return Normalization(J_hold=float(J[0]), sigma=problem.settings.objective_scale * max(spread, floor))
 
 
 def normalization(problem: TrackingProblem, uav_state, target_mean, target_information) -> Normalization:

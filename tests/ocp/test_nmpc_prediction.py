@@ -379,3 +379,17 @@ def test_a_prediction_has_one_row_per_sample_and_the_current_one(scenario):
     np.testing.assert_array_equal(pred.target_mean[0], m)
     F = problem.target_model.F
     np.testing.assert_allclose(pred.target_mean[6], np.linalg.matrix_power(F, 6) @ m, rtol=1e-14)
+
+
+def test_predictions_and_normalizations_are_values_that_cannot_be_changed(scenario):
+    import dataclasses
+
+    problem = _problem(scenario, horizon=2)
+    rng = np.random.default_rng(8)
+    x, m, Y = _instance(scenario, rng)
+    pred = pr.predict(problem, x, _random_plan(problem, rng), m, Y)
+    norm = pr.normalization_from_values(problem, [1.0, 2.0, 3.0, 4.0, 5.0])
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        pred.stage_cost = None
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        norm.sigma = 1.0
