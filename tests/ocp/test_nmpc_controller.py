@@ -336,6 +336,111 @@ def test_a_uav_over_the_target_estimate_flies_the_previous_plan_without_calling_
     np.testing.assert_array_equal(u, backend.plans[0][1])
 
 
+def test_the_lowest_numbered_uav_over_the_target_is_named(scenario):
+    problem = make_problem(scenario)
+    ctrl = NMPCController(problem, Recorder(problem))
+    x, m, Y = instance(scenario)
+    x[0, :2] = x[1, :2] + [0.3, 0.0]
+    over = m.copy()
+    over[[0, 2]] = x[1, :2] + [0.15, 0.2]                             # 0.25 m from both UAVs
+    _, stats = ctrl.compute(0.0, x, over, Y)
+    assert stats.fallback and stats.status.startswith("UAV 1 over the target")
+
+
+# ------------------------------------------------------- the instance's checks
+@pytest.mark.parametrize("shape", [(2, 4), (1, 5), (2, 6), (3, 5), (10,)])
+def test_a_uav_state_of_another_shape_is_refused_by_the_controller(scenario, shape):
+    from uavtrack.core.errors import ConfigError
+
+    problem = make_problem(scenario)
+    backend = Recorder(problem)
+    _, m, Y = instance(scenario)
+    with pytest.raises(ConfigError, match=r"uav_state must be a finite \(2, 5\) array"):
+        NMPCController(problem, backend).compute(0.0, np.zeros(shape), m, Y)
+    assert not backend.warm_starts
+
+
+@pytest.mark.parametrize("i, j", [(0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)])
+@pytest.mark.parametrize("upper", [True, False])
+def test_an_information_matrix_asymmetric_in_any_one_pair_is_refused_by_the_controller(scenario, i, j, upper):
+    """Only one triangle holds the entry (the other 0), so neither the difference nor its size can hide it."""
+    from uavtrack.core.errors import ConfigError
+
+    problem = make_problem(scenario)
+    x, m, _ = instance(scenario)
+    Y = np.diag([4e-2, 2.0, 3e-2, 1.0])
+    Y[(i, j) if upper else (j, i)] = 1e-3                         # symmetric part stays positive definite
+    with pytest.raises(ConfigError, match="symmetric positive-definite"):
+        NMPCController(problem, Recorder(problem)).compute(0.0, x, m, Y)
+    Y = 0.5 * (Y + Y.T)                                           # the symmetric one is planned for
+    _, stats = NMPCController(problem, Recorder(problem)).compute(0.0, x, m, Y)
+    assert stats.success
+
+
+def test_an_information_matrix_that_is_not_positive_definite_is_refused_by_the_controller(scenario):
+    from uavtrack.core.errors import ConfigError
+
+    problem = make_problem(scenario)
+    x, m, _ = instance(scenario)
+    for Y in (np.diag([1.0, 1.0, -1e-3, 1.0]), np.diag([1.0, 0.0, 1.0, 1.0]), np.full((4, 4), np.nan)):
+        with pytest.raises(ConfigError, match="symmetric positive-definite"):
+            NMPCController(problem, Recorder(problem)).compute(0.0, x, m, Y)
+
+
+# ------------------------------------------------------- the preparation phase
+class Preparer(Recorder):
+    """A recorder with a preparation phase: keeps every (instance, warm start) it is prepared with."""
+
+    prepares = True
+
+    def __init__(self, problem, **kw):
+        self.prepared = []
+        super().__init__(problem, **kw)
+
+    def prepare(self, instance, warm):
+        self.prepared.append((instance, None if warm is None else
+                              WarmStart(plan=np.array(warm.plan, dtype=float), data=warm.data)))
+
+
+def test_prepare_linearizes_at_the_predicted_next_instance_around_the_shifted_plan(scenario):
+    from uavtrack.ocp.prediction import predict_next_instance
+
+    problem = make_problem(scenario)
+    backend = Preparer(problem)
+    ctrl = NMPCController(problem, backend)
+    assert backend.prepared == [(None, None)]                      # construction forgets old preparations
+    ctrl.prepare()                                                 # nothing solved yet: nothing to prepare
+    assert len(backend.prepared) == 1
+    x, m, Y = instance(scenario)
+    ctrl.compute(0.0, x, m, Y)
+    ctrl.prepare()
+    (inst, warm), = backend.prepared[1:]
+    x1, m1, Y1 = predict_next_instance(problem, x, backend.plans[0][0], m, Y)
+    np.testing.assert_array_equal(inst.uav_state, x1)
+    np.testing.assert_array_equal(inst.target_mean, m1)
+    np.testing.assert_array_equal(inst.target_information, Y1)
+    np.testing.assert_array_equal(warm.plan, shifted(backend.plans[0], 1))
+    assert warm.data == ("shifted", ("warm", 0))
+    _, stats = ctrl.compute(0.5, x1, m1, Y1)                       # the feedback: shifted once, not twice
+    np.testing.assert_array_equal(backend.warm_starts[1].plan, shifted(backend.plans[0], 1))
+    assert stats.extra["prepare_time"] >= 0.0
+    _, stats = ctrl.compute(1.0, x1, m1, Y1)                       # no preparation in between
+    assert "prepare_time" not in stats.extra
+    ctrl.reset()
+    assert backend.prepared[-1] == (None, None)
+
+
+def test_after_a_fallback_nothing_is_prepared(scenario):
+    problem = make_problem(scenario)
+    backend = Preparer(problem, script=[RuntimeError("solver crashed")])
+    ctrl = NMPCController(problem, backend)
+    x, m, Y = instance(scenario)
+    _, stats = ctrl.compute(0.0, x, m, Y)
+    assert stats.fallback
+    ctrl.prepare()
+    assert backend.prepared == [(None, None)]
+
+
 # ------------------------------------------------- a real solver, move blocking
 class RecordingIpopt(Backend):
     """The ipopt backend behind a recorder of what the controller passes in."""
