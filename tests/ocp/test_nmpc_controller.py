@@ -360,6 +360,16 @@ def test_a_uav_state_of_another_shape_is_refused_by_the_controller(scenario, sha
     assert not backend.warm_starts
 
 
+@pytest.mark.parametrize("shape", [(5,), (3,), (4, 1), (1, 4)])
+def test_a_target_mean_of_another_shape_is_refused_by_the_controller(scenario, shape):
+    from uavtrack.core.errors import ConfigError
+
+    problem = make_problem(scenario)
+    x, _, Y = instance(scenario)
+    with pytest.raises(ConfigError, match="target_mean must be a finite"):
+        NMPCController(problem, Recorder(problem)).compute(0.0, x, np.ones(shape), Y)
+
+
 @pytest.mark.parametrize("i, j", [(0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)])
 @pytest.mark.parametrize("upper", [True, False])
 def test_an_information_matrix_asymmetric_in_any_one_pair_is_refused_by_the_controller(scenario, i, j, upper):
@@ -428,6 +438,19 @@ def test_prepare_linearizes_at_the_predicted_next_instance_around_the_shifted_pl
     assert "prepare_time" not in stats.extra
     ctrl.reset()
     assert backend.prepared[-1] == (None, None)
+
+
+def test_a_solver_that_raises_reports_the_time_it_took(scenario):
+    import time
+
+    problem = make_problem(scenario)
+    ctrl = NMPCController(problem, Recorder(problem, script=[lambda plan: time.sleep(0.02) or 1 / 0]))
+    x, m, Y = instance(scenario)
+    t0 = time.perf_counter()
+    _, stats = ctrl.compute(0.0, x, m, Y)
+    wall = time.perf_counter() - t0
+    assert stats.fallback and stats.status == "error: ZeroDivisionError: division by zero"
+    assert 0.02 <= stats.solve_time <= wall
 
 
 def test_after_a_fallback_nothing_is_prepared(scenario):
