@@ -450,7 +450,7 @@ def test_a_solver_that_raises_reports_the_time_it_took(scenario):
     _, stats = ctrl.compute(0.0, x, m, Y)
     wall = time.perf_counter() - t0
     assert stats.fallback and stats.status == "error: ZeroDivisionError: division by zero"
-    assert 0.02 <= stats.solve_time <= wall
+    assert 0.02 <= stats.solve_time <= wall and stats.iterations == 0
 
 
 def test_after_a_fallback_nothing_is_prepared(scenario):
