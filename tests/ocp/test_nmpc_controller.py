@@ -308,16 +308,21 @@ def test_a_failed_solve_flies_the_shifted_previous_plan_and_the_next_solve_recov
 def test_a_failure_on_the_first_step_flies_cruise(scenario):
     problem = make_problem(scenario)
     backend = Recorder(problem, script=[{"success": False, "status": "failed"}])
-    (u, stats), = run(NMPCController(problem, backend), scenario, 1)
+    ctrl = NMPCController(problem, backend)
+    (u, stats), = run(ctrl, scenario, 1)
     assert stats.fallback and not stats.success
     np.testing.assert_array_equal(u, [[100.0, 0.0], [100.0, 0.0]])          # [v0, 0] per UAV
+    # nothing is stored from a cruise fallback: the next solve starts from the hold plan again
+    x, m, Y = instance(scenario)
+    ctrl.compute(0.5, x, m, Y)
+    np.testing.assert_array_equal(backend.warm_starts[1].plan, backend.warm_starts[0].plan)
 
 
 def test_a_failed_normalization_falls_back_without_calling_the_solver(scenario):
     problem = make_problem(scenario)
     backend = Recorder(problem, probes=[10.0, np.nan, 9.0, 10.0, 10.0])
     (u, stats), = run(NMPCController(problem, backend), scenario, 1)
-    assert stats.fallback and stats.status.startswith("normalization failed")
+    assert stats.fallback and stats.status.startswith("normalization failed") and stats.iterations == 0
     assert backend.warm_starts == []
     np.testing.assert_array_equal(u, [[100.0, 0.0], [100.0, 0.0]])
 
@@ -371,15 +376,18 @@ def test_a_target_mean_of_another_shape_is_refused_by_the_controller(scenario, s
 
 
 @pytest.mark.parametrize("i, j", [(0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)])
-@pytest.mark.parametrize("upper", [True, False])
-def test_an_information_matrix_asymmetric_in_any_one_pair_is_refused_by_the_controller(scenario, i, j, upper):
-    """Only one triangle holds the entry (the other 0), so neither the difference nor its size can hide it."""
+@pytest.mark.parametrize("how", ["upper", "lower", "antisymmetric"])
+def test_an_information_matrix_asymmetric_in_any_one_pair_is_refused_by_the_controller(scenario, i, j, how):
+    """One triangle holds the entry (the other 0), or the two hold opposite values, so neither the
+    difference, its size, a product nor a sum of the pair can hide it."""
     from uavtrack.core.errors import ConfigError
 
     problem = make_problem(scenario)
     x, m, _ = instance(scenario)
     Y = np.diag([4e-2, 2.0, 3e-2, 1.0])
-    Y[(i, j) if upper else (j, i)] = 1e-3                         # symmetric part stays positive definite
+    Y[(i, j) if how != "lower" else (j, i)] = 1e-3                # symmetric part stays positive definite
+    if how == "antisymmetric":
+        Y[j, i] = -1e-3
     with pytest.raises(ConfigError, match="symmetric positive-definite"):
         NMPCController(problem, Recorder(problem)).compute(0.0, x, m, Y)
     Y = 0.5 * (Y + Y.T)                                           # the symmetric one is planned for
@@ -392,7 +400,8 @@ def test_an_information_matrix_that_is_not_positive_definite_is_refused_by_the_c
 
     problem = make_problem(scenario)
     x, m, _ = instance(scenario)
-    for Y in (np.diag([1.0, 1.0, -1e-3, 1.0]), np.diag([1.0, 0.0, 1.0, 1.0]), np.full((4, 4), np.nan)):
+    big_coupling = np.full((4, 4), 20.0) - 19.0 * np.eye(4)          # symmetric, eigenvalues 61 and -19
+    for Y in (np.diag([1.0, 1.0, -1e-3, 1.0]), np.diag([1.0, 0.0, 1.0, 1.0]), np.full((4, 4), np.nan), big_coupling):
         with pytest.raises(ConfigError, match="symmetric positive-definite"):
             NMPCController(problem, Recorder(problem)).compute(0.0, x, m, Y)
 
@@ -451,6 +460,55 @@ def test_a_solver_that_raises_reports_the_time_it_took(scenario):
     wall = time.perf_counter() - t0
     assert stats.fallback and stats.status == "error: ZeroDivisionError: division by zero"
     assert 0.02 <= stats.solve_time <= wall and stats.iterations == 0
+
+
+class PrepareMethodOnly(Recorder):
+    """A backend with a ``prepare`` method that does not declare ``prepares``."""
+
+    def __init__(self, problem, **kw):
+        self.prepared = []
+        super().__init__(problem, **kw)
+
+    def prepare(self, instance, warm):
+        self.prepared.append(instance)
+
+
+class PrepareDeclaredOff(PrepareMethodOnly):
+    prepares = False
+
+
+@pytest.mark.parametrize("kind", [PrepareMethodOnly, PrepareDeclaredOff])
+def test_a_backend_with_a_prepare_method_is_prepared_only_if_it_declares_prepares(scenario, kind):
+    problem = make_problem(scenario)
+    backend = kind(problem)
+    ctrl = NMPCController(problem, backend)
+    x, m, Y = instance(scenario)
+    ctrl.compute(0.0, x, m, Y)
+    ctrl.prepare()
+    ctrl.reset()
+    assert backend.prepared == []
+
+
+def test_a_uav_far_from_the_estimate_along_one_axis_is_not_over_it(scenario):
+    problem = make_problem(scenario)
+    backend = Recorder(problem)
+    x, m, Y = instance(scenario)
+    m = m.copy()
+    m[[0, 2]] = [x[0, 0], 2000.0]                                    # UAV 1 right below it, 2 km off in y
+    x[0, 1] = 2.0
+    _, stats = NMPCController(problem, backend).compute(0.0, x, m, Y)
+    assert stats.success and len(backend.warm_starts) == 1
+
+
+def test_a_solve_that_takes_exactly_the_time_limit_is_accepted(scenario):
+    problem = make_problem(scenario, time_limit=0.25)
+    backend = Recorder(problem, script=[{"solve_time": 0.25}, {"solve_time": 0.2500001}])
+    ctrl = NMPCController(problem, backend)
+    x, m, Y = instance(scenario)
+    _, first = ctrl.compute(0.0, x, m, Y)
+    _, second = ctrl.compute(0.5, x, m, Y)
+    assert first.success and not first.fallback
+    assert second.fallback and second.status == "time_limit"
 
 
 def test_after_a_fallback_nothing_is_prepared(scenario):
