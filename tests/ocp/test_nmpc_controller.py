@@ -9,6 +9,7 @@ fallbacks and their clipping. Every expected value is written out from the docum
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 import pytest
@@ -323,6 +324,7 @@ def test_a_failed_normalization_falls_back_without_calling_the_solver(scenario):
     backend = Recorder(problem, probes=[10.0, np.nan, 9.0, 10.0, 10.0])
     (u, stats), = run(NMPCController(problem, backend), scenario, 1)
     assert stats.fallback and stats.status.startswith("normalization failed") and stats.iterations == 0
+    assert stats.solve_time == 0.0
     assert backend.warm_starts == []
     np.testing.assert_array_equal(u, [[100.0, 0.0], [100.0, 0.0]])
 
@@ -395,6 +397,43 @@ def test_an_information_matrix_asymmetric_in_any_one_pair_is_refused_by_the_cont
     assert stats.success
 
 
+@pytest.mark.parametrize("pair, twin", [((0, 1), (0, 0)), ((1, 2), (2, 2)), ((1, 2), (1, 1)), ((0, 3), (3, 3)),
+                                        ((2, 3), (2, 2))])
+def test_an_asymmetric_pair_is_refused_even_where_one_of_its_entries_equals_a_diagonal_entry(scenario, pair, twin):
+    """Y[j, i] = Y[twin] = 1 and Y[i, j] = 1.001: a check comparing the pair with the diagonal entry
+    instead of its mirror sees no asymmetry."""
+    from uavtrack.core.errors import ConfigError
+
+    problem = make_problem(scenario)
+    x, m, _ = instance(scenario)
+    i, j = pair
+    Y = np.diag([10.0, 10.0, 10.0, 10.0])
+    Y[twin] = 1.0
+    Y[j, i], Y[i, j] = 1.0, 1.001
+    assert np.all(np.linalg.eigvalsh(0.5 * (Y + Y.T)) > 0)
+    with pytest.raises(ConfigError, match="symmetric positive-definite"):
+        NMPCController(problem, Recorder(problem)).compute(0.0, x, m, Y)
+
+
+@pytest.mark.parametrize("shape", [(5, 5), (3, 3), (4, 5), (16,)])
+def test_an_information_matrix_of_another_shape_is_refused_by_the_controller(scenario, shape):
+    from uavtrack.core.errors import ConfigError
+
+    problem = make_problem(scenario)
+    x, m, _ = instance(scenario)
+    Y = np.eye(5)[:shape[0], :shape[-1]] if len(shape) == 2 else np.eye(4).ravel()
+    with pytest.raises(ConfigError, match=r"symmetric positive-definite \(4, 4\)"):
+        NMPCController(problem, Recorder(problem)).compute(0.0, x, m, Y)
+
+
+def test_a_target_mean_whose_entries_sum_to_zero_is_planned_for(scenario):
+    problem = make_problem(scenario)
+    x, _, Y = instance(scenario)
+    m = np.array([5000.0, -3.0, -4997.0, 0.0])
+    _, stats = NMPCController(problem, Recorder(problem)).compute(0.0, x, m, Y)
+    assert stats.success
+
+
 def test_an_information_matrix_that_is_not_positive_definite_is_refused_by_the_controller(scenario):
     from uavtrack.core.errors import ConfigError
 
@@ -432,7 +471,9 @@ def test_prepare_linearizes_at_the_predicted_next_instance_around_the_shifted_pl
     assert len(backend.prepared) == 1
     x, m, Y = instance(scenario)
     ctrl.compute(0.0, x, m, Y)
+    t0 = time.perf_counter()
     ctrl.prepare()
+    wall = time.perf_counter() - t0
     (inst, warm), = backend.prepared[1:]
     x1, m1, Y1 = predict_next_instance(problem, x, backend.plans[0][0], m, Y)
     np.testing.assert_array_equal(inst.uav_state, x1)
@@ -442,7 +483,7 @@ def test_prepare_linearizes_at_the_predicted_next_instance_around_the_shifted_pl
     assert warm.data == ("shifted", ("warm", 0))
     _, stats = ctrl.compute(0.5, x1, m1, Y1)                       # the feedback: shifted once, not twice
     np.testing.assert_array_equal(backend.warm_starts[1].plan, shifted(backend.plans[0], 1))
-    assert stats.extra["prepare_time"] >= 0.0
+    assert 0.0 <= stats.extra["prepare_time"] <= wall
     _, stats = ctrl.compute(1.0, x1, m1, Y1)                       # no preparation in between
     assert "prepare_time" not in stats.extra
     ctrl.reset()
