@@ -407,12 +407,13 @@ def test_an_asymmetric_pair_is_refused_even_where_one_of_its_entries_equals_a_di
     problem = make_problem(scenario)
     x, m, _ = instance(scenario)
     i, j = pair
-    Y = np.diag([10.0, 10.0, 10.0, 10.0])
-    Y[twin] = 1.0
-    Y[j, i], Y[i, j] = 1.0, 1.001
-    assert np.all(np.linalg.eigvalsh(0.5 * (Y + Y.T)) > 0)
-    with pytest.raises(ConfigError, match="symmetric positive-definite"):
-        NMPCController(problem, Recorder(problem)).compute(0.0, x, m, Y)
+    for a, b in ((i, j), (j, i)):
+        Y = np.diag([10.0, 10.0, 10.0, 10.0])
+        Y[twin] = 1.0
+        Y[b, a], Y[a, b] = 1.0, 1.001
+        assert np.all(np.linalg.eigvalsh(0.5 * (Y + Y.T)) > 0)
+        with pytest.raises(ConfigError, match="symmetric positive-definite"):
+            NMPCController(problem, Recorder(problem)).compute(0.0, x, m, Y)
 
 
 @pytest.mark.parametrize("shape", [(5, 5), (3, 3), (4, 5), (16,)])
@@ -424,6 +425,11 @@ def test_an_information_matrix_of_another_shape_is_refused_by_the_controller(sce
     Y = np.eye(5)[:shape[0], :shape[-1]] if len(shape) == 2 else np.eye(4).ravel()
     with pytest.raises(ConfigError, match=r"symmetric positive-definite \(4, 4\)"):
         NMPCController(problem, Recorder(problem)).compute(0.0, x, m, Y)
+    # a 5 x 5 SPD matrix whose raveled entries at the 4 x 4 mirror positions agree pairwise
+    Y5 = np.diag([10.0, 1.0, 1.0, 10.0, 10.0])
+    Y5[0, 3] = Y5[3, 0] = Y5[1, 4] = Y5[4, 1] = 1.0
+    with pytest.raises(ConfigError, match=r"symmetric positive-definite \(4, 4\)"):
+        NMPCController(problem, Recorder(problem)).compute(0.0, x, m, Y5)
 
 
 def test_a_target_mean_whose_entries_sum_to_zero_is_planned_for(scenario):
