@@ -55,12 +55,14 @@ TARGETS: dict[str, tuple[str, ...]] = {
     "estimation/geometry.py": (f"{_E}/test_geometry.py", f"{_E}/test_sensors.py"),
     "estimation/consistency.py": (f"{_E}/test_consistency.py",),
     "estimation/pcrb.py": (f"{_E}/test_pcrb.py",),
-    "ocp/problem.py": (f"{_O}/test_transcription_layout.py", f"{_O}/test_nmpc_controller.py", f"{_O}/test_nmpc_prediction.py", f"{_O}/test_problem.py"),
+    "ocp/problem.py": (f"{_O}/test_problem.py", f"{_O}/test_transcription_layout.py", f"{_O}/test_nmpc_controller.py",
+                       f"{_O}/test_nmpc_prediction.py"),
     "ocp/prediction.py": (f"{_O}/test_nmpc_prediction.py", f"{_O}/test_nmpc_controller.py",
                           f"{_O}/test_gradient_backend.py"),
     "ocp/backends/gradient/costate.py": (f"{_O}/test_gradient_backend.py",),
     # changed by the real-time work: run last
-    "ocp/backends/casadi/transcription.py": (f"{_O}/test_transcription_layout.py", f"{_O}/test_nmpc_prediction.py", f"{_O}/test_nmpc_backends.py"),
+    "ocp/backends/casadi/transcription.py": (f"{_O}/test_transcription_layout.py", f"{_O}/test_nmpc_prediction.py",
+                                             f"{_O}/test_nmpc_backends.py"),
     "ocp/nmpc_controller.py": (f"{_O}/test_nmpc_controller.py", f"{_O}/test_nmpc_fallback.py"),
 }
 
