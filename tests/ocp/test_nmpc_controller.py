@@ -397,8 +397,8 @@ def test_an_information_matrix_asymmetric_in_any_one_pair_is_refused_by_the_cont
     assert stats.success
 
 
-@pytest.mark.parametrize("pair, twin", [((0, 1), (0, 0)), ((1, 2), (2, 2)), ((1, 2), (1, 1)), ((0, 3), (3, 3)),
-                                        ((2, 3), (2, 2))])
+@pytest.mark.parametrize("pair, twin", [((i, j), t) for i, j in [(0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)]
+                                        for t in ((i, i), (j, j))])
 def test_an_asymmetric_pair_is_refused_even_where_one_of_its_entries_equals_a_diagonal_entry(scenario, pair, twin):
     """Y[j, i] = Y[twin] = 1 and Y[i, j] = 1.001: a check comparing the pair with the diagonal entry
     instead of its mirror sees no asymmetry."""
@@ -446,7 +446,8 @@ def test_an_information_matrix_that_is_not_positive_definite_is_refused_by_the_c
     problem = make_problem(scenario)
     x, m, _ = instance(scenario)
     big_coupling = np.full((4, 4), 20.0) - 19.0 * np.eye(4)          # symmetric, eigenvalues 61 and -19
-    for Y in (np.diag([1.0, 1.0, -1e-3, 1.0]), np.diag([1.0, 0.0, 1.0, 1.0]), np.full((4, 4), np.nan), big_coupling):
+    for Y in (np.diag([1.0, 1.0, -1e-3, 1.0]), np.diag([1.0, 0.0, 1.0, 1.0]), np.full((4, 4), np.nan), big_coupling,
+              -np.eye(4), np.diag([np.inf, 1.0, 1.0, 1.0])):
         with pytest.raises(ConfigError, match="symmetric positive-definite"):
             NMPCController(problem, Recorder(problem)).compute(0.0, x, m, Y)
 
@@ -606,3 +607,66 @@ def test_a_closed_loop_with_move_blocking_flies_the_first_stage_of_every_plan(sc
         if k:
             np.testing.assert_array_equal(backend.warm_starts[k], backend.plans[k - 1])   # not yet shifted
     assert problem.plan_in_bounds(np.array(backend.plans), tol=1e-9)
+
+
+def test_an_asymmetry_below_1e_9_in_absolute_terms_but_above_it_relative_to_a_small_matrix_is_refused(scenario):
+    """The symmetry tolerance is relative to the largest entry, whatever its size (here 1e-6)."""
+    from uavtrack.core.errors import ConfigError
+
+    problem = make_problem(scenario)
+    x, m, _ = instance(scenario)
+    Y = np.diag([1e-6, 1e-6, 1e-6, 1e-6])
+    Y[0, 1], Y[1, 0] = 1e-8, 1e-8 + 1e-12                        # 1e-12 absolute, 1e-6 relative
+    with pytest.raises(ConfigError, match="symmetric positive-definite"):
+        NMPCController(problem, Recorder(problem)).compute(0.0, x, m, Y)
+
+
+@pytest.mark.parametrize("scale", [1e-6, 1.0, 1e3])
+def test_a_valid_instance_is_accepted_without_the_problems_slower_check(scenario, monkeypatch, scale):
+    """The controller's own checks accept every valid instance (symmetric to 1e-9 relative, at any
+    scale) without calling ``TrackingProblem.check_instance``, which is there for the error message."""
+    problem = make_problem(scenario)
+    x, m, _ = instance(scenario)
+    Y = scale * np.array([[4.0, 1.0, 0.5, 0.0], [1.0, 3.0, 0.0, 0.2], [0.5, 0.0, 2.0, 0.1], [0.0, 0.2, 0.1, 1.0]])
+    Y[2, 0] += 0.4e-9 * 4.0 * scale                              # asymmetric by 0.4e-9 of the largest entry
+    calls = []
+    monkeypatch.setattr(TrackingProblem, "check_instance", lambda self, *a: calls.append(a))
+    ctrl = NMPCController(problem, Recorder(problem))
+    _, stats = ctrl.compute(0.0, x, m, Y)
+    _, stats2 = ctrl.compute(0.5, x, m, 0.5 * (Y + Y.T))
+    assert stats.success and stats2.success
+    assert calls == []
+
+
+def test_a_uav_over_the_target_off_both_axes_is_found_and_nothing_is_timed(scenario):
+    problem = make_problem(scenario)
+    backend = Recorder(problem)
+    x, m, Y = instance(scenario)
+    x[0, :2] = [3000.0, -4000.0]
+    m = m.copy()
+    m[[0, 2]] = [3000.3, -4000.4]                                 # 0.5 m from UAV 1; floor 1 m
+    _, stats = NMPCController(problem, backend).compute(0.0, x, m, Y)
+    assert stats.fallback and stats.status.startswith("UAV 1 over the target")
+    assert stats.solve_time == 0.0 and stats.iterations == 0 and backend.warm_starts == []
+
+
+def test_a_uav_exactly_at_its_planning_floor_is_not_over_the_target(scenario):
+    problem = make_problem(scenario)
+    floor = float(problem.sensors[0].planning_min_range)
+    backend = Recorder(problem)
+    x, m, Y = instance(scenario)
+    x[0, :2] = [3000.0, -4000.0]
+    m = m.copy()
+    m[[0, 2]] = [3000.0 + floor, -4000.0]                         # the distance is the floor, exactly
+    assert math.hypot(x[0, 0] - m[0], x[0, 1] - m[2]) == floor
+    _, stats = NMPCController(problem, backend).compute(0.0, x, m, Y)
+    assert stats.success and len(backend.warm_starts) == 1
+
+
+def test_a_long_failure_message_is_kept_to_its_first_120_characters(scenario):
+    problem = make_problem(scenario)
+    ctrl = NMPCController(problem, Recorder(problem, script=[RuntimeError("x" * 300)]))
+    x, m, Y = instance(scenario)
+    _, stats = ctrl.compute(0.0, x, m, Y)
+    expected = ("error: RuntimeError: " + "x" * 300)[:120]
+    assert stats.fallback and stats.status == expected and len(expected) == 120
