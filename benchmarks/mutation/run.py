@@ -26,6 +26,7 @@ import subprocess
 import sys
 import tarfile
 import tempfile
+import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
@@ -81,12 +82,20 @@ def export_tree(dest: Path) -> str:
     return commit
 
 
-def config_text(module: str, tests: tuple[str, ...], timeout: float) -> str:
+PRELOAD = Path(__file__).resolve().with_name("preload.py")
+
+
+def config_text(module: str, tests: tuple[str, ...], timeout: float, socket_path: Path | None = None) -> str:
     existing = " ".join(t for t in tests)
     # plain asserts: without a bytecode cache (PYTHONDONTWRITEBYTECODE) pytest would rewrite every
     # test module's asserts again for each mutant, about 3 s of a 5-10 s run
-    pytest = (f"{shlex.quote(sys.executable)} -m pytest -x -q -p no:cacheprovider -p no:hypothesispytest "
-              f"-p no:xdist --assert=plain -o addopts= -m 'not slow' {existing}")
+    args = (f"-x -q -p no:cacheprovider -p no:hypothesispytest -p no:xdist --assert=plain -o addopts= "
+            f"-m 'not slow' {existing}")
+    python = shlex.quote(sys.executable)
+    if socket_path is None:
+        pytest = f"{python} -m pytest {args}"
+    else:   # through the preloading server (preload.py): the same pytest run, without 2 s of imports
+        pytest = f"{python} {shlex.quote(str(PRELOAD))} run {shlex.quote(str(socket_path))} -- {args}"
     excluded = ", ".join(json.dumps(e) for e in EXCLUDED_OPERATORS)
     return (f'[cosmic-ray]\nmodule-path = "{module}"\ntimeout = {timeout}\nexcluded-modules = []\n'
             f'test-command = "{pytest}"\n\n[cosmic-ray.distributor]\nname = "local"\n\n'
@@ -97,17 +106,50 @@ def cosmic(*args, cwd: Path, env: dict) -> None:
     subprocess.run([sys.executable, "-m", "cosmic_ray.cli", *args], cwd=cwd, env=env, check=True)
 
 
-def run_module(module: str, tree: Path, out: Path, timeout: float, env: dict) -> None:
+def restore_module(module: str, tree: Path, out: Path) -> None:
+    """Put the committed text of ``module`` back into ``tree`` if a mutant is still in it.
+
+    Cosmic Ray writes each mutant into the module and restores it after the test run; a run
+    stopped in between (Ctrl-C, a killed job) leaves the mutant behind, and every later mutant of
+    the resumed session would be tested on top of it (the stopped mutant itself has no result and
+    runs again).
+    """
+    commit = (out / "commit.txt").read_text().strip()
+    original = subprocess.run(["git", "show", f"{commit}:{module}"], cwd=REPO, capture_output=True,
+                              check=True).stdout
+    path = tree / module
+    if path.read_bytes() != original:
+        path.write_bytes(original)
+        print(f"restored {module} in {tree}: an interrupted run had left a mutant in it", flush=True)
+
+
+def run_module(module: str, tree: Path, out: Path, timeout: float, env: dict, preload: bool = True) -> None:
     tests = tuple(t for t in TARGETS[module] if (tree / t).exists())
     name = module.replace("/", ".")
     cfg = out / f"{name}.toml"
-    cfg.write_text(config_text(module, tests, timeout))
+    socket_path = Path(tempfile.mkdtemp(prefix="uavtrack-mut-")) / "pytest.sock" if preload else None
+    cfg.write_text(config_text(module, tests, timeout, socket_path))
     session = out / f"{name}.sqlite"
     if not session.exists():
         cosmic("init", str(cfg), str(session), cwd=tree, env=env)
         subprocess.run([sys.executable, "-m", "cosmic_ray.tools.filters.operators_filter", str(session), str(cfg)],
                        cwd=tree, env=env, check=True)
-    cosmic("exec", str(cfg), str(session), cwd=tree, env=env)
+    restore_module(module, tree, out)
+    server = None
+    if socket_path is not None:
+        server = subprocess.Popen([sys.executable, str(PRELOAD), "serve", str(socket_path)], cwd=tree, env=env)
+        for _ in range(600):                       # up to 60 s for its imports
+            if socket_path.exists() or server.poll() is not None:
+                break
+            time.sleep(0.1)
+    try:
+        cosmic("exec", str(cfg), str(session), cwd=tree, env=env)
+    finally:
+        if server is not None:
+            server.terminate()
+            server.wait()
+            socket_path.unlink(missing_ok=True)
+            socket_path.parent.rmdir()
 
 
 def summarize(out: Path) -> dict:
@@ -135,6 +177,9 @@ def main(argv=None) -> int:
     p.add_argument("--out", required=True, type=Path, help="directory for the sessions and summary.json")
     p.add_argument("--timeout", type=float, default=300.0, help="s per mutant's test run (default 300)")
     p.add_argument("--report", action="store_true", help="only summarize the sessions in --out")
+    p.add_argument("--no-preload", action="store_true",
+                   help="start every mutant's pytest in a fresh interpreter instead of forking it from a "
+                        "server that has the third-party packages imported (preload.py)")
     args = p.parse_args(argv)
     out = args.out.resolve()
     out.mkdir(parents=True, exist_ok=True)
@@ -150,7 +195,7 @@ def main(argv=None) -> int:
                "PYTHONPATH": str(tree)}
         for module in args.modules or list(TARGETS):
             print(f"== {module} (commit {(out / 'commit.txt').read_text().strip()[:12]})", flush=True)
-            run_module(module, tree, out, args.timeout, env)
+            run_module(module, tree, out, args.timeout, env, preload=not args.no_preload)
     summary = summarize(out)
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     print(f"{'module':40s} {'mutants':>8s} {'killed':>7s} {'survived':>8s} {'pending':>7s} {'score':>6s}")
