@@ -22,6 +22,7 @@ import select
 import signal
 import socket
 import sys
+import tempfile
 
 PRELOADED = ("numpy", "scipy.linalg", "scipy.stats", "scipy.special", "scipy.optimize", "casadi", "pydantic",
              "pytest", "_pytest.python", "_pytest.runner")
@@ -32,11 +33,13 @@ def _run_pytest(args: list[str]) -> int:
     return int(pytest.main(args))
 
 
-def _child(args: list[str], cwd: str) -> None:
+OUTPUT_TAIL = 4000   # bytes of the child's output passed back (Cosmic Ray stores it with the result)
+
+
+def _child(args: list[str], cwd: str, log: int) -> None:
     os.setpgrp()                                   # its own group: a time-out kills everything it started
-    devnull = os.open(os.devnull, os.O_WRONLY)
-    os.dup2(devnull, 1)
-    os.dup2(devnull, 2)
+    os.dup2(log, 1)
+    os.dup2(log, 2)
     os.chdir(cwd)
     sys.path[0] = cwd                              # as ``python -m pytest`` run in ``cwd`` has it
     code = 3
@@ -70,17 +73,23 @@ def serve(path: str) -> None:
 
 def _handle(conn: socket.socket, server: socket.socket) -> None:
     request = json.loads(conn.makefile("r").readline())
-    pid = os.fork()
-    if pid == 0:
-        server.close()
-        conn.close()
-        _child(request["args"], request["cwd"])
+    with tempfile.TemporaryFile() as log:
+        pid = os.fork()
+        if pid == 0:
+            server.close()
+            conn.close()
+            _child(request["args"], request["cwd"], log.fileno())
+        _wait(pid, conn, log)
+
+
+def _wait(pid: int, conn: socket.socket, log) -> None:
     while True:
         done, status = os.waitpid(pid, os.WNOHANG)
         if done:
             code = os.waitstatus_to_exitcode(status)
+            log.seek(max(log.seek(0, os.SEEK_END) - OUTPUT_TAIL, 0))
             try:
-                conn.sendall(f"{code}\n".encode())
+                conn.sendall(f"{code}\n".encode() + log.read())
             except OSError:
                 pass
             return
@@ -103,7 +112,11 @@ def run(path: str, args: list[str]) -> int:
         return _run_pytest(args)
     with client:
         client.sendall((json.dumps({"args": args, "cwd": os.getcwd()}) + "\n").encode())
-        reply = client.makefile("r").readline().strip()
+        stream = client.makefile("rb")
+        reply = stream.readline().decode().strip()
+        output = stream.read()
+    sys.stdout.buffer.write(output)
+    sys.stdout.flush()
     if not reply:                                                # the server died: run here
         sys.path[0] = os.getcwd()
         return _run_pytest(args)
