@@ -68,9 +68,12 @@ def test_the_forward_pass_is_a_value_that_cannot_be_changed(scenario):
     problem = make_problem(scenario)
     model = CostateModel(problem)
     x, m, Y, plan = instance(problem, 1)
-    fwd = model.forward(model.prepare(x, m, Y), plan)
+    ctx = model.prepare(x, m, Y)
+    fwd = model.forward(ctx, plan)
     with pytest.raises(dataclasses.FrozenInstanceError):
         fwd.J = 0.0
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        ctx.P0 = np.eye(4)
 
 
 @pytest.mark.parametrize("change", [(1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1)])
@@ -135,9 +138,48 @@ def test_a_batch_of_plans_gives_each_plans_adjoint_and_gradient(scenario, mode, 
     lam = model.information_adjoint(batch, mode)
     grad = model.gradient(ctx, batch, mode)
     assert lam.shape == (3, problem.n_samples, 4, 4) and grad.shape == plans.shape
+    for name in ("information", "predicted", "covariance"):
+        A = getattr(batch, name)
+        assert np.array_equal(A, np.swapaxes(A, -1, -2)), name
     for b in range(3):
         single = model.forward(ctx, plans[b])
         np.testing.assert_allclose(lam[b], model.information_adjoint(single, mode), rtol=1e-12, atol=0)
         np.testing.assert_allclose(grad[b], model.gradient(ctx, single, mode), rtol=1e-10,
                                    atol=1e-12 * np.max(np.abs(grad[b])))
         np.testing.assert_allclose(batch.select(b).J, single.J, rtol=1e-13)
+
+
+@pytest.mark.parametrize("mode", ["adjoint", "total", "Exact", ""])
+def test_an_unknown_gradient_mode_is_refused_naming_the_allowed_ones(scenario, mode):
+    """Modes that sort before and after both known ones, and a case variant."""
+    problem = make_problem(scenario)
+    model = CostateModel(problem)
+    x, m, Y, plan = instance(problem, 7)
+    ctx = model.prepare(x, m, Y)
+    fwd = model.forward(ctx, plan)
+    with pytest.raises(ValueError, match=f"gradient mode '{mode}' is unknown; allowed: paper, exact"):
+        model.gradient(ctx, fwd, mode)
+
+
+def test_a_mode_spelled_in_a_string_built_at_run_time_is_the_same_mode(scenario):
+    """Modes are compared by value: a string read from a file is not the literal's object."""
+    problem = make_problem(scenario)
+    model = CostateModel(problem)
+    x, m, Y, plan = instance(problem, 8)
+    ctx = model.prepare(x, m, Y)
+    fwd = model.forward(ctx, plan)
+    for mode in ("exact", "paper"):
+        built = "".join(list(mode))
+        assert built == mode and built is not mode
+        np.testing.assert_array_equal(model.gradient(ctx, fwd, built), model.gradient(ctx, fwd, mode))
+
+
+def test_an_information_matrix_that_is_not_positive_definite_stops_the_logdet_objective(scenario):
+    """-log det Y is defined only for positive-definite Y: a prediction from an indefinite prior
+    raises instead of returning the log of |det Y|."""
+    problem = make_problem(scenario, objective="logdet")
+    model = CostateModel(problem)
+    x, m, _, plan = instance(problem, 9)
+    Y = np.diag([1e-2, 1e-1, -1e-2, 1e-1])                       # det < 0
+    with pytest.raises(FloatingPointError, match="lost positive definiteness"):
+        model.forward(model.prepare(x, m, Y), plan)

@@ -234,3 +234,28 @@ def test_shift_stages_moves_every_block_one_stage_earlier_and_keeps_the_last(two
     out = tr.shift_stages(v, blocks)
     np.testing.assert_array_equal(out, [0, 4, 5, 3, 7, 8, 6, 7, 8, 9])
     np.testing.assert_array_equal(v, np.arange(10.0))        # the input is left alone
+
+
+@pytest.mark.parametrize("n, fatrop", [(1, True), (3, False)])
+def test_the_covariance_kept_as_an_expression_gives_the_lifted_objective(two, n, fatrop):
+    """``lift_covariance=False`` (docs/nmpc.md: the condensed-covariance variant) has no covariance
+    in its states and, at the same plan, the raw objective J of the lifted transcription and of the
+    numpy prediction (eq. 19)."""
+    from uavtrack.ocp import prediction as pr
+
+    problem = _problem(two, n=n, horizon=4, stage_span=2)
+    lifted = LiftedTranscription(problem, fatrop_layout=fatrop)
+    kept = LiftedTranscription(problem, fatrop_layout=fatrop, lift_covariance=False)
+    assert kept.ncov == 0 and kept.ns == n * 5 + (2 * n if fatrop else 0)
+    rng = np.random.default_rng(11 + n)
+    x = _state(n, rng)
+    m = np.array([3000.0, 5.0, 2000.0, -3.0])
+    Y = np.linalg.inv(np.diag([400.0, 4.0, 300.0, 2.0]))
+    plan = problem.control_lower + rng.random((4, n, 2)) * problem.control_range
+    J_ref = float(pr.predict(problem, x, plan, m, Y).stage_cost.sum())
+    for tr in (lifted, kept):
+        p = tr.parameters(x, m, Y)
+        w = np.asarray(tr.initial_guess(p, plan)).ravel()
+        assert w.size == tr.layout.n_w == tr.nlp["x"].numel()
+        assert np.max(np.abs(np.asarray(tr.constraint_fn(w, p)).ravel()[tr.equality])) < 1e-9
+        assert float(tr.raw_objective_fn(w, p)) == pytest.approx(J_ref, rel=1e-9)
