@@ -225,6 +225,9 @@ def test_deviation_scaling_by_hand(two):
     covs[1:, 1] = 5.0
     _, eps = tr.deviation_scaling(covs)
     np.testing.assert_allclose(eps, [2e-12, 5e-12, 2e-12, 2e-12], rtol=1e-15)
+    covs *= 1e-6                                              # entries below 1: the floor follows them down
+    _, eps = tr.deviation_scaling(covs)
+    np.testing.assert_allclose(eps, [2e-18, 5e-18, 2e-18, 2e-18], rtol=1e-15)
 
 
 def test_shift_stages_moves_every_block_one_stage_earlier_and_keeps_the_last(two):
@@ -259,3 +262,26 @@ def test_the_covariance_kept_as_an_expression_gives_the_lifted_objective(two, n,
         assert w.size == tr.layout.n_w == tr.nlp["x"].numel()
         assert np.max(np.abs(np.asarray(tr.constraint_fn(w, p)).ravel()[tr.equality])) < 1e-9
         assert float(tr.raw_objective_fn(w, p)) == pytest.approx(J_ref, rel=1e-9)
+
+
+@pytest.mark.parametrize("standoff", [0.5, 1.0, 250.0])
+def test_a_standoff_of_any_positive_size_gets_its_rows_scaled_by_it(two, standoff):
+    """One row per UAV and steered sample, the squared distance to the predicted target over the
+    squared standoff (bound 1), however small the standoff."""
+    problem = _problem(two, n=2, horizon=5, min_standoff=standoff, min_separation=0.0)
+    tr = LiftedTranscription(problem)
+    rng = np.random.default_rng(23)
+    x = _state(2, rng)
+    m = np.array([3000.0, 5.0, 2000.0, -3.0])
+    plan = problem.control_lower + rng.random((5, 2, 2)) * problem.control_range
+    p = tr.parameters(x, m, np.eye(4) * 1e-2)
+    w = np.asarray(tr.initial_guess(p, plan)).ravel()
+    g = np.asarray(tr.constraint_fn(w, p)).ravel()
+    X = tr.lifted_uav_states(w, p, x)
+    rows = [(r, j, i) for r, (kind, j, i) in enumerate(tr.g_keys) if kind == "path"]
+    assert len(rows) == 2 * (5 - 2)
+    F = problem.target_model.F
+    for r, j, i in rows:
+        target = np.linalg.matrix_power(F, j) @ m
+        d2 = float((X[j, i, 0] - target[0]) ** 2 + (X[j, i, 1] - target[2]) ** 2)
+        assert g[r] == pytest.approx(d2 / standoff**2, rel=1e-9)

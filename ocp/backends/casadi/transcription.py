@@ -370,8 +370,6 @@ class LiftedTranscription:
         U = ca.SX.sym("U", N * 2 * n)
         s_k = s0_par
         parts = [s_k] if self.fatrop_layout else []
-        if self.fatrop_layout:
-            s_k = s0_par
         P_carry = P0
         for k in range(N):
             u_k = U[k * 2 * n:(k + 1) * 2 * n]
