@@ -1,0 +1,109 @@
+"""The linearization and gate shared by both filters, against expectations written out by hand.
+
+The innovation covariance of eq. (6)-(9) is built here from the geometry alone,
+``H = [[dx/r, dy/r], [-dy/r^2, dx/r^2]]`` on the position block and
+``S = H P_pos H^T + R``, and the gate's verdict is checked on both sides of its chi-square
+threshold with a prior whose position block is correlated and whose other entries all differ, so
+that reading a wrong entry of P, or a wrong term of ``nu^T S^-1 nu``, moves a measurement across it.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.stats import chi2
+
+from uavtrack.estimation.innovations import MeasurementStatus, linearize_measurements
+from uavtrack.estimation.sensors import SensorModel
+
+GATE = 0.99
+TARGET = np.array([4000.0, 3.0, -2500.0, 1.5])
+# SPD, every entry distinct; position block [[P00, P02], [P20, P22]] = [[900, 500], [500, 700]]
+P = np.array([[900.0, 11.0, 500.0, 13.0],
+              [11.0, 40.0, 17.0, 19.0],
+              [500.0, 17.0, 700.0, 23.0],
+              [13.0, 19.0, 23.0, 30.0]])
+
+
+def sensor(kind: str) -> SensorModel:
+    return SensorModel(kind=kind, sigma_range=25.0, sigma_bearing_deg=0.5, min_range=50.0)
+
+
+def by_hand(kind: str, uav: np.ndarray):
+    """(h, S) of one sensor kind at the prior mean TARGET, written out from the geometry."""
+    dx, dy = TARGET[0] - uav[0], TARGET[2] - uav[1]
+    r = math.hypot(dx, dy)
+    rows, h, var = [], [], []
+    if kind in ("range_bearing", "range"):
+        rows.append([dx / r, dy / r]); h.append(r); var.append(25.0 ** 2)
+    if kind in ("range_bearing", "bearing"):
+        rows.append([-dy / r**2, dx / r**2]); h.append(math.atan2(dy, dx)); var.append(math.radians(0.5) ** 2)
+    H = np.array(rows)
+    Ppos = P[np.ix_([0, 2], [0, 2])]
+    return np.array(h), H @ Ppos @ H.T + np.diag(var)
+
+
+def z_at(kind: str, uav: np.ndarray, d2: float, direction: np.ndarray) -> np.ndarray:
+    """A measurement row [range, bearing] whose innovation has Mahalanobis distance^2 ``d2``."""
+    h, S = by_hand(kind, uav)
+    nu = direction[:h.size] / math.sqrt(direction[:h.size] @ np.linalg.solve(S, direction[:h.size])) * math.sqrt(d2)
+    z = np.full(2, np.nan)
+    cols = {"range_bearing": [0, 1], "range": [0], "bearing": [1]}[kind]
+    z[cols] = h + nu
+    return z
+
+
+def test_the_status_codes_are_the_stored_ones():
+    """The codes are written to results files as int8 (the README's table of `measurement_status`): they must not move."""
+    assert {s.name: int(s) for s in MeasurementStatus} == {
+        "USED": 0, "MISSING": 1, "NON_FINITE": 2, "GATED": 3, "TOO_CLOSE": 4, "BEYOND_HORIZON": 5}
+
+
+@pytest.mark.parametrize("kind", ["range_bearing", "range", "bearing"])
+@pytest.mark.parametrize("direction", [(1.0, 0.7), (1.0, -0.7), (-0.3, 1.0)])
+def test_the_gate_accepts_just_inside_its_threshold_and_rejects_just_outside(kind, direction):
+    uav = np.array([-3000.0, 1200.0])
+    thr = chi2.ppf(GATE, 2 if kind == "range_bearing" else 1)
+    _, S = by_hand(kind, uav)
+    d = np.asarray(direction)
+    for factor, expected in ((0.98, MeasurementStatus.USED), (1.02, MeasurementStatus.GATED)):
+        z = z_at(kind, uav, factor * thr, d)
+        accepted, status = linearize_measurements((sensor(kind),), z[None], uav[None], TARGET, P, GATE)
+        assert status.tolist() == [expected], (factor, status)
+        assert len(accepted) == (expected == MeasurementStatus.USED)
+    # the accepted measurement carries the hand-made Jacobian (velocity columns zero) and R
+    accepted, _ = linearize_measurements((sensor(kind),), z_at(kind, uav, 0.5 * thr, d)[None], uav[None],
+                                         TARGET, P, GATE)
+    h, _ = by_hand(kind, uav)
+    H = accepted[0].H
+    dx, dy = TARGET[0] - uav[0], TARGET[2] - uav[1]
+    r = math.hypot(dx, dy)
+    expected_rows = {"range": [[dx / r, dy / r]], "bearing": [[-dy / r**2, dx / r**2]],
+                     "range_bearing": [[dx / r, dy / r], [-dy / r**2, dx / r**2]]}[kind]
+    np.testing.assert_allclose(H[:, [0, 2]], expected_rows, rtol=1e-12)
+    assert np.all(H[:, [1, 3]] == 0.0)
+    np.testing.assert_allclose(accepted[0].R_inverse, np.linalg.inv(sensor(kind).R), rtol=1e-15)
+
+
+def test_a_gated_measurement_does_not_stop_the_next_uavs_from_being_fused():
+    uavs = np.array([[-3000.0, 1200.0], [6000.0, -7000.0], [1000.0, 2000.0]])
+    thr = chi2.ppf(GATE, 2)
+    Z = np.stack([z_at("range_bearing", uavs[0], 3.0 * thr, np.array([1.0, 0.2])),
+                  z_at("range_bearing", uavs[1], 0.2 * thr, np.array([1.0, 0.2])),
+                  z_at("range_bearing", uavs[2], 0.3 * thr, np.array([-1.0, 0.5]))])
+    accepted, status = linearize_measurements((sensor("range_bearing"),) * 3, Z, uavs, TARGET, P, GATE)
+    assert status.tolist() == [MeasurementStatus.GATED, MeasurementStatus.USED, MeasurementStatus.USED]
+    assert len(accepted) == 2
+
+
+def test_the_min_range_is_measured_from_the_prior_mean_off_both_axes():
+    """A UAV 40 m from the prior mean (min_range 50 m) is too close; one 60 m away is not, with the
+    target and the UAVs away from both axes."""
+    uavs = np.array([[TARGET[0] - 24.0, TARGET[2] + 32.0], [TARGET[0] + 36.0, TARGET[2] - 48.0]])   # 40 m, 60 m
+    h0, _ = by_hand("range_bearing", uavs[0])
+    h1, _ = by_hand("range_bearing", uavs[1])
+    accepted, status = linearize_measurements((sensor("range_bearing"),) * 2, np.stack([h0, h1]), uavs,
+                                              TARGET, P, None)
+    assert status.tolist() == [MeasurementStatus.TOO_CLOSE, MeasurementStatus.USED]
+    assert len(accepted) == 1
