@@ -45,9 +45,13 @@ def by_hand(kind: str, uav: np.ndarray):
 
 
 def z_at(kind: str, uav: np.ndarray, d2: float, direction: np.ndarray) -> np.ndarray:
-    """A measurement row [range, bearing] whose innovation has Mahalanobis distance^2 ``d2``."""
+    """A measurement row [range, bearing] whose innovation has Mahalanobis distance^2 ``d2``, along
+    ``direction`` in whitened coordinates (nu = C u |u|^-1 sqrt(d2) with S = C C^T), so that range
+    and bearing both carry a share of it and the cross term of S counts."""
     h, S = by_hand(kind, uav)
-    nu = direction[:h.size] / math.sqrt(direction[:h.size] @ np.linalg.solve(S, direction[:h.size])) * math.sqrt(d2)
+    u = direction[:h.size]
+    nu = np.linalg.cholesky(S) @ u / np.linalg.norm(u) * math.sqrt(d2)
+    assert nu @ np.linalg.solve(S, nu) == pytest.approx(d2, rel=1e-12)
     z = np.full(2, np.nan)
     cols = {"range_bearing": [0, 1], "range": [0], "bearing": [1]}[kind]
     z[cols] = h + nu
