@@ -111,3 +111,20 @@ def test_the_min_range_is_measured_from_the_prior_mean_off_both_axes():
                                               TARGET, P, None)
     assert status.tolist() == [MeasurementStatus.TOO_CLOSE, MeasurementStatus.USED]
     assert len(accepted) == 1
+
+
+def test_a_3d_sensor_measures_its_min_range_along_the_slant():
+    """Seen from 1000 m up, a target 30 m away over the ground is 1000 m away along the line of
+    sight: measured (min_range 50 m), where a planar check of the ground distance would refuse it."""
+    from uavtrack.estimation.slant_sensor import SlantSensor
+
+    slant = SlantSensor(sensor("range_bearing"))
+    uav = np.array([TARGET[0] - 18.0, TARGET[2] + 24.0, 1000.0])               # 30 m over the ground
+    z = np.array(slant.measure(TARGET[[0, 2]], uav), dtype=float)
+    accepted, status = linearize_measurements((slant,), z[None], uav[None], TARGET, P, None)
+    assert status.tolist() == [MeasurementStatus.USED] and len(accepted) == 1
+    low = uav.copy()
+    low[2] = 20.0                                                            # 36 m along the slant
+    z = np.array(slant.measure(TARGET[[0, 2]], low), dtype=float)
+    _, status = linearize_measurements((slant,), z[None], low[None], TARGET, P, None)
+    assert status.tolist() == [MeasurementStatus.TOO_CLOSE]
