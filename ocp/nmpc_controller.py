@@ -184,7 +184,9 @@ class NMPCController:
         reason = None
         if not sol.success:
             reason = sol.status or "failed"
-        elif plan.shape != self._shape or not np.isfinite(plan).all():
+        elif plan.shape != self._shape:
+            reason = f"plan of shape {plan.shape}, expected {self._shape}"
+        elif not np.isfinite(plan).all():
             reason = "non-finite plan"
         elif self._time_limit > 0 and sol.solve_time > self._time_limit:
             reason = "time_limit"

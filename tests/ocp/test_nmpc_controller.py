@@ -283,13 +283,15 @@ FAILURES = [
     ({"success": False, "status": "Infeasible_Problem_Detected"}, "Infeasible_Problem_Detected"),
     ({"success": False, "status": ""}, "failed"),
     (lambda plan: {"plan": np.where(np.arange(plan.size).reshape(plan.shape) == 5, np.nan, plan)}, "non-finite plan"),
-    (lambda plan: {"plan": plan[:-1]}, "non-finite plan"),                     # wrong shape
+    (lambda plan: {"plan": plan[:-1]}, "plan of shape (8, 2, 2), expected (9, 2, 2)"),
+    (lambda plan: {"plan": np.concatenate([plan, plan[-1:]])}, "plan of shape (10, 2, 2), expected (9, 2, 2)"),
+    (lambda plan: {"plan": np.concatenate([plan, plan[..., :1]], axis=-1)}, "plan of shape (9, 2, 3), expected"),
     ({"solve_time": 2.0}, "time_limit"),
     (RuntimeError("solver crashed"), "error: RuntimeError: solver crashed"),
 ]
 
 
-@pytest.mark.parametrize("change, status", FAILURES, ids=["failed", "no-status", "nan", "shape", "slow", "raises"])
+@pytest.mark.parametrize("change, status", FAILURES, ids=["failed", "no-status", "nan", "short", "long", "wide", "slow", "raises"])
 def test_a_failed_solve_flies_the_shifted_previous_plan_and_the_next_solve_recovers(scenario, change, status):
     problem = make_problem(scenario, time_limit=1.0)
     backend = Recorder(problem, script=[{}, change, {}])
