@@ -111,6 +111,53 @@ def test_the_min_range_is_measured_from_the_prior_mean_off_both_axes():
                                               TARGET, P, None)
     assert status.tolist() == [MeasurementStatus.TOO_CLOSE, MeasurementStatus.USED]
     assert len(accepted) == 1
+    on_it = np.array([[TARGET[0] + 30.0, TARGET[2] - 40.0]])                     # exactly 50 m: measured
+    h, _ = by_hand("range_bearing", on_it[0])
+    _, status = linearize_measurements((sensor("range_bearing"),), h[None], on_it, TARGET, P, None)
+    assert status.tolist() == [MeasurementStatus.USED]
+
+
+def test_a_linearized_measurement_and_its_noise_matrices_cannot_be_changed():
+    """R and R^-1 are cached per sensor model and shared by every measurement: read-only."""
+    import dataclasses
+
+    uav = np.array([-3000.0, 1200.0])
+    h, _ = by_hand("range_bearing", uav)
+    accepted, _ = linearize_measurements((sensor("range_bearing"),), h[None], uav[None], TARGET, P, GATE)
+    lin = accepted[0]
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        lin.R = np.eye(2)
+    for A in (lin.R, lin.R_inverse):
+        with pytest.raises(ValueError, match="read-only"):
+            A[0, 0] = 1.0
+
+
+def test_a_list_of_sensors_changed_in_place_is_read_again():
+    """Only tuples are remembered between calls: a list may change between them."""
+    uav = np.array([[-3000.0, 1200.0]])
+    sensors = [sensor("range_bearing")]
+    h, _ = by_hand("range_bearing", uav[0])
+    first, _ = linearize_measurements(sensors, h[None], uav, TARGET, P, None)
+    sensors[0] = SensorModel(kind="range_bearing", sigma_range=50.0, sigma_bearing_deg=0.5, min_range=50.0)
+    second, _ = linearize_measurements(sensors, h[None], uav, TARGET, P, None)
+    assert first[0].R[0, 0] == 25.0 ** 2 and second[0].R[0, 0] == 50.0 ** 2
+
+
+class UnhashableSensor(SensorModel):
+    """A sensor model that cannot be a cache key."""
+
+    __hash__ = None
+
+
+def test_an_unhashable_sensor_model_is_linearized_without_the_cache():
+    s = UnhashableSensor(kind="range_bearing", sigma_range=25.0, sigma_bearing_deg=0.5, min_range=50.0)
+    with pytest.raises(TypeError):
+        hash(s)
+    uav = np.array([[-3000.0, 1200.0]])
+    h, _ = by_hand("range_bearing", uav[0])
+    accepted, status = linearize_measurements([s], h[None], uav, TARGET, P, GATE)
+    assert status.tolist() == [MeasurementStatus.USED]
+    np.testing.assert_allclose(accepted[0].R, np.diag([25.0 ** 2, math.radians(0.5) ** 2]), rtol=1e-15)
 
 
 def test_a_3d_sensor_measures_its_min_range_along_the_slant():
