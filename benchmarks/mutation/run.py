@@ -54,7 +54,7 @@ TARGETS: dict[str, tuple[str, ...]] = {
     "estimation/metrics.py": (f"{_E}/test_metrics.py", f"{_E}/test_eif.py", f"{_E}/test_consistency.py"),
     "estimation/mathns.py": (f"{_E}/test_mathns.py", f"{_E}/test_sensors.py", f"{_O}/test_uav_model.py"),
     "estimation/geometry.py": (f"{_E}/test_geometry.py", f"{_E}/test_sensors.py"),
-    "estimation/consistency.py": (f"{_E}/test_consistency.py",),
+    "estimation/consistency.py": (f"{_E}/test_consistency_rules.py", f"{_E}/test_consistency.py"),
     "estimation/pcrb.py": (f"{_E}/test_pcrb.py",),
     "estimation/horizon.py": ("tests/three_d/test_three_d_model.py",),
     "estimation/slant_sensor.py": ("tests/three_d/test_three_d_model.py", "tests/three_d/test_three_d_closed_loop.py"),
