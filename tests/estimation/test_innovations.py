@@ -175,3 +175,19 @@ def test_a_3d_sensor_measures_its_min_range_along_the_slant():
     z = np.array(slant.measure(TARGET[[0, 2]], low), dtype=float)
     _, status = linearize_measurements((slant,), z[None], low[None], TARGET, P, None)
     assert status.tolist() == [MeasurementStatus.TOO_CLOSE]
+
+
+def test_a_3d_sensor_with_elevation_is_gated_on_all_three_components():
+    """A range that agrees with the prediction does not let a bearing 5 standard deviations off
+    through the gate of a (range, azimuth, elevation) measurement."""
+    from uavtrack.estimation.slant_sensor import SlantSensor
+
+    slant = SlantSensor(sensor("range_bearing"), elevation=True, sigma_elevation=0.004)
+    uav = np.array([-3000.0, 1200.0, 800.0])
+    z = np.array(slant.measure(TARGET[[0, 2]], uav), dtype=float)
+    accepted, status = linearize_measurements((slant,), z[None], uav[None], TARGET, P, GATE)
+    assert status.tolist() == [MeasurementStatus.USED] and accepted[0].innovation.shape == (3,)
+    z_off = z.copy()
+    z_off[1] += 5.0 * math.sqrt(accepted[0].R[1, 1] + float(accepted[0].H[1] @ P @ accepted[0].H[1]))
+    _, status = linearize_measurements((slant,), z_off[None], uav[None], TARGET, P, GATE)
+    assert status.tolist() == [MeasurementStatus.GATED]
