@@ -56,7 +56,7 @@ TARGETS: dict[str, tuple[str, ...]] = {
     "estimation/geometry.py": (f"{_E}/test_geometry.py", f"{_E}/test_sensors.py"),
     "estimation/consistency.py": (f"{_E}/test_consistency_rules.py", f"{_E}/test_consistency.py"),
     "estimation/pcrb.py": (f"{_E}/test_pcrb.py",),
-    "estimation/horizon.py": ("tests/three_d/test_three_d_model.py",),
+    "estimation/horizon.py": (f"{_E}/test_horizon.py", "tests/three_d/test_three_d_model.py"),
     "estimation/slant_sensor.py": ("tests/three_d/test_three_d_model.py", "tests/three_d/test_three_d_closed_loop.py"),
     "ocp/problem.py": (f"{_O}/test_problem.py", f"{_O}/test_transcription_layout.py", f"{_O}/test_nmpc_controller.py",
                        f"{_O}/test_nmpc_prediction.py"),
