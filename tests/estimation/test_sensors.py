@@ -145,3 +145,64 @@ def test_in_range_respects_min_range():
     s = SensorModel(min_range=50.0)
     assert not s.in_range(np.array([10.0, 0.0]), np.zeros(2))
     assert s.in_range(np.array([60.0, 0.0]), np.zeros(2))
+
+
+def test_the_defaults_are_the_documented_sensor():
+    s = SensorModel()
+    assert (s.kind, s.sigma_range, s.sigma_bearing_deg, s.min_range) == ("range_bearing", 20.0, 0.3, 1.0)
+
+
+@pytest.mark.parametrize("kwargs", [dict(sigma_range=0.5), dict(sigma_bearing_deg=179.5), dict(sigma_bearing_deg=1e-6),
+                                    dict(min_range=0.0)])
+def test_settings_just_inside_their_ranges_are_accepted(kwargs):
+    s = SensorModel(**kwargs)
+    assert all(getattr(s, k) == v for k, v in kwargs.items())
+
+
+@pytest.mark.parametrize("kwargs", [dict(sigma_bearing_deg=0.0), dict(sigma_bearing_deg=180.0),
+                                    dict(sigma_bearing_deg=-0.5), dict(sigma_range=-0.5)])
+def test_settings_on_or_past_the_ends_of_their_ranges_are_refused(kwargs):
+    with pytest.raises(ValueError):
+        SensorModel(**kwargs)
+
+
+@pytest.mark.parametrize("min_range, measured_from, planned_from", [(0.0, 1e-9, 1.0), (0.3, 0.3, 1.0), (5.0, 5.0, 5.0)])
+def test_the_range_floors_of_measuring_and_planning(min_range, measured_from, planned_from):
+    """Nothing is measured closer than max(min_range, 1e-9 m), and the planner never predicts
+    information from closer than max(min_range, 1 m)."""
+    s = SensorModel(min_range=min_range)
+    assert s.effective_min_range == measured_from and s.planning_min_range == planned_from
+    assert not s.in_range(np.array([7.0, -3.0]), np.array([7.0, -3.0]))       # on the target: never
+
+
+def test_the_planners_information_is_capped_at_its_value_on_the_planning_floor():
+    """A UAV 2 m from the target with a 10 m floor: (Ixx, Ixy, Iyy) of eq. (9) with r^2 = 100 m^2 in
+    the denominators, written out for range and bearing."""
+    s = SensorModel(sigma_range=20.0, sigma_bearing_deg=0.3, min_range=10.0)
+    dx, dy = 1.2, -1.6                                                        # r = 2 m
+    r2 = 100.0
+    sr2, sb2 = 400.0, np.radians(0.3) ** 2
+    expected = (dx * dx / (sr2 * r2) + dy * dy / (sb2 * r2 * r2),
+                dx * dy / (sr2 * r2) - dx * dy / (sb2 * r2 * r2),
+                dy * dy / (sr2 * r2) + dx * dx / (sb2 * r2 * r2))
+    got = s.position_information(3.0 + dx, 4.0 + dy, 3.0, 4.0)
+    np.testing.assert_allclose(got, expected, rtol=1e-12)
+    far = s.position_information(3.0 + 30.0, 4.0 - 40.0, 3.0, 4.0)          # beyond the floor: r^2 = 2500
+    np.testing.assert_allclose(far[0], 900.0 / (sr2 * 2500.0) + 1600.0 / (sb2 * 2500.0 ** 2), rtol=1e-12)
+
+
+def test_the_jacobian_of_a_target_on_the_y_axis_has_zero_velocity_columns():
+    for s in SENSORS:
+        H = s.jacobian_target(np.array([0.0, 3.0, 2000.0, -1.0]), np.array([500.0, -700.0]))
+        assert np.all(np.isfinite(H)) and np.all(H[:, [1, 3]] == 0.0)
+        I4 = s.information(np.array([0.0, 2000.0]), np.array([500.0, -700.0]))
+        assert np.all(np.isfinite(I4)) and np.all(I4[[1, 3]] == 0.0) and np.all(I4[:, [1, 3]] == 0.0)
+
+
+def test_in_range_measures_the_distance_in_both_axes_and_broadcasts():
+    s = SensorModel(min_range=50.0)
+    targets = np.array([[1030.0, -2040.0], [1030.0, -2060.0], [970.0, -1960.0]])
+    uav = np.array([1000.0, -2000.0])                                      # 50 m, 67.1 m, 50 m away
+    assert s.in_range(targets, uav).tolist() == [True, True, True]
+    near = np.array([[1020.0, -2030.0], [1000.0, -1951.0]])                # 36 m, 49 m
+    assert s.in_range(near, uav).tolist() == [False, False]
