@@ -78,23 +78,20 @@ def spd_solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def logdet_spd(A: np.ndarray) -> float:
-    """log det A for symmetric positive-definite A, by Cholesky (never det()).
+    """log det A for a symmetric positive-definite A (n, n), by Cholesky (never det()).
 
-    Returns ``-inf``/``nan`` semantics of :func:`numpy.linalg.slogdet` if A is
-    not positive definite: the sign is checked and a ``ValueError`` raised.
+    A matrix whose Cholesky factorization fails by round-off although its LU determinant is
+    positive gets ``numpy.linalg.slogdet``'s value, and so does a non-finite one (inf or NaN, which
+    the callers' checks then see); a ``ValueError`` if the determinant is not positive.
     """
     A = symmetrize(np.asarray(A, dtype=float))
     c = _cho_lower(A)                 # the factor np.linalg.cholesky returns, at a fifth of its cost
     if c is not None:
         return float(2.0 * np.sum(np.log(np.diagonal(c))))
-    try:
-        L = np.linalg.cholesky(A)
-        return float(2.0 * np.sum(np.log(np.diagonal(L, axis1=-2, axis2=-1)), axis=-1))
-    except np.linalg.LinAlgError:
-        sign, ld = np.linalg.slogdet(A)
-        if sign <= 0:
-            raise ValueError("matrix is not positive definite; log-determinant undefined") from None
-        return float(ld)
+    sign, ld = np.linalg.slogdet(A)
+    if not sign > 0:
+        raise ValueError("matrix is not positive definite; log-determinant undefined")
+    return float(ld)
 
 
 def cholesky_succeeds(A: np.ndarray) -> bool:

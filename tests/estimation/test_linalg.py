@@ -60,12 +60,15 @@ def test_logdet_is_the_log_of_the_determinant_and_refuses_singular_and_indefinit
     for bad in (np.zeros((4, 4)), np.diag([1.0, 1.0, 0.0, 1.0]), np.diag([1.0, -1.0, 1.0, 1.0])):
         with pytest.raises(ValueError, match="not positive definite"):
             logdet_spd(bad)
+    with np.errstate(invalid="ignore"):                       # non-finite: inf or NaN, as slogdet gives them
+        assert logdet_spd(np.diag([1.0, np.inf, 1.0, 1.0])) == np.inf
+        assert np.isnan(logdet_spd(np.diag([1.0, np.nan, 1.0, 1.0])))
 
 
 @pytest.mark.parametrize("A, expected", [
     (A_SPD, True),
     (np.ones((4, 5)), False), (np.ones((5, 4)), False),                   # not square either way
-    (np.tile(np.eye(4), (4, 1, 1)), False), (np.ones(4), False),          # not a matrix
+    (np.tile(np.eye(4), (4, 1, 1)), False), (np.ones((4, 4, 5)), False), (np.ones(4), False),   # not a matrix
     (np.diag([1.0, 1.0, -1.0, 1.0]), False), (np.zeros((4, 4)), False),
     (np.diag([1.0, np.nan, 1.0, 1.0]), False), (np.diag([1.0, np.inf, 1.0, 1.0]), False),
 ])
@@ -89,3 +92,5 @@ def test_cholesky_succeeds_reads_the_lower_triangle_only():
     assert cholesky_succeeds(upper_garbage)
     assert not cholesky_succeeds(np.diag([1.0, -1.0, 1.0, 1.0]))
     assert not cholesky_succeeds(np.diag([1.0, np.nan, 1.0, 1.0]))
+    assert not cholesky_succeeds(np.ones(4)) and not cholesky_succeeds(np.tile(np.eye(4), (2, 1, 1)))
+    assert not cholesky_succeeds(np.eye(4, dtype=np.float32))          # float64 only
