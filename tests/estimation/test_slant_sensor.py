@@ -1,0 +1,94 @@
+"""The 3-D sensor's rules written out by hand: the slant range check, the horizon, where the azimuth is
+defined, the defaults, and the planner's floors."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from uavtrack.estimation.horizon import visibility_weight
+from uavtrack.estimation.sensors import SensorModel
+from uavtrack.estimation.slant_sensor import SlantSensor, SlantSettings
+
+TARGET = np.array([7000.0, -3000.0])
+
+
+def slant(**kw) -> SlantSensor:
+    return SlantSensor(SensorModel(sigma_range=20.0, sigma_bearing_deg=0.3, min_range=kw.pop("min_range", 50.0)), **kw)
+
+
+def test_the_min_range_is_along_the_slant_for_each_uav_of_a_batch():
+    s = slant()
+    uavs = np.array([[TARGET[0] - 30.0, TARGET[1] + 40.0, 0.0],       # 50 m on the ground: on the limit
+                     [TARGET[0] + 6.0, TARGET[1] - 8.0, 48.0],        # sqrt(100 + 2304) = 49.03 m
+                     [TARGET[0] + 6.0, TARGET[1] - 8.0, 49.0],        # sqrt(100 + 2401) = 50.01 m
+                     [TARGET[0], TARGET[1], 60.0]])                   # straight above, 60 m
+    assert s.in_range(TARGET, uavs).tolist() == [True, False, True, True]
+
+
+def test_the_horizon_is_measured_over_the_ground_along_both_axes():
+    s = slant()
+    uav = np.array([20000.0, 15000.0, 100.0])                          # d_max = 41.2 km
+    near = uav[:2] + np.array([24000.0, 32000.0])                      # 40 km away
+    far = uav[:2] + np.array([27000.0, 36000.0])                       # 45 km away
+    assert s.visible(near, uav) and not s.visible(far, uav)
+    off = slant(horizon=False)
+    assert off.visible(far, uav) and off.visible(far, np.stack([uav] * 3)).tolist() == [True] * 3
+
+
+def test_the_azimuth_is_defined_unless_the_uav_is_straight_above_the_target():
+    s = slant()
+    above = np.array([TARGET[0], TARGET[1], 500.0])
+    assert not s.ground_range_defined(TARGET, above)
+    beside = np.array([[TARGET[0] + 0.6, TARGET[1] - 0.8, 500.0], [TARGET[0], TARGET[1] + 1e-6, 9.0]])
+    assert s.ground_range_defined(TARGET, beside).tolist() == [True, True]
+
+
+def test_a_uav_position_without_a_height_is_at_sea_level():
+    s = slant(elevation=True, sigma_elevation=0.004)
+    planar = np.array([[1000.0, 2000.0], [-500.0, 300.0], [4000.0, -100.0]])
+    with_height = np.concatenate([planar, np.zeros((3, 1))], axis=1)
+    np.testing.assert_array_equal(s.measure(TARGET, planar), s.measure(TARGET, with_height))
+    np.testing.assert_array_equal(s.jacobian_target(np.array([TARGET[0], 1.0, TARGET[1], 2.0]), planar[0]),
+                                  s.jacobian_target(np.array([TARGET[0], 1.0, TARGET[1], 2.0]), with_height[0]))
+    tx, ty = TARGET
+    assert s.predict_components(tx, ty, 100.0, 200.0) == s.predict_components(tx, ty, 100.0, 200.0, 0.0)
+    assert s.position_information(tx, ty, 100.0, 200.0) == s.position_information(tx, ty, 100.0, 200.0, 0.0)
+
+
+def test_the_planners_information_floors_the_ground_range_at_the_planning_floor():
+    """A UAV 2 m over the ground from the target at 300 m height, floor 10 m: range, azimuth and
+    elevation information of eq. (9) with rho^2 = 100 m^2 and s^2 = 100 + 300^2, written out."""
+    s = slant(min_range=10.0, elevation=True, sigma_elevation=0.004)
+    dx, dy, h = 1.2, -1.6, 300.0
+    rho2, s2 = 100.0, 100.0 + h * h
+    sr2, sb2, se2 = 400.0, math.radians(0.3) ** 2, 0.004 ** 2
+    a, b, c = 1.0 / (sr2 * s2), 1.0 / (sb2 * rho2 * rho2), h * h / (se2 * s2 * s2 * rho2)
+    expected = (a * dx * dx + b * dy * dy + c * dx * dx, a * dx * dy - b * dx * dy + c * dx * dy,
+                a * dy * dy + b * dx * dx + c * dy * dy)
+    got = s.position_information(TARGET[0] + dx, TARGET[1] + dy, TARGET[0], TARGET[1], h)
+    np.testing.assert_allclose(got, expected, rtol=1e-12)
+
+
+def test_the_visibility_weight_of_the_planner_uses_the_floored_ground_range():
+    """From 1e-4 m up the horizon is 41.2 m away; a UAV 1 m from the target under a 100 m planning
+    floor is weighted as if it were 100 m away."""
+    s = slant(min_range=100.0)
+    h, width = 1e-4, 200.0
+    info = s.position_information(TARGET[0] + 1.0, TARGET[1], TARGET[0], TARGET[1], h)
+    weighted = s.planning_information(TARGET[0] + 1.0, TARGET[1], TARGET[0], TARGET[1], h, width)
+    w = visibility_weight(100.0, h, 0.0, width)
+    assert 0.3 < w < 0.4
+    np.testing.assert_allclose(weighted, [w * v for v in info], rtol=1e-12)
+
+
+def test_the_settings_defaults_and_ranges():
+    d = SlantSettings()
+    assert (d.elevation, d.sigma_elevation_deg, d.target_height, d.horizon) == (False, None, 0.0, True)
+    assert SlantSettings(elevation=True, sigma_elevation_deg=89.5).sigma_elevation_deg == 89.5
+    assert SlantSettings(target_height=0.0).target_height == 0.0
+    for bad in (dict(elevation=True, sigma_elevation_deg=90.0), dict(elevation=True, sigma_elevation_deg=0.0),
+                dict(target_height=-0.5)):
+        with pytest.raises(ValueError):
+            SlantSettings(**bad)
