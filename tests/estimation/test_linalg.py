@@ -94,3 +94,18 @@ def test_cholesky_succeeds_reads_the_lower_triangle_only():
     assert not cholesky_succeeds(np.diag([1.0, np.nan, 1.0, 1.0]))
     assert not cholesky_succeeds(np.ones(4)) and not cholesky_succeeds(np.tile(np.eye(4), (2, 1, 1)))
     assert not cholesky_succeeds(np.eye(4, dtype=np.float32))          # float64 only
+
+
+def test_no_function_writes_into_its_argument_whatever_its_memory_order():
+    """LAPACK may factor a Fortran-ordered array in place if asked to: none of these asks."""
+    for order in ("C", "F"):
+        A = np.array(A_SPD, order=order)
+        b = np.array([1.0, -2.0, 0.5, 3.0])
+        before = A.copy()
+        cholesky_succeeds(A)
+        spd_inverse(A)
+        spd_solve(A, b)
+        logdet_spd(A)
+        is_spd(A)
+        np.testing.assert_array_equal(A, before)
+        np.testing.assert_array_equal(b, [1.0, -2.0, 0.5, 3.0])
