@@ -55,6 +55,7 @@ def test_a_uav_position_without_a_height_is_at_sea_level():
     tx, ty = TARGET
     assert s.predict_components(tx, ty, 100.0, 200.0) == s.predict_components(tx, ty, 100.0, 200.0, 0.0)
     assert s.position_information(tx, ty, 100.0, 200.0) == s.position_information(tx, ty, 100.0, 200.0, 0.0)
+    assert s.jacobian_rows(tx, ty, 100.0, 200.0) == s.jacobian_rows(tx, ty, 100.0, 200.0, 0.0)
 
 
 def test_the_planners_information_floors_the_ground_range_at_the_planning_floor():
