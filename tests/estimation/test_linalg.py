@@ -77,7 +77,7 @@ def test_is_spd(A, expected):
 
 
 def test_is_spd_allows_an_asymmetry_of_1e_9_of_the_largest_entry_and_no_more():
-    for big in (1.0, 1e6):
+    for big in (1e-6, 1.0, 1e6):
         A = big * A_SPD
         near = A.copy()
         near[0, 1] += 0.5e-9 * 4.0 * big
