@@ -55,7 +55,7 @@ TARGETS: dict[str, tuple[str, ...]] = {
     "estimation/mathns.py": (f"{_E}/test_mathns.py", f"{_E}/test_sensors.py", f"{_O}/test_uav_model.py"),
     "estimation/geometry.py": (f"{_E}/test_geometry.py", f"{_E}/test_sensors.py"),
     "estimation/consistency.py": (f"{_E}/test_consistency_rules.py", f"{_E}/test_consistency.py"),
-    "estimation/pcrb.py": (f"{_E}/test_pcrb.py",),
+    "estimation/pcrb.py": (f"{_E}/test_pcrb_rules.py", f"{_E}/test_pcrb.py"),
     "estimation/horizon.py": (f"{_E}/test_horizon.py", "tests/three_d/test_three_d_model.py"),
     "estimation/slant_sensor.py": (f"{_E}/test_slant_sensor.py", "tests/three_d/test_three_d_model.py",
                                    "tests/three_d/test_three_d_closed_loop.py"),

@@ -1,0 +1,112 @@
+"""The PCRB's input checks, its messages, which measurements it counts, and its stacked inverse's
+fallback, on small hand-made cases."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from uavtrack.estimation.innovations import MeasurementStatus as MS
+from uavtrack.estimation.pcrb import (_spd_inverse_batched, measurement_information, pcrb_along_run, pcrb_for_run,
+                                      pcrb_for_runs, pcrb_monte_carlo, pcrb_recursion, position_sigma)
+from uavtrack.estimation.sensors import SensorModel
+from uavtrack.estimation.target_model import TargetModel
+
+SENSORS = [SensorModel(), SensorModel()]
+MODEL = TargetModel(Ts=0.5, q=0.01)
+P0 = np.diag([100.0, 50.0, 100.0, 50.0])
+
+
+def track(K: int = 6, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    ts = np.zeros((K, 4))
+    ts[:, 0] = 5000.0 + 4.0 * np.arange(K)
+    ts[:, 2] = 3000.0 - 2.0 * np.arange(K)
+    us = np.zeros((K, 2, 5))
+    us[:, 0, :2] = [0.0, 0.0]
+    us[:, 1, :2] = [9000.0, 8000.0] + rng.normal(0, 10, (K, 2))
+    return ts, us
+
+
+def test_the_stacked_inverse_floors_each_matrix_at_its_own_largest_eigenvalue():
+    A = np.stack([np.diag([1.0, 1e-20, -1e-3, 2.0]), 1e3 * np.diag([1.0, 1e-20, -1e-3, 2.0])])
+    out = _spd_inverse_batched(A)
+    for scale, got in zip((1.0, 1e3), out):
+        floor = 2e-15 * scale
+        np.testing.assert_allclose(got, np.diag([1.0 / scale, 1.0 / floor, 1.0 / floor, 0.5 / scale]), rtol=1e-12)
+
+
+@pytest.mark.parametrize("ts", [np.zeros((5, 5)), np.zeros((5, 3)), np.zeros((0, 4)), np.zeros(4)])
+def test_a_truth_of_another_shape_or_empty_is_refused(ts):
+    us = np.zeros(ts.shape[:-1] + (2, 5)) if ts.ndim == 2 else np.zeros((2, 5))
+    with pytest.raises(ValueError, match="target_state must have shape|has no truth"):
+        pcrb_along_run(ts, us, SENSORS, MODEL, P0)
+
+
+def test_uav_states_that_do_not_match_the_truth_are_refused_with_the_expected_shape():
+    ts, us = track()
+    with pytest.raises(ValueError, match=r"uav_state must have shape \(6, 2\) \+ \(>=2,\) to match"):
+        measurement_information(ts, us[:-1], SENSORS)                         # one step short, 3-D
+    with pytest.raises(ValueError, match=r"uav_state must have shape \(3, 6, 2\) \+ \(>=2,\)"):
+        measurement_information(np.stack([ts] * 3), np.stack([us] * 2), SENSORS)
+    with pytest.raises(ValueError, match=r"uav_state must have shape \(2,\) \+ \(>=2,\)"):
+        measurement_information(ts[0], us[0], SENSORS)                         # one state, not a track
+    with pytest.raises(ValueError, match=r"measurement status must have shape \(6, 2\) \(steps, UAVs\)"):
+        measurement_information(ts, us, SENSORS, np.zeros((6, 3), dtype=np.int8))
+
+
+def test_only_fused_measurements_count():
+    ts, us = track()
+    st = np.full((6, 2), MS.USED, dtype=np.int8)
+    st[1, 0], st[2, 1], st[3, 0], st[4, :] = MS.GATED, MS.MISSING, MS.TOO_CLOSE, MS.NON_FINITE
+    info = measurement_information(ts, us, SENSORS, st)
+    for k in range(6):
+        expected = sum(s.information(ts[k, [0, 2]], us[k, i, :2]) for i, s in enumerate(SENSORS) if st[k, i] == MS.USED)
+        np.testing.assert_allclose(info[k], expected if np.ndim(expected) else np.zeros((4, 4)), rtol=1e-12)
+
+
+@pytest.mark.parametrize("shape", [(6, 3, 3), (6, 5, 5), (6, 4, 5), (4, 4)])
+def test_measurement_information_of_another_shape_is_refused(shape):
+    with pytest.raises(ValueError, match=r"shape \(\.\.\., K\+1, 4, 4\)"):
+        pcrb_recursion(np.zeros(shape), MODEL, P0)
+
+
+@pytest.mark.parametrize("shape", [(3, 3), (5, 5), (4,)])
+def test_a_prior_of_another_shape_is_refused(shape):
+    with pytest.raises(ValueError, match=r"P0 must have shape \(4, 4\)"):
+        pcrb_recursion(np.zeros((6, 4, 4)), MODEL, np.eye(*shape) if len(shape) == 2 else np.ones(4))
+
+
+def test_one_run_and_a_campaign_want_two_and_three_dimensional_truth():
+    ts, us = track()
+    with pytest.raises(ValueError, match="of one run must have shape"):
+        pcrb_along_run(np.stack([ts] * 2), np.stack([us] * 2), SENSORS, MODEL, P0)
+    with pytest.raises(ValueError, match="of a campaign must have shape"):
+        pcrb_monte_carlo(ts, us, SENSORS, MODEL, P0)
+    with pytest.raises(ValueError, match="of a campaign must have shape"):
+        pcrb_monte_carlo(np.stack([[ts]] * 2), np.stack([[us]] * 2), SENSORS, MODEL, P0)
+
+
+def records(K=6, seeds=(0, 1), gated=False):
+    out = []
+    for s in seeds:
+        ts, us = track(K, s)
+        st = np.full((K, 2), MS.GATED if gated else MS.USED, dtype=np.int8)
+        out.append({"target_state": ts, "uav_state": us, "measurement_status": st})
+    return out
+
+
+def test_the_recorded_status_is_used_by_default_for_a_run_and_a_campaign():
+    """With every measurement gated, the bound is the prior propagated through the model alone."""
+    gated = records(gated=True)
+    alone = pcrb_recursion(np.zeros((6, 4, 4)), MODEL, P0)
+    np.testing.assert_allclose(pcrb_for_run(gated[0], SENSORS, MODEL, P0).information, alone, rtol=1e-12)
+    np.testing.assert_allclose(pcrb_for_runs(gated, SENSORS, MODEL, P0).information, alone, rtol=1e-12)
+    counted = pcrb_for_runs(gated, SENSORS, MODEL, P0, use_status=False)
+    assert np.all(counted.position_sigma[1:] < position_sigma(alone)[1:])
+
+
+def test_a_campaign_of_no_runs_or_of_runs_of_different_lengths_is_refused_in_one_line():
+    with pytest.raises(ValueError, match="needs at least one run"):
+        pcrb_for_runs([], SENSORS, MODEL, P0)
+    with pytest.raises(ValueError, match=r"runs differ in length \(\[6, 7\] steps\)"):
+        pcrb_for_runs(records(6, (0,)) + records(7, (1,)), SENSORS, MODEL, P0)
