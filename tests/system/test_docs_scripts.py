@@ -8,6 +8,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from tests.dask_cluster import without_interpreter_bin
 
 REPO = Path(__file__).resolve().parents[2]
@@ -45,6 +47,7 @@ def test_the_controllers_page_script_registers_and_flies_its_planner(tmp_path):
     assert "'angles'" in proc.stdout
 
 
+@pytest.mark.slow   # 14 s: two worker processes and a report; the campaign machinery is in tests/sim/test_campaign.py
 def test_the_campaigns_page_script_runs_a_small_campaign_and_leaves_a_report(tmp_path):
     # the local-cluster example (the page also shows a SLURM one, tested in test_cluster_recipes.py)
     script = next(b for b in python_blocks(REPO / "docs" / "campaigns.md") if "workers=2" in b)

@@ -360,6 +360,7 @@ def replay_with_ekf(r, s: Scenario):
     return dm, dP, int(np.sum(status != r["measurement_status"]))
 
 
+@pytest.mark.slow   # 3000 steps; the default run checks the same priors over 600 steps (below)
 @pytest.mark.filterwarnings("error")
 def test_an_ill_conditioned_3000_step_run_stays_finite_symmetric_and_positive_definite():
     s = far_parallel_scenario([1e-8, 1e8, 1e-8, 1e8])

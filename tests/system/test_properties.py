@@ -106,8 +106,9 @@ def planning_instances(draw, max_uavs: int = 3, fleets: tuple[str, ...] = tuple(
 
 # The deadline planner compiles an exact-Hessian NLP of the whole coarse horizon per team size and
 # envelope (4-12 s each, 6 of them): its full matrix is in the slow set, and the default suite
-# draws its instances for one UAV of the paper's envelope.
-@pytest.mark.parametrize("name", [pytest.param(c, marks=pytest.mark.slow) if c == "deadline" else c
+# draws its instances for one UAV of the paper's envelope. sqpmethod (exact-Hessian SQP, the slowest
+# solver, which the backends' agreement tests compare with ipopt) is in the slow set too.
+@pytest.mark.parametrize("name", [pytest.param(c, marks=pytest.mark.slow) if c in ("deadline", "sqpmethod") else c
                                   for c in known_controllers()])
 @PROPERTY
 @given(instance=planning_instances())
