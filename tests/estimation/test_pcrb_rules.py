@@ -28,11 +28,25 @@ def track(K: int = 6, seed: int = 0):
 
 
 def test_the_stacked_inverse_floors_each_matrix_at_its_own_largest_eigenvalue():
-    A = np.stack([np.diag([1.0, 1e-20, -1e-3, 2.0]), 1e3 * np.diag([1.0, 1e-20, -1e-3, 2.0])])
+    """R diag(1, 1e-20, -1e-3, 2) R^T (R a rotation) at three scales in one stack: each inverse is
+    R diag(1, 1 / 2e-15, 1 / 2e-15, 1 / 2) R^T over its scale."""
+    R, _ = np.linalg.qr(np.random.default_rng(3).normal(size=(4, 4)))
+    scales = (1e-3, 1.0, 1e3)
+    A = np.stack([s * R @ np.diag([1.0, 1e-20, -1e-3, 2.0]) @ R.T for s in scales])
     out = _spd_inverse_batched(A)
-    for scale, got in zip((1.0, 1e3), out):
-        floor = 2e-15 * scale
-        np.testing.assert_allclose(got, np.diag([1.0 / scale, 1.0 / floor, 1.0 / floor, 0.5 / scale]), rtol=1e-12)
+    for s, got in zip(scales, out):
+        expected = R @ np.diag([1.0, 1.0 / 2e-15, 1.0 / 2e-15, 0.5]) @ R.T / s
+        np.testing.assert_allclose(got, expected, rtol=1e-6, atol=1e-6 * np.max(np.abs(expected)))
+
+
+def test_the_one_matrix_inverse_falls_back_for_an_indefinite_matrix():
+    from uavtrack.estimation.linalg import spd_inverse
+    from uavtrack.estimation.pcrb import _inverse_4
+
+    bad = np.diag([1.0, -2.0, 3.0, 4.0]) + 0.1
+    np.testing.assert_array_equal(_inverse_4(bad), spd_inverse(bad))
+    good = np.diag([1.0, 2.0, 3.0, 4.0]) + 0.1
+    np.testing.assert_allclose(_inverse_4(good), np.linalg.inv(good), rtol=1e-12)
 
 
 @pytest.mark.parametrize("ts", [np.zeros((5, 5)), np.zeros((5, 3)), np.zeros((0, 4)), np.zeros(4)])
