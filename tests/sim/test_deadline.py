@@ -40,10 +40,14 @@ def test_a_deadline_beyond_a_shortened_run_is_refused_before_anything_is_flown(t
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.slow   # builds the planner's NLP (7 s) for one number of describe()
 def test_without_a_criterion_the_deadline_is_the_end_of_the_run(two_uavs):
+    assert build_controller(two_uavs, "deadline").describe()["deadline"]["deadline"] == two_uavs.duration
+
+
+def test_a_planner_context_without_a_deadline_or_an_accuracy_is_refused(two_uavs):
     from uavtrack.sim.planners.deadline import DeadlineController
     from uavtrack.sim.planners.registry import PlannerContext
-    assert build_controller(two_uavs, "deadline").describe()["deadline"]["deadline"] == two_uavs.duration
     ctx = two_uavs.planner_context("deadline")
     unknown = PlannerContext(Ts=ctx.Ts, uav_params=ctx.uav_params, sensors=ctx.sensors,
                              target_model=ctx.target_model, settings=ctx.settings)

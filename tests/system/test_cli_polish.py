@@ -129,6 +129,7 @@ def test_bad_figure_options_are_one_line_naming_the_allowed_values_and_write_not
     assert sorted(p.name for p in run20.iterdir()) == before
 
 
+@pytest.mark.slow   # 12 figures; the default run writes PNGs (tests/sim/test_plots.py) and SVGs (the report below)
 def test_plot_writes_png_pdf_and_svg_at_the_asked_resolution(run20, tmp_path):
     from matplotlib.image import imread
     out = tmp_path / "figs"

@@ -37,6 +37,7 @@ def _modes(top: Path) -> list[str]:
     return wrong
 
 
+@pytest.mark.slow   # 12 s of writing everything; the figure and animation tests check their files' modes by default
 def test_runs_figures_exports_animations_campaigns_and_reports_are_0644_in_0755(tmp_path, private_umask, capsys):
     out = tmp_path / "out"
     run = out / "run"
