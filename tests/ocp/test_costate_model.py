@@ -64,12 +64,23 @@ def objective_from(problem: TrackingProblem, Y: np.ndarray, gains: np.ndarray, j
     return J
 
 
-def test_the_forward_pass_is_a_value_that_cannot_be_changed(scenario):
-    problem = make_problem(scenario)
+def forward_at(scenario, seed: int, **settings):
+    """(problem, model, context, forward pass) of :func:`instance` ``seed``."""
+    problem = make_problem(scenario, **settings)
     model = CostateModel(problem)
-    x, m, Y, plan = instance(problem, 1)
+    x, m, Y, plan = instance(problem, seed)
     ctx = model.prepare(x, m, Y)
-    fwd = model.forward(ctx, plan)
+    return problem, model, ctx, model.forward(ctx, plan)
+
+
+def assert_exactly_symmetric(fwd) -> None:
+    for name in ("information", "predicted", "covariance"):
+        A = getattr(fwd, name)
+        assert np.array_equal(A, np.swapaxes(A, -1, -2)), name
+
+
+def test_the_forward_pass_is_a_value_that_cannot_be_changed(scenario):
+    problem, model, ctx, fwd = forward_at(scenario, 1)
     with pytest.raises(dataclasses.FrozenInstanceError):
         fwd.J = 0.0
     with pytest.raises(dataclasses.FrozenInstanceError):
@@ -93,9 +104,7 @@ def test_the_forward_pass_starts_from_the_prior_covariance_and_its_matrices_are_
     fwd = model.forward(model.prepare(x, m, Y), plan)
     P0 = np.linalg.inv(Y)
     np.testing.assert_allclose(fwd.covariance[0], P0, rtol=1e-12, atol=0)
-    for name in ("information", "predicted", "covariance"):
-        A = getattr(fwd, name)
-        assert np.array_equal(A, np.swapaxes(A, -1, -2)), name
+    assert_exactly_symmetric(fwd)
     # each covariance is the inverse of its information matrix, each prediction eq. (7) of the one before
     F, Q = problem.target_model.F, problem.target_model.Q
     for j in range(problem.n_samples):
@@ -108,10 +117,7 @@ def test_the_forward_pass_starts_from_the_prior_covariance_and_its_matrices_are_
 def test_the_information_adjoint_is_the_total_derivative_of_the_objective_for_every_sample(scenario, objective):
     """<Lambda_j, E> = dJ/deps of J(Y_j + eps E) by central differences, for j = 1..S and random
     symmetric directions E; the later samples are predicted from the perturbed Y_j."""
-    problem = make_problem(scenario, objective=objective)
-    model = CostateModel(problem)
-    x, m, Y, plan = instance(problem, 3)
-    fwd = model.forward(model.prepare(x, m, Y), plan)
+    problem, model, _, fwd = forward_at(scenario, 3, objective=objective)
     lam = model.information_adjoint(fwd, "exact")
     gains = fwd.information - fwd.predicted
     rng = np.random.default_rng(4)
@@ -138,9 +144,7 @@ def test_a_batch_of_plans_gives_each_plans_adjoint_and_gradient(scenario, mode, 
     lam = model.information_adjoint(batch, mode)
     grad = model.gradient(ctx, batch, mode)
     assert lam.shape == (3, problem.n_samples, 4, 4) and grad.shape == plans.shape
-    for name in ("information", "predicted", "covariance"):
-        A = getattr(batch, name)
-        assert np.array_equal(A, np.swapaxes(A, -1, -2)), name
+    assert_exactly_symmetric(batch)
     for b in range(3):
         single = model.forward(ctx, plans[b])
         np.testing.assert_allclose(lam[b], model.information_adjoint(single, mode), rtol=1e-12, atol=0)
@@ -152,22 +156,14 @@ def test_a_batch_of_plans_gives_each_plans_adjoint_and_gradient(scenario, mode, 
 @pytest.mark.parametrize("mode", ["adjoint", "total", "Exact", ""])
 def test_an_unknown_gradient_mode_is_refused_naming_the_allowed_ones(scenario, mode):
     """Modes that sort before and after both known ones, and a case variant."""
-    problem = make_problem(scenario)
-    model = CostateModel(problem)
-    x, m, Y, plan = instance(problem, 7)
-    ctx = model.prepare(x, m, Y)
-    fwd = model.forward(ctx, plan)
+    problem, model, ctx, fwd = forward_at(scenario, 7)
     with pytest.raises(ValueError, match=f"gradient mode '{mode}' is unknown; allowed: paper, exact"):
         model.gradient(ctx, fwd, mode)
 
 
 def test_a_mode_spelled_in_a_string_built_at_run_time_is_the_same_mode(scenario):
     """Modes are compared by value: a string read from a file is not the literal's object."""
-    problem = make_problem(scenario)
-    model = CostateModel(problem)
-    x, m, Y, plan = instance(problem, 8)
-    ctx = model.prepare(x, m, Y)
-    fwd = model.forward(ctx, plan)
+    problem, model, ctx, fwd = forward_at(scenario, 8)
     for mode in ("exact", "paper"):
         built = "".join(list(mode))
         assert built == mode and built is not mode
