@@ -40,6 +40,14 @@ class InformationEstimate:
         x = np.array(mean, dtype=float)
         return cls(y=Y @ x, Y=Y, x=x)
 
+    @classmethod
+    def with_covariance(cls, y: np.ndarray, Y: np.ndarray, x: np.ndarray, P: np.ndarray) -> "InformationEstimate":
+        """An estimate whose covariance ``P = Y^-1`` (4, 4) the caller has already computed (a
+        compiled filter step does); ``P`` is taken as it is, not recomputed."""
+        est = cls(y=y, Y=Y, x=x)
+        est.__dict__["_covariance"] = P     # the slot of the cached property below
+        return est
+
     @property
     def mean(self) -> np.ndarray:
         """State estimate x = Y^-1 y, eq. (11)/(14), shape (4,)."""

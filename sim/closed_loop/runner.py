@@ -25,6 +25,7 @@ from uavtrack.estimation.metrics import gaussian_entropy_from_information
 from uavtrack.estimation.pcrb import pcrb_along_run
 from uavtrack.ocp.protocol import ControlStats, Controller
 from uavtrack.sim.closed_loop.plant import Plant
+from uavtrack.sim.closed_loop import compiled_step as _compiled
 from uavtrack.sim.closed_loop import three_d as _3d
 from uavtrack.sim.closed_loop.watch import PlantWatch, RunAborted, truncate_arrays
 from uavtrack.sim.results.provenance import environment_info, invocation_info
@@ -80,12 +81,16 @@ def make_filter(scenario: Scenario) -> ExtendedInformationFilter:
 @interruptible
 def run_closed_loop(scenario: Scenario, controller: Controller, *, seed: int | None = None,
                     duration: float | None = None, progress: bool | None = None,
-                    extra_meta: dict[str, Any] | None = None) -> RunResult:
+                    extra_meta: dict[str, Any] | None = None, compiled_step: bool = True) -> RunResult:
     """Fly ``controller`` on ``scenario`` for ``duration`` s (default: the scenario's).
 
     ``progress``: show a progress bar (None: only if stderr is a terminal and
     the run is long). Returns a :class:`RunResult`; see the module docstring
     for the time convention.
+
+    ``compiled_step``: evaluate the plant and the filter as compiled functions, one call each per
+    step, where the scenario allows it (:mod:`~uavtrack.sim.closed_loop.compiled_step`: planar runs
+    with the sensors of eq. (6)); False: the numpy plant and filter. The two agree to round-off.
 
     SIGINT and SIGTERM stop the run (:class:`~uavtrack.core.interrupts.Interrupted`, nothing is
     returned), also when the controller swallowed the signal. A non-finite or absurd plant or
@@ -110,9 +115,16 @@ def run_closed_loop(scenario: Scenario, controller: Controller, *, seed: int | N
     cruise = np.array([u.params.cruise_control for u in scenario.uavs])
 
     three_d = scenario.three_d is not None
-    plant = _3d.Plant3D(scenario, seed) if three_d else Plant(scenario, seed)
-    plans_altitude = three_d and getattr(controller, "plans_altitude", False)
     eif = make_filter(scenario)
+    fast = None
+    if three_d:
+        plant = _3d.Plant3D(scenario, seed)
+    elif compiled_step and _compiled.applies(scenario):
+        functions = _compiled.step_functions(scenario)
+        plant, fast = _compiled.CompiledPlant(scenario, seed, functions), _compiled.CompiledFilter(eif, functions)
+    else:
+        plant = Plant(scenario, seed)
+    plans_altitude = three_d and getattr(controller, "plans_altitude", False)
     watch = PlantWatch(scenario)
     aborted: tuple[int, str] | None = None   # (steps flown, why) if the watch stopped the run
 
@@ -124,13 +136,13 @@ def run_closed_loop(scenario: Scenario, controller: Controller, *, seed: int | N
 
     est = InformationEstimate.from_moments(plant.initial_estimate, scenario.prior_covariance)
 
-    def record_estimate(k: int, z: np.ndarray, status: np.ndarray) -> None:
+    def record_estimate(k: int, z: np.ndarray, status: np.ndarray, entropy: float | None = None) -> None:
         arr["uav_state"][k] = plant.uav_state
         arr["target_state"][k] = plant.target_state
-        arr["target_estimate"][k] = est.mean
-        arr["target_covariance"][k] = est.covariance
+        arr["target_estimate"][k] = est.x if est.x is not None else est.mean
+        arr["target_covariance"][k] = est._covariance
         arr["target_information"][k] = est.Y
-        arr["entropy"][k] = gaussian_entropy_from_information(est.Y)
+        arr["entropy"][k] = gaussian_entropy_from_information(est.Y) if entropy is None else entropy
         arr["measurement"][k] = z[:, :2]
         arr["measurement_status"][k] = status
         if three_d:
@@ -186,10 +198,13 @@ def run_closed_loop(scenario: Scenario, controller: Controller, *, seed: int | N
                 extras[key][k] = value
 
             try:
-                est = eif.predict(est)
                 z = plant.measure()
-                est, status = eif.update(est, z, plant.uav_positions)
-                record_estimate(k + 1, z, status)
+                if fast is not None:
+                    est, status, entropy = fast.step(est, z, plant.uav_positions)
+                else:
+                    est, status = eif.update(eif.predict(est), z, plant.uav_positions)
+                    entropy = None
+                record_estimate(k + 1, z, status, entropy)
             except (ValueError, ArithmeticError, np.linalg.LinAlgError) as err:
                 aborted = (k, watch.filter_problem(k + 1, est.mean, est.Y, math.nan, error=err))
                 break

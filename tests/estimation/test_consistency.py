@@ -103,10 +103,15 @@ def test_a_campaign_without_truth_is_refused_in_one_line():
 
 # ------------------------------------------------------------ closed loop
 def test_the_helper_loop_is_the_runner():
-    scenario, runs = cruise_campaign(8, 40.0)
+    """The helper is the runner's numpy loop, array for array (the runner's compiled step agrees
+    with that loop to round-off: tests/sim/test_compiled_step.py)."""
+    from uavtrack.sim.closed_loop.runner import build_controller, run_closed_loop
+
+    scenario, _ = cruise_campaign(8, 40.0)
+    run = run_closed_loop(scenario, build_controller(scenario, "cruise"), seed=0, compiled_step=False)
     again = fly_cruise_with_filter(scenario, 0, scenario.sensors)
     for key, value in again.items():
-        np.testing.assert_array_equal(value, runs[0][key], err_msg=key)
+        np.testing.assert_array_equal(value, run[key], err_msg=key)
 
 
 def _assert_consistent(scenario, runs):

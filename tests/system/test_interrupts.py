@@ -46,12 +46,13 @@ DRIVER = textwrap.dedent("""
         partial = marker.with_name(".marker.tmp")
         partial.write_text(str(os.getpid()))
         os.replace(partial, marker)
-    step = plant.Plant.step
-    def marked(self, u):
-        if self.step_index == at:
-            mark()
-        return step(self, u)
-    plant.Plant.step = marked
+    import uavtrack.sim.closed_loop.compiled_step as compiled
+    for cls in (plant.Plant, compiled.CompiledPlant):      # the numpy plant and the compiled one
+        def marked(self, u, step=cls.step):
+            if self.step_index == at:
+                mark()
+            return step(self, u)
+        cls.step = marked
     class Hanger:
         name = "hanger"
         def __init__(self, context):

@@ -137,24 +137,36 @@ def test_the_command_line_saves_an_aborted_run_marked_as_such_and_exits_1(unstab
     assert code == 0 and "this run was aborted" in stdout      # the figures say what they show
 
 
-def test_the_filter_watch_stops_a_run_whose_estimate_is_no_longer_finite(monkeypatch):
+@pytest.mark.parametrize("compiled", [False, True], ids=["numpy_filter", "compiled_step"])
+def test_the_filter_watch_stops_a_run_whose_estimate_is_no_longer_finite(monkeypatch, compiled):
     from uavtrack.estimation.eif import ExtendedInformationFilter, InformationEstimate
+    from uavtrack.sim.closed_loop.compiled_step import CompiledFilter
     from uavtrack.sim.closed_loop.runner import build_controller, run_closed_loop
     from uavtrack.sim.closed_loop.watch import RunAborted
 
-    real, calls = ExtendedInformationFilter.update, []
+    calls = []
+    nan_estimate = InformationEstimate.from_moments(np.full(4, np.nan), np.eye(4))
+    if compiled:             # the first update (before the loop) is the numpy filter's; then CompiledFilter.step
+        real_step = CompiledFilter.step
 
-    def poisoned(self, est, z, positions):
-        calls.append(1)
-        est, status = real(self, est, z, positions)
-        if len(calls) == 6:
-            est = InformationEstimate.from_moments(np.full(4, np.nan), np.eye(4))
-        return est, status
+        def poisoned(self, est, z, positions):
+            calls.append(1)
+            est, status, entropy = real_step(self, est, z, positions)
+            return (nan_estimate, status, entropy) if len(calls) == 5 else (est, status, entropy)
 
-    monkeypatch.setattr(ExtendedInformationFilter, "update", poisoned)
+        monkeypatch.setattr(CompiledFilter, "step", poisoned)
+    else:
+        real = ExtendedInformationFilter.update
+
+        def poisoned(self, est, z, positions):
+            calls.append(1)
+            est, status = real(self, est, z, positions)
+            return (nan_estimate, status) if len(calls) == 6 else (est, status)
+
+        monkeypatch.setattr(ExtendedInformationFilter, "update", poisoned)
     scenario = Scenario.from_dict(close_range_raw(2, duration=10.0))
     with pytest.raises(RunAborted) as err:
-        run_closed_loop(scenario, build_controller(scenario))
+        run_closed_loop(scenario, build_controller(scenario), compiled_step=compiled)
     assert "filter's estimate is not finite" in err.value.reason and err.value.result.steps == 4
     assert np.isfinite(err.value.result["target_estimate"]).all()
 

@@ -73,9 +73,9 @@ def find_compiler() -> str | None:
     return shutil.which("gcc") or shutil.which("cc")
 
 
-def _source_digest() -> str:
+def _source_digest(sources: Sequence[str] = GRAPH_SOURCES) -> str:
     h = hashlib.sha256()
-    for rel in GRAPH_SOURCES:
+    for rel in sources:
         path = _PACKAGE_ROOT / rel
         if not path.is_file():         # installed layout: sources sit inside the package
             path = Path(__file__).resolve().parents[2] / rel
@@ -84,10 +84,11 @@ def _source_digest() -> str:
     return h.hexdigest()
 
 
-def structure_key(tag: str, structure: Mapping) -> str:
-    """The cache key of one set of functions (hex, 20 characters)."""
+def structure_key(tag: str, structure: Mapping, sources: Sequence[str] = GRAPH_SOURCES) -> str:
+    """The cache key of one set of functions (hex, 20 characters); ``sources``: the modules (paths
+    relative to the package root) whose code writes their graphs."""
     blob = json.dumps({"tag": tag, "structure": structure, "casadi": ca.__version__, "cflags": CFLAGS,
-                       "sources": _source_digest()}, sort_keys=True, default=_json_default)
+                       "sources": _source_digest(sources)}, sort_keys=True, default=_json_default)
     return hashlib.sha256(blob.encode()).hexdigest()[:20]
 
 
@@ -135,7 +136,7 @@ def _json_default(obj):
 
 def cached_functions(tag: str, structure: Mapping, names: Sequence[str],
                      build: Callable[[], Iterable[ca.Function]], *, compile: bool = True,
-                     what: str = "") -> tuple[dict[str, ca.Function], bool]:
+                     what: str = "", sources: Sequence[str] = GRAPH_SOURCES) -> tuple[dict[str, ca.Function], bool]:
     """The functions ``names`` as compiled code from the cache, building and compiling them if needed.
 
     tag : short name of the function set (file name prefix), e.g. ``"rti"``.
@@ -144,12 +145,13 @@ def cached_functions(tag: str, structure: Mapping, names: Sequence[str],
         or when compiled code is off or impossible).
     compile : False: always run ``build()`` and evaluate on CasADi's virtual machine.
     what : words for the log line, e.g. ``"the RTI functions of a 2-UAV problem"``.
+    sources : the modules whose code writes the graphs (default: the NMPC's, :data:`GRAPH_SOURCES`).
 
     Returns ``(functions by name, compiled)``.
     """
     if not compile:
         return _by_name(build(), names), False
-    lib = cache_dir() / f"{tag}_{structure_key(tag, structure)}.so"
+    lib = cache_dir() / f"{tag}_{structure_key(tag, structure, sources)}.so"
     if lib in _loaded:
         return _loaded[lib], True
     if not lib.exists():
