@@ -39,6 +39,38 @@ def test_the_stacked_inverse_floors_each_matrix_at_its_own_largest_eigenvalue():
         np.testing.assert_allclose(got, expected, rtol=1e-6, atol=1e-6 * np.max(np.abs(expected)))
 
 
+def test_a_stack_of_runs_and_steps_floors_each_matrix_at_its_own_largest_eigenvalue():
+    """The same rule on a (runs, steps, 4, 4) stack, as position_sigma gets from a campaign: the
+    scales differ along both leading axes, so a floor taken over the wrong axis is off by 1e3."""
+    R, _ = np.linalg.qr(np.random.default_rng(4).normal(size=(4, 4)))
+    scales = np.array([[1e-3, 1.0, 1e3], [1e3, 1e-3, 1.0]])
+    A = scales[..., None, None] * (R @ np.diag([1.0, 1e-20, -1e-3, 2.0]) @ R.T)
+    out = _spd_inverse_batched(A)
+    assert out.shape == A.shape
+    for idx in np.ndindex(scales.shape):
+        expected = R @ np.diag([1.0, 1.0 / 2e-15, 1.0 / 2e-15, 0.5]) @ R.T / scales[idx]
+        np.testing.assert_allclose(out[idx], expected, rtol=1e-6, atol=1e-6 * np.max(np.abs(expected)))
+
+
+def test_the_campaign_bound_is_frozen():
+    from dataclasses import FrozenInstanceError
+
+    ts, us = track()
+    bound = pcrb_monte_carlo(np.stack([ts, ts]), np.stack([us, us]), SENSORS, MODEL, P0)
+    with pytest.raises(FrozenInstanceError):
+        bound.position_sigma = np.zeros(1)
+
+
+def test_the_one_matrix_inverse_falls_back_for_a_matrix_whose_first_pivot_fails():
+    """potrf stops at the first entry (info = 1) for a negative A[0, 0]: the fallback's floored
+    inverse, not a solve with the unfinished factor."""
+    from uavtrack.estimation.linalg import spd_inverse
+    from uavtrack.estimation.pcrb import _inverse_4
+
+    bad = np.diag([-1.0, 2.0, 3.0, 4.0]) + 0.1
+    np.testing.assert_array_equal(_inverse_4(bad), spd_inverse(bad))
+
+
 def test_the_one_matrix_inverse_falls_back_for_an_indefinite_matrix():
     from uavtrack.estimation.linalg import spd_inverse
     from uavtrack.estimation.pcrb import _inverse_4
@@ -66,6 +98,28 @@ def test_uav_states_that_do_not_match_the_truth_are_refused_with_the_expected_sh
         measurement_information(ts[0], us[0], SENSORS)                         # one state, not a track
     with pytest.raises(ValueError, match=r"measurement status must have shape \(6, 2\) \(steps, UAVs\)"):
         measurement_information(ts, us, SENSORS, np.zeros((6, 3), dtype=np.int8))
+
+
+def test_uav_states_of_another_team_size_length_or_width_are_refused_and_positions_alone_suffice():
+    ts, us = track()
+    for bad in (us[:, :1], np.concatenate([us, us[:1]]), us[..., :1]):   # 1 UAV for 2 sensors, a step more, x only
+        with pytest.raises(ValueError, match=r"uav_state must have shape \(6, 2\) \+ \(>=2,\)"):
+            measurement_information(ts, bad, SENSORS)
+    np.testing.assert_array_equal(measurement_information(ts, us[..., :2], SENSORS),
+                                  measurement_information(ts, us, SENSORS))
+
+
+def test_without_a_status_the_minimum_range_is_the_distance_in_the_plane():
+    """UAV 1 sits 50 m north of the target (inside a 100 m minimum range: nothing counts), UAV 2
+    300 m east of it (counted): each distance uses both coordinates of the UAV."""
+    sensors = [SensorModel(min_range=100.0), SensorModel(min_range=100.0)]
+    ts = np.array([[5000.0, 0.0, 3000.0, 0.0]] * 3)
+    us = np.zeros((3, 2, 5))
+    us[:, 0, :2] = [5000.0, 3050.0]
+    us[:, 1, :2] = [5300.0, 3000.0]
+    info = measurement_information(ts, us, sensors)
+    np.testing.assert_allclose(info, np.broadcast_to(sensors[1].information(ts[0, [0, 2]], us[0, 1, :2]), (3, 4, 4)),
+                               rtol=1e-12)
 
 
 def test_only_fused_measurements_count():
@@ -124,3 +178,25 @@ def test_a_campaign_of_no_runs_or_of_runs_of_different_lengths_is_refused_in_one
         pcrb_for_runs([], SENSORS, MODEL, P0)
     with pytest.raises(ValueError, match=r"runs differ in length \(\[6, 7\] steps\)"):
         pcrb_for_runs(records(6, (0,)) + records(7, (1,)), SENSORS, MODEL, P0)
+
+
+def test_the_campaign_rms_of_the_conditional_bounds_is_the_root_mean_square_over_runs():
+    runs = records(seeds=(0, 1, 2))
+    bound = pcrb_for_runs(runs, SENSORS, MODEL, P0)
+    each = np.array([pcrb_for_run(r, SENSORS, MODEL, P0).position_sigma for r in runs])
+    np.testing.assert_allclose(bound.conditional_position_sigma, each, rtol=1e-9)
+    by_hand = np.sqrt((each[0] ** 2 + each[1] ** 2 + each[2] ** 2) / 3.0)
+    np.testing.assert_allclose(bound.conditional_rms_sigma, by_hand, rtol=1e-9)
+    assert bound.runs == 3
+
+
+def test_the_run_records_are_named_or_positional_and_use_status_only_by_name():
+    run = records()[0]
+    by_name = pcrb_for_run(run=run, sensors=SENSORS, target_model=MODEL, P0=P0).information
+    np.testing.assert_array_equal(by_name, pcrb_for_run(run, SENSORS, MODEL, P0).information)
+    np.testing.assert_array_equal(pcrb_for_runs(runs=[run], sensors=SENSORS, target_model=MODEL, P0=P0).information,
+                                  pcrb_for_runs([run], SENSORS, MODEL, P0).information)
+    with pytest.raises(TypeError):
+        pcrb_for_run(run, SENSORS, MODEL, P0, False)
+    with pytest.raises(TypeError):
+        pcrb_for_runs([run], SENSORS, MODEL, P0, False)
