@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
 from uavtrack.sim.cli.main import main
 from uavtrack.sim.closed_loop.runner import build_controller
@@ -12,18 +11,14 @@ from uavtrack.sim.config.scenario import load_scenario
 from tests.conftest import EXAMPLES
 
 
-@pytest.fixture(scope="module")
-def runs():
+def test_two_uavs_open_the_line_of_sight_angle_near_the_kinematic_limit_and_end_below_cruise():
+    """One test for the two checks of one pair of 200 s runs (ipopt and cruise): a module fixture
+    shared by two tests would be flown twice whenever the tests land on different workers."""
     sc = load_scenario(EXAMPLES / "two_uavs.toml")
     out = {}
     for name in ("ipopt", "cruise"):
         s = sc.replace(controller=name)
         out[name] = run_closed_loop(s, build_controller(s), duration=200.0, progress=False)
-    return sc, out
-
-
-def test_two_uavs_open_the_line_of_sight_angle_near_the_kinematic_limit(runs):
-    sc, out = runs
     r = out["ipopt"]
     tpos = r["target_state"][:, [0, 2]]
     los = np.degrees(los_angle(r["uav_state"][:, 0, :2], r["uav_state"][:, 1, :2], tpos))
@@ -35,12 +30,9 @@ def test_two_uavs_open_the_line_of_sight_angle_near_the_kinematic_limit(runs):
     assert rate >= 0.8 * limit, (rate, limit)
     assert np.all(np.diff(los[20:]) > 0)                 # it keeps opening
 
-
-def test_nmpc_ends_with_lower_entropy_than_cruise(runs):
-    _, out = runs
     assert out["ipopt"]["entropy"][-1] < out["cruise"]["entropy"][-1]
     assert not np.any(out["ipopt"]["fallback"])
-    lo, hi = runs[0].control_lower, runs[0].control_upper
+    lo, hi = sc.control_lower, sc.control_upper
     assert np.all(out["ipopt"]["control_cmd"] >= lo - 1e-9) and np.all(out["ipopt"]["control_cmd"] <= hi + 1e-9)
 
 
