@@ -235,3 +235,37 @@ def test_the_structure_key_changes_with_the_team_the_sensor_kinds_and_the_gate()
     other["sensor"]["sigma_range"] = 5.0
     assert compiled_step.structure(Scenario.from_dict(other)) == compiled_step.structure(base)
     assert compiled_step.step_functions(Scenario.from_dict(other)) is compiled_step.step_functions(base)
+
+
+def test_the_step_compiles_once_per_structure_and_a_later_process_loads_the_library(tmp_path, monkeypatch, caplog):
+    """With compiled code on: one line while it compiles, a library in the cache, a second
+    construction (a new process, here: emptied in-process caches) that loads it without compiling,
+    and a run identical to the one on CasADi's virtual machine."""
+    import logging
+
+    from uavtrack.ocp.backends.casadi import codegen
+
+    if codegen.find_compiler() is None:
+        pytest.skip("no C compiler on this machine")
+    scenario = Scenario.from_dict(mixed_raw(duration=40.0))
+    vm = fly(scenario, "cruise", True)                              # UAVTRACK_CODEGEN=0 in the tests
+    monkeypatch.setenv("UAVTRACK_CACHE", str(tmp_path))
+    monkeypatch.setenv("UAVTRACK_CODEGEN", "1")
+    monkeypatch.setattr(compiled_step, "_built", {})
+    with caplog.at_level(logging.WARNING, logger="uavtrack.codegen"):
+        compiled_step.step_functions(scenario)
+    lines = [r.getMessage() for r in caplog.records]
+    assert len(lines) == 1 and "compiling the plant and filter step of a 3-UAV run" in lines[0]
+    (lib,) = (tmp_path / "codegen").glob("loop_*.so")
+    stamp = lib.stat().st_mtime_ns
+    caplog.clear()
+    monkeypatch.setattr(compiled_step, "_built", {})
+    monkeypatch.setattr(codegen, "_loaded", {})
+    with caplog.at_level(logging.WARNING, logger="uavtrack.codegen"):
+        functions = compiled_step.step_functions(scenario)
+        run = fly(scenario, "cruise", True)
+    assert not caplog.records and lib.stat().st_mtime_ns == stamp
+    assert all(f.class_name() == "External" for f in functions.values())
+    for key in ("uav_state", "target_state", "measurement", "measurement_status", "target_estimate",
+                "target_covariance", "entropy"):
+        np.testing.assert_array_equal(run[key], vm[key], err_msg=key)
