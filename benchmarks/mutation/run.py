@@ -6,7 +6,7 @@ worker: every mutant is written into the module, the module's own test selection
 fresh interpreter (``pytest -x``, stop at the first failure, per-mutant timeout) and the
 original is restored. A mutant counts as killed when a test fails or the time limit is hit.
 
-Usage (from the repository root; needs ``pip install cosmic-ray``, see the ``mutation`` extra)::
+Usage (from the repository root; needs ``pip install ".[mutation]"``)::
 
     python benchmarks/mutation/run.py --out /tmp/mutation                 # every target
     python benchmarks/mutation/run.py --out /tmp/mutation estimation/eif.py ocp/problem.py
@@ -57,6 +57,7 @@ TARGETS: dict[str, tuple[str, ...]] = {
     "estimation/consistency.py": (f"{_E}/test_consistency_rules.py", f"{_E}/test_consistency.py"),
     "estimation/pcrb.py": (f"{_E}/test_pcrb_rules.py", f"{_E}/test_pcrb.py"),
     "estimation/horizon.py": (f"{_E}/test_horizon.py", "tests/three_d/test_three_d_model.py"),
+    "estimation/eif_graph.py": (f"{_S}/test_compiled_step.py",),
     "estimation/slant_sensor.py": (f"{_E}/test_slant_sensor.py", "tests/three_d/test_three_d_model.py",
                                    "tests/three_d/test_three_d_closed_loop.py"),
     "ocp/problem.py": (f"{_O}/test_problem.py", f"{_O}/test_transcription_layout.py", f"{_O}/test_nmpc_controller.py",
