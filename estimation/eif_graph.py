@@ -117,7 +117,7 @@ def eif_step_function(sensors: Sequence[SensorModel], gated: bool, name: str = "
     Outputs: the posterior of step k+1 (mean (4,), information vector (4,), information matrix and
     covariance (16,) row-major), its entropy (nats, eq. 17), the (n,) status codes of
     :class:`~estimation.innovations.MeasurementStatus` as floats, and ``ok``: 1 if every Cholesky
-    factorization succeeded and the results are finite.
+    factorization succeeded and every output number is finite.
     """
     if not all(type(s) is SensorModel for s in sensors):
         raise TypeError("eif_step_function covers the planar sensors of eq. (6) (SensorModel) only")
@@ -208,7 +208,8 @@ def eif_step_function(sensors: Sequence[SensorModel], gated: bool, name: str = "
     P_post = cholesky_inverse(L_post)
     logdet = 2.0 * (ca.log(L_post[0][0]) + ca.log(L_post[1][1]) + ca.log(L_post[2][2]) + ca.log(L_post[3][3]))
     entropy = 0.5 * (4 * float(np.log(2.0 * np.pi * np.e)) - logdet)      # eq. (17)
-    finite = _is_finite(ca.sum1(x_post) + entropy + P_post[0, 0] + P_post[1, 1] + P_post[2, 2] + P_post[3, 3])
+    every_output = ca.vertcat(x_post, y, ca.vec(Y), ca.vec(P_post), entropy)
+    finite = ca.mmin(_is_finite(every_output))            # 1 only if each of the 41 numbers is finite
     ok = ca.logic_and(ca.logic_and(ok, ok_post), finite)
     return ca.Function(name, [x, p, z, pos, par],
                        [x_post, y, ca.reshape(Y.T, 16, 1), ca.reshape(P_post.T, 16, 1), entropy,

@@ -72,8 +72,8 @@ class SlantSensor:
     """One UAV's 3-D sensor: the planar ``base`` model (kind, sigmas, min_range) seen from altitude.
 
     elevation : measure the elevation as a third component.
-    sigma_elevation : its standard deviation (rad).
-    target_height : m, for the horizon only.
+    sigma_elevation : its standard deviation (rad; default 0.3 deg).
+    target_height : m, for the horizon only (default 0: at sea level).
     horizon : apply the radar horizon.
     """
 

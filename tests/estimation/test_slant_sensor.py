@@ -93,3 +93,14 @@ def test_the_settings_defaults_and_ranges():
                 dict(target_height=-0.5)):
         with pytest.raises(ValueError):
             SlantSettings(**bad)
+
+
+def test_a_sensor_built_without_settings_measures_elevation_at_0_3_deg_when_asked():
+    """The dataclass's own defaults (used by code that builds a SlantSensor directly): no elevation,
+    0.3 deg when elevation is switched on, a target at sea level, the horizon on."""
+    d = slant()
+    assert (d.elevation, d.target_height, d.horizon, d.dim) == (False, 0.0, True, 2)
+    with_elevation = slant(elevation=True)
+    assert with_elevation.dim == 3
+    np.testing.assert_allclose(with_elevation.R[2, 2], (0.3 * math.pi / 180.0) ** 2, rtol=1e-12)
+

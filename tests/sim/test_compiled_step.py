@@ -215,6 +215,26 @@ def test_a_step_the_compiled_filter_cannot_factor_goes_to_the_numpy_filter():
     np.testing.assert_array_equal(got_status, want_status)
 
 
+def test_a_step_with_any_non_finite_result_is_not_ok():
+    """The Cholesky factorizations succeed, but a non-finite prior mean entry (or a huge one whose
+    posterior overflows) makes results non-finite: ok = 0, so the caller takes the numpy filter."""
+    f = eif_step_function(SENSORS, True)
+    par = eif_step_parameters(MODEL, SENSORS, 0.9999)
+    rng = np.random.default_rng(3)
+    est, z, pos = random_case(rng, 1)
+    out = f(est.mean, est.covariance.ravel(), z.ravel(), pos.ravel(), par)
+    assert float(out[6]) == 1.0
+    for i in range(4):
+        for bad in (np.nan, np.inf, -np.inf, 1e308):
+            x = est.mean.copy()
+            x[i] = bad
+            out = f(x, est.covariance.ravel(), z.ravel(), pos.ravel(), par)
+            finite = all(np.isfinite(np.array(v)).all() for v in out[:5])
+            assert float(out[6]) == float(finite), (i, bad)
+            if not np.isfinite(bad):
+                assert float(out[6]) == 0.0, (i, bad)
+
+
 def test_only_planar_runs_with_the_sensors_of_eq_6_take_the_compiled_step():
     raw = close_range_raw(2)
     assert compiled_step.applies(Scenario.from_dict(raw))
