@@ -249,6 +249,7 @@ def run_closed_loop(scenario: Scenario, controller: Controller, *, seed: int | N
         "measurement_counts": {s.name.lower(): int(np.sum(st == s.value)) for s in MeasurementStatus},
         "solver_failures": int(np.sum(~arr["solver_success"])),
         "fallbacks": int(np.sum(arr["fallback"])),
+        "loop_step": {"compiled": fast is not None, "numpy_filter_steps": fast.numpy_steps if fast is not None else 0},
         "summary": run_summary(arr, timing=False),
         "environment": environment_info(),
         "invocation": invocation_info(),

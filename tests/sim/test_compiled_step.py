@@ -71,6 +71,8 @@ def test_a_run_with_the_compiled_step_is_the_numpy_run_to_round_off(raw):
         assert (st == MeasurementStatus.MISSING).any() and (st == MeasurementStatus.USED).any()
         assert (st == MeasurementStatus.GATED).any() == scenario.filter.gating
     assert_runs_agree(fast, slow)
+    assert fast.meta["loop_step"] == {"compiled": True, "numpy_filter_steps": 0}
+    assert slow.meta["loop_step"] == {"compiled": False, "numpy_filter_steps": 0}
 
 
 def test_the_lvfg_closed_loop_is_the_same_with_either_step():
