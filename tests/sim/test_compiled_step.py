@@ -135,7 +135,7 @@ MODEL = TargetModel(Ts=0.5, q=0.01)
 
 def random_case(rng, k: int):
     """A prior (mean, covariance of condition up to ~1e5), UAV positions and measurements (NaN,
-    inf, a wild bearing, a UAV next to the target) as the runner passes them."""
+    inf, wild bearings on both sides of the wrap, a UAV next to the target) as the runner passes them."""
     x = np.array([rng.normal(0, 3000), rng.normal(0, 10), rng.normal(0, 3000), rng.normal(0, 10)])
     A = rng.normal(size=(4, 4))
     P = A @ A.T * 10.0 ** rng.uniform(0, 4) + np.diag([1.0, 0.1, 1.0, 0.1])
@@ -154,6 +154,8 @@ def random_case(rng, k: int):
         z[2, 1] = np.nan
     if k % 4 == 0:
         z[2, 1] += 0.5                                 # 29 sigma: gated
+    if k % 7 == 3:                                     # an innovation of about -2.6 rad: gated, or fused
+        z[2, 1] = (z[2, 1] - 2.6 + np.pi) % (2.0 * np.pi) - np.pi   # after the wrap from its negative side
     return InformationEstimate.from_moments(x, P), z, pos
 
 
