@@ -43,6 +43,20 @@ def test_the_azimuth_is_defined_unless_the_uav_is_straight_above_the_target():
     assert not s.ground_range_defined(TARGET, above)
     beside = np.array([[TARGET[0] + 0.6, TARGET[1] - 0.8, 500.0], [TARGET[0], TARGET[1] + 1e-6, 9.0]])
     assert s.ground_range_defined(TARGET, beside).tolist() == [True, True]
+    # the floor itself does not count: the ground range must exceed RANGE_FLOOR = 1e-9 m
+    origin = np.zeros(2)
+    at, past = np.array([-1e-9, 0.0, 300.0]), np.array([-2e-9, 0.0, 300.0])
+    assert not s.ground_range_defined(origin, at) and s.ground_range_defined(origin, past)
+
+
+def test_the_jacobian_has_zero_velocity_columns_for_a_target_at_the_origin():
+    """dh/d(vx, vy) = 0 exactly, also where the target's x or y is 0 (a zero built as 0 / x would be NaN)."""
+    s = slant(elevation=True, sigma_elevation=0.004)
+    uavs = np.array([[1000.0, 2000.0, 300.0], [-500.0, 0.0, 50.0]])
+    for target in (np.zeros(4), np.array([0.0, 3.0, 1200.0, -1.0]), np.array([800.0, 3.0, 0.0, -1.0])):
+        H = s.jacobian_target(np.broadcast_to(target, (2, 4)), uavs)
+        assert np.isfinite(H).all()
+        assert (H[..., 1] == 0.0).all() and (H[..., 3] == 0.0).all()
 
 
 def test_a_uav_position_without_a_height_is_at_sea_level():
