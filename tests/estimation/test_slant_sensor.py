@@ -118,3 +118,23 @@ def test_a_sensor_built_without_settings_measures_elevation_at_0_3_deg_when_aske
     assert with_elevation.dim == 3
     np.testing.assert_allclose(with_elevation.R[2, 2], (0.3 * math.pi / 180.0) ** 2, rtol=1e-12)
 
+
+def test_the_azimuth_residual_wraps_and_the_range_residual_does_not():
+    rb = slant()
+    np.testing.assert_allclose(rb.residual(np.array([1000.0, 3.1]), np.array([990.0, -3.1])),
+                               [10.0, 6.2 - 2.0 * math.pi], rtol=0, atol=1e-12)
+    rng = slant(elevation=True, sigma_elevation=0.004)
+    np.testing.assert_allclose(rng.residual(np.array([[1000.0, -3.1, 0.2]]), np.array([[990.0, 3.1, 0.1]])),
+                               [[10.0, 2.0 * math.pi - 6.2, 0.1]], rtol=0, atol=1e-12)
+    range_only = SlantSensor(SensorModel(kind="range"))
+    assert range_only.residual(np.array([1000.0]), np.array([990.0])).tolist() == [10.0]
+
+
+def test_the_horizon_of_a_batch_of_uavs_and_a_uav_position_of_one_coordinate():
+    s = slant()
+    uavs = np.array([[20000.0, 15000.0, 100.0], [20000.0, 15000.0, 10.0]])    # d_max 41.2 km and 13.0 km
+    target = np.array([20000.0 + 24000.0, 15000.0 + 32000.0])                 # 40 km from both
+    assert s.visible(target, uavs).tolist() == [True, False]
+    with pytest.raises(ValueError, match="length 3"):
+        s.measure(TARGET, np.array([5.0]))
+
