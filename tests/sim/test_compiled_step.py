@@ -154,8 +154,9 @@ def random_case(rng, k: int):
         z[2, 1] = np.nan
     if k % 4 == 0:
         z[2, 1] += 0.5                                 # 29 sigma: gated
-    if k % 7 == 3:                                     # an innovation of about -2.6 rad: gated, or fused
-        z[2, 1] = (z[2, 1] - 2.6 + np.pi) % (2.0 * np.pi) - np.pi   # after the wrap from its negative side
+    if k % 7 in (3, 5):                                # innovations of about -2.6 and +2.8 rad: gated, or
+        shift = -2.6 if k % 7 == 3 else 2.8            # fused after the wrap from either side
+        z[2, 1] = (z[2, 1] + shift + np.pi) % (2.0 * np.pi) - np.pi
     return InformationEstimate.from_moments(x, P), z, pos
 
 
@@ -197,6 +198,52 @@ def test_the_gate_of_the_compiled_step_is_the_chi_square_threshold_on_both_sides
         z = np.array([[np.nan, np.sqrt(d2 * S)]])
         out = f(est.mean, est.covariance.ravel(), z.ravel(), np.zeros(2), par)
         assert int(out[5]) == status == eif.update(pred, z, np.zeros((1, 2)))[1][0]
+
+
+def test_the_two_component_gate_reads_the_cross_terms_of_s():
+    """A range-bearing measurement at Mahalanobis distance^2 0.98 and 1.02 times the 2-D threshold
+    (chi-square, p = 0.9999: 18.42), along a direction whitened by a correlated S written out here:
+    H = [[dx/r, dy/r], [-dy/r^2, dx/r^2]] on the position, S = H P_pos H^T + R, P_pred = F P F^T + Q."""
+    from scipy.stats import chi2
+    sensors = (SensorModel(sigma_range=5.0, sigma_bearing_deg=0.05),)
+    eif = ExtendedInformationFilter(MODEL, sensors, gate_probability=0.9999)
+    f = eif_step_function(sensors, True)
+    par = eif_step_parameters(MODEL, sensors, 0.9999)
+    Ts, q = 0.5, 0.01
+    F = np.array([[1, Ts, 0, 0], [0, 1, 0, 0], [0, 0, 1, Ts], [0, 0, 0, 1]], dtype=float)
+    Qa = q * np.array([[Ts**4 / 4, Ts**3 / 2], [Ts**3 / 2, Ts**2]])
+    Q = np.zeros((4, 4))
+    Q[np.ix_([0, 1], [0, 1])] = Qa
+    Q[np.ix_([2, 3], [2, 3])] = Qa
+    x = np.array([3000.0, 2.0, 4000.0, -1.0])
+    P = np.array([[2500.0, 5.0, 2250.0, 0.0], [5.0, 4.0, 0.0, 0.0], [2250.0, 0.0, 2500.0, -3.0], [0.0, 0.0, -3.0, 4.0]])
+    uav = np.array([0.0, 0.0])
+    xp, Pp = F @ x, F @ P @ F.T + Q
+    dx, dy = xp[0] - uav[0], xp[2] - uav[1]
+    r = np.hypot(dx, dy)
+    H = np.array([[dx / r, dy / r], [-dy / r**2, dx / r**2]])
+    S = H @ Pp[np.ix_([0, 2], [0, 2])] @ H.T + np.diag([5.0**2, np.radians(0.05) ** 2])
+    assert abs(S[0, 1]) / np.sqrt(S[0, 0] * S[1, 1]) > 0.3          # the cross term matters
+    L = np.linalg.cholesky(S)
+    e = np.array([0.6, -0.8])
+    threshold = chi2.ppf(0.9999, 2)
+    est = InformationEstimate.from_moments(x, P)
+    for factor, status in ((0.98, MeasurementStatus.USED), (1.02, MeasurementStatus.GATED)):
+        nu = np.sqrt(factor * threshold) * (L @ e)
+        z = np.array([[r + nu[0], np.arctan2(dy, dx) + nu[1]]])
+        out = f(x, P.ravel(), z.ravel(), uav, par)
+        assert int(out[5]) == status == eif.update(eif.predict(est), z, uav[None, :])[1][0], factor
+
+
+def test_a_uav_exactly_at_the_minimum_range_is_fused_and_just_inside_it_is_not():
+    sensors = (SensorModel(min_range=5.0), SensorModel(min_range=5.0))
+    f = eif_step_function(sensors, False)
+    par = eif_step_parameters(MODEL, sensors, None)
+    x = np.array([1000.0, 0.0, 2000.0, 0.0])                  # at rest: the predicted position is x's
+    pos = np.array([[997.0, 2004.0], [997.0, 2003.99]])       # 5 m (3-4-5) and 4.99 m away
+    z = np.array([[5.0, np.arctan2(-4.0, 3.0)], [5.0, np.arctan2(-3.99, 3.0)]])
+    out = f(x, np.diag([100.0, 1.0, 100.0, 1.0]).ravel(), z.ravel(), pos.ravel(), par)
+    assert np.array(out[5]).ravel().astype(int).tolist() == [MeasurementStatus.USED, MeasurementStatus.TOO_CLOSE]
 
 
 def test_a_step_the_compiled_filter_cannot_factor_goes_to_the_numpy_filter():
