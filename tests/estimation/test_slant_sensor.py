@@ -61,8 +61,8 @@ def test_the_jacobian_has_zero_velocity_columns_for_a_target_at_the_origin():
 
 def test_a_uav_position_without_a_height_is_at_sea_level():
     s = slant(elevation=True, sigma_elevation=0.004)
-    planar = np.array([[1000.0, 2000.0], [-500.0, 300.0], [4000.0, -100.0]])
-    with_height = np.concatenate([planar, np.zeros((3, 1))], axis=1)
+    planar = np.array([[1000.0, 2000.0], [-500.0, 300.0], [4000.0, -100.0], [0.0, 500.0]])   # one at x = 0
+    with_height = np.concatenate([planar, np.zeros((4, 1))], axis=1)
     np.testing.assert_array_equal(s.measure(TARGET, planar), s.measure(TARGET, with_height))
     np.testing.assert_array_equal(s.jacobian_target(np.array([TARGET[0], 1.0, TARGET[1], 2.0]), planar[0]),
                                   s.jacobian_target(np.array([TARGET[0], 1.0, TARGET[1], 2.0]), with_height[0]))
@@ -137,4 +137,13 @@ def test_the_horizon_of_a_batch_of_uavs_and_a_uav_position_of_one_coordinate():
     assert s.visible(target, uavs).tolist() == [True, False]
     with pytest.raises(ValueError, match="length 3"):
         s.measure(TARGET, np.array([5.0]))
+
+
+def test_a_sensor_is_immutable_and_hashable():
+    """Filters and planners share one sensor object and key their caches on it: it cannot change."""
+    import dataclasses
+    s = slant(elevation=True)
+    assert hash(s) == hash(slant(elevation=True))
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        s.elevation = False
 
