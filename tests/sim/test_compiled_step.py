@@ -150,6 +150,9 @@ def random_case(rng, k: int):
         z[i, list(s.columns)] = s.measure(x[[0, 2]] + rng.normal(0, 30, 2), pos[i])
     if k % 7 == 0:
         z[0, 0] = np.inf
+    if k % 6 == 1:                                     # every component +inf or -inf: non-finite, not missing
+        z[1, 0] = np.inf
+        z[0] = -np.inf if k % 12 == 1 else np.inf
     if k % 5 == 0:
         z[2, 1] = np.nan
     if k % 4 == 0:
@@ -200,12 +203,17 @@ def test_the_gate_of_the_compiled_step_is_the_chi_square_threshold_on_both_sides
         assert int(out[5]) == status == eif.update(pred, z, np.zeros((1, 2)))[1][0]
 
 
-def test_the_two_component_gate_reads_the_cross_terms_of_s():
-    """A range-bearing measurement at Mahalanobis distance^2 0.98 and 1.02 times the 2-D threshold
-    (chi-square, p = 0.9999: 18.42), along a direction whitened by a correlated S written out here:
-    H = [[dx/r, dy/r], [-dy/r^2, dx/r^2]] on the position, S = H P_pos H^T + R, P_pred = F P F^T + Q."""
+@pytest.mark.parametrize("sigma_range, sigma_bearing_deg, scale, uav, margin", [
+    (5.0, 0.05, 2500.0, (0.0, 0.0), 0.02),          # 5 km away: S's cross term of the position
+    (1.0, 5.0, 25.0, (2940.0, 3920.0), 0.005),      # 100 m away: the bearing variance beside it
+])
+def test_the_two_component_gate_reads_the_cross_terms_of_s(sigma_range, sigma_bearing_deg, scale, uav, margin):
+    """A range-bearing measurement at Mahalanobis distance^2 (1 - margin) and (1 + margin) times the
+    2-D threshold (chi-square, p = 0.9999: 18.42), along a direction whitened by a correlated S written
+    out here: H = [[dx/r, dy/r], [-dy/r^2, dx/r^2]] on the position, S = H P_pos H^T + R with R
+    diagonal, P_pred = F P F^T + Q."""
     from scipy.stats import chi2
-    sensors = (SensorModel(sigma_range=5.0, sigma_bearing_deg=0.05),)
+    sensors = (SensorModel(sigma_range=sigma_range, sigma_bearing_deg=sigma_bearing_deg),)
     eif = ExtendedInformationFilter(MODEL, sensors, gate_probability=0.9999)
     f = eif_step_function(sensors, True)
     par = eif_step_parameters(MODEL, sensors, 0.9999)
@@ -216,19 +224,22 @@ def test_the_two_component_gate_reads_the_cross_terms_of_s():
     Q[np.ix_([0, 1], [0, 1])] = Qa
     Q[np.ix_([2, 3], [2, 3])] = Qa
     x = np.array([3000.0, 2.0, 4000.0, -1.0])
-    P = np.array([[2500.0, 5.0, 2250.0, 0.0], [5.0, 4.0, 0.0, 0.0], [2250.0, 0.0, 2500.0, -3.0], [0.0, 0.0, -3.0, 4.0]])
-    uav = np.array([0.0, 0.0])
+    C = np.array([[1.0, 0.05, 0.9, 0.0], [0.05, 1.0, 0.0, 0.0], [0.9, 0.0, 1.0, -0.1], [0.0, 0.0, -0.1, 1.0]])
+    sd = np.array([np.sqrt(scale), 2.0, np.sqrt(scale), 2.0])
+    P = sd[:, None] * C * sd[None, :]                  # positions correlated 0.9: a definite prior
+    np.linalg.cholesky(P)
+    uav = np.array(uav)
     xp, Pp = F @ x, F @ P @ F.T + Q
     dx, dy = xp[0] - uav[0], xp[2] - uav[1]
     r = np.hypot(dx, dy)
     H = np.array([[dx / r, dy / r], [-dy / r**2, dx / r**2]])
-    S = H @ Pp[np.ix_([0, 2], [0, 2])] @ H.T + np.diag([5.0**2, np.radians(0.05) ** 2])
-    assert abs(S[0, 1]) / np.sqrt(S[0, 0] * S[1, 1]) > 0.3          # the cross term matters
+    S = H @ Pp[np.ix_([0, 2], [0, 2])] @ H.T + np.diag([sigma_range**2, np.radians(sigma_bearing_deg) ** 2])
+    assert abs(S[0, 1]) / np.sqrt(S[0, 0] * S[1, 1]) > 0.05          # the cross term matters
     L = np.linalg.cholesky(S)
     e = np.array([0.6, -0.8])
     threshold = chi2.ppf(0.9999, 2)
     est = InformationEstimate.from_moments(x, P)
-    for factor, status in ((0.98, MeasurementStatus.USED), (1.02, MeasurementStatus.GATED)):
+    for factor, status in ((1.0 - margin, MeasurementStatus.USED), (1.0 + margin, MeasurementStatus.GATED)):
         nu = np.sqrt(factor * threshold) * (L @ e)
         z = np.array([[r + nu[0], np.arctan2(dy, dx) + nu[1]]])
         out = f(x, P.ravel(), z.ravel(), uav, par)
@@ -244,6 +255,22 @@ def test_a_uav_exactly_at_the_minimum_range_is_fused_and_just_inside_it_is_not()
     z = np.array([[5.0, np.arctan2(-4.0, 3.0)], [5.0, np.arctan2(-3.99, 3.0)]])
     out = f(x, np.diag([100.0, 1.0, 100.0, 1.0]).ravel(), z.ravel(), pos.ravel(), par)
     assert np.array(out[5]).ravel().astype(int).tolist() == [MeasurementStatus.USED, MeasurementStatus.TOO_CLOSE]
+
+
+def test_a_bearing_innovation_of_exactly_minus_pi_stays_minus_pi():
+    """The target due west of the UAV (predicted bearing exactly pi) and a bearing of 0 measured:
+    the innovation -pi is wrapped to -pi, not +pi, as the numpy filter's [-pi, pi) wrap does."""
+    sensors = (SensorModel(),)
+    eif = ExtendedInformationFilter(MODEL, sensors, gate_probability=None)
+    f = eif_step_function(sensors, False)
+    par = eif_step_parameters(MODEL, sensors, None)
+    x, P = np.array([1000.0, 0.0, 2000.0, 0.0]), np.diag([400.0, 1.0, 400.0, 1.0])
+    uav = np.array([[1500.0, 2000.0]])
+    z = np.array([[503.0, 0.0]])
+    want, _ = eif.update(eif.predict(InformationEstimate.from_moments(x, P)), z, uav)
+    out = [np.array(v).ravel() for v in f(x, P.ravel(), z.ravel(), uav.ravel(), par)]
+    np.testing.assert_allclose(out[0], want.mean, rtol=1e-12)
+    np.testing.assert_allclose(out[1], want.y, rtol=1e-12)
 
 
 def test_a_step_the_compiled_filter_cannot_factor_goes_to_the_numpy_filter():
