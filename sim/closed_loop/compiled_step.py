@@ -209,7 +209,9 @@ class CompiledFilter:
         """Predict and update ``est`` with ``measurements`` (n, 2) taken from ``uav_positions`` (n, 2).
 
         Returns the posterior, the (n,) int8 status codes and its entropy (nats; None after a
-        numpy step, whose caller computes it)."""
+        numpy step, whose caller computes it). ``est``'s covariance is used as stored: positive
+        definite for every posterior and for a scenario's prior (the scenario checks it); the numpy
+        filter would floor the eigenvalues of an indefinite one, this step does not look."""
         self._x[:] = est.x if est.x is not None else est.mean
         self._P[:] = est._covariance.ravel()
         self._z[:] = np.asarray(measurements, dtype=float).ravel()
