@@ -72,6 +72,12 @@ def test_position_constraints_hold_on_samples_3_to_S_and_their_multipliers_shift
         kind, j_src, i_src = tr.g_keys[tr.g_shift_source[r]]
         assert (kind, i_src) == ("path", i)
         assert j_src == (j + span if j + span <= S else j)
+    # the gap (continuity) rows: from the same row one stage later, the last stage's its own
+    gaps = [(r, k, i) for r, (kind, k, i) in enumerate(tr.g_keys) if kind == "gap"]
+    last = max(k for _, k, _ in gaps)
+    assert len({k for _, k, _ in gaps}) >= 2
+    for r, k, i in gaps:
+        assert tr.g_keys[tr.g_shift_source[r]] == ("gap", k + 1 if k < last else k, i)
 
 
 @pytest.mark.parametrize("horizon,span", [(1, 1), (2, 1), (1, 2)])
