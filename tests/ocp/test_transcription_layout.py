@@ -214,6 +214,24 @@ def test_base_parameters_carry_no_normalization_and_raw_covariances(two):
     assert base[pl.inv_sigma][0] == 1.0                       # a copy
 
 
+@pytest.mark.parametrize("separation", [0.0, 150.0])
+def test_base_parameters_of_a_five_uav_team_with_and_without_separation_rows(five_uavs, separation):
+    """Five UAVs put the parameter blocks past index 256; without separation rows the block of the
+    ten pair offsets is empty and nothing is written into it, with them it holds each pair's offset."""
+    sc = five_uavs
+    settings = NMPCSettings(min_separation=separation)          # the default look-ahead, 9 stages
+    tr = LiftedTranscription(TrackingProblem.build(sc.Ts, sc.uav_params, sc.sensors, sc.target_model, settings))
+    pl = tr.params
+    x = _state(5, np.random.default_rng(5))
+    base = tr.base_parameters(x, np.array([3000.0, 5.0, 2000.0, -3.0]), np.eye(4) * 1e-2)
+    assert base.shape == (pl.size,) and pl.sep.start > 256
+    if separation:
+        ii, jj = np.triu_indices(5, 1)
+        np.testing.assert_array_equal(base[pl.sep].reshape(10, 2), x[ii, :2] - x[jj, :2])
+    else:
+        assert pl.sep.stop == pl.sep.start
+
+
 def test_deviation_scaling_by_hand(two):
     tr = LiftedTranscription(_problem(two, horizon=3))
     N1 = 4
