@@ -74,6 +74,11 @@ def backend_class(name: str) -> type[Backend]:
     return _BACKENDS[name]
 
 
+def backends_supporting(constraint: str) -> list[str]:
+    """The registered backends that impose ``constraint`` (e.g. ``"min_standoff"``) exactly."""
+    return [n for n in available_backends() if constraint in backend_class(n).supported_constraints]
+
+
 PROCESS_OPTIONS = ("solver_process", "hang_limit")
 
 
@@ -102,4 +107,4 @@ def make_backend(name: str, problem: TrackingProblem, options: Mapping[str, Any]
 
 
 __all__ = ["Backend", "BackendSolution", "PlanningInstance", "WarmStart", "register_backend",
-           "available_backends", "backend_class", "make_backend", "PROCESS_OPTIONS"]
+           "available_backends", "backend_class", "backends_supporting", "make_backend", "PROCESS_OPTIONS"]

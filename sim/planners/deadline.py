@@ -31,7 +31,7 @@ from uavtrack.core.errors import ConfigError
 from uavtrack.core.settings import Settings
 from uavtrack.estimation.geometry import wrap_angle
 from uavtrack.estimation.linalg import spd_inverse
-from uavtrack.ocp.backends import make_backend
+from uavtrack.ocp.backends import backend_class, backends_supporting, make_backend
 from uavtrack.ocp.deadline import LongRangePlanner
 from uavtrack.ocp.nmpc_controller import NMPCController
 from uavtrack.ocp.problem import NMPCSettings, TrackingProblem
@@ -106,10 +106,15 @@ class DeadlineController:
         self._cruise = context.cruise_controls
         self._sensors = context.sensors
         speed_bounds = np.stack([self._lower[:, 0], self._upper[:, 0]], axis=1)
-        self.long_range = LongRangePlanner(context.Ts, context.sensors, context.target_model, speed_bounds,
-                                           parts=s.parts, legs=s.legs, fusions=s.fusions, max_iter=s.max_iter)
+        # the close-range problem first: a backend that cannot fly it is refused before the long-range NLP is built
         problem = TrackingProblem.build(context.Ts, context.uav_params, context.sensors, context.target_model,
                                         nmpc_settings or NMPCSettings())
+        if problem.settings.min_standoff > 0 and "min_standoff" not in backend_class(s.backend).supported_constraints:
+            raise ConfigError(f"[deadline] backend = {s.backend!r} cannot keep the close-range phase's standoff "
+                              f"(min_standoff = {problem.settings.min_standoff:.1f} m, the default of a bearing-only "
+                              f"sensor); allowed: {', '.join(backends_supporting('min_standoff'))}")
+        self.long_range = LongRangePlanner(context.Ts, context.sensors, context.target_model, speed_bounds,
+                                           parts=s.parts, legs=s.legs, fusions=s.fusions, max_iter=s.max_iter)
         self.nmpc = NMPCController(problem, make_backend(s.backend, problem,
                                                          problem.settings.backend_options(s.backend)))
         self.reset()

@@ -10,7 +10,7 @@ from __future__ import annotations
 import logging
 
 from uavtrack.core.errors import ConfigError
-from uavtrack.ocp.backends import available_backends, backend_class, make_backend
+from uavtrack.ocp.backends import available_backends, backend_class, backends_supporting, make_backend
 from uavtrack.ocp.nmpc_controller import NMPCController
 from uavtrack.ocp.problem import NMPCSettings, TrackingProblem
 from uavtrack.sim.planners.registry import PlannerContext, register_controller, register_provider, register_section
@@ -38,7 +38,7 @@ def _factory(backend: str):
         unset = context.settings is None or context.settings.min_standoff is None
         default_standoff = unset and problem.settings.min_standoff > 0      # a bearing-only fleet's rule
         if default_standoff and "min_standoff" not in backend_class(backend).supported_constraints:
-            able = [n for n in available_backends() if "min_standoff" in backend_class(n).supported_constraints]
+            able = backends_supporting("min_standoff")
             raise ConfigError(f"controller {backend!r} cannot keep the default standoff of a bearing-only sensor "
                               f"(nmpc.min_standoff = {problem.settings.min_standoff:.1f} m); "
                               f"use {' or '.join(able)}, or set nmpc.min_standoff = 0 to fly without it")

@@ -55,6 +55,16 @@ def test_a_planner_context_without_a_deadline_or_an_accuracy_is_refused(two_uavs
         DeadlineController(unknown)
 
 
+def test_a_close_range_backend_that_cannot_keep_a_bearing_only_standoff_is_refused_in_one_line(examples):
+    from uavtrack.sim.config.scenario import load_scenario
+    scenario = load_scenario(examples / "bearing_only.toml")
+    with pytest.raises(ConfigError) as err:
+        build_controller(scenario, "deadline")        # [deadline] backend defaults to rti
+    message = str(err.value)
+    assert message.startswith("[deadline] backend = 'rti' cannot keep") and "\n" not in message
+    assert "allowed: " in message and "ipopt" in message.split("allowed: ")[1]
+
+
 # ------------------------------------------------------------- the coarse model
 def test_accumulated_noise_equals_the_sum_of_k_ncv_steps():
     Ts, q, k = 0.5, 0.01, 37

@@ -432,7 +432,20 @@ def test_the_eif_mean_is_carried_not_recovered_from_y_at_large_coordinates():
 @pytest.mark.parametrize("name", controller_names())
 def test_every_controller_flies_the_ill_conditioned_scenario_with_finite_commands_and_objective(name):
     s = far_parallel_scenario([1e-8, 1e8, 1e-8, 1e8], duration=5.0)
-    r = fly(s, name)
+    try:
+        controller = build_controller(s, name)
+    except ConfigError as err:
+        # bearing-only sensors get a default standoff; a backend that cannot impose it says so in
+        # one line naming the way out, which is taken here (the test is about conditioning)
+        assert "standoff" in str(err) and "min_standoff" in str(err) and "\n" not in str(err)
+        raw = s.to_dict()
+        if name == "deadline":      # its close-range phase flies the paper's problem: another backend
+            raw.setdefault("deadline", {})["backend"] = "ipopt"
+        else:
+            raw.setdefault("nmpc", {})["min_standoff"] = 0.0
+        s = Scenario.from_dict(raw)
+        controller = build_controller(s, name)
+    r = run_closed_loop(s, controller)
     assert np.all(np.isfinite(r["control_cmd"]))
     assert np.all(r["control_cmd"] >= s.control_lower - 1e-9) and np.all(r["control_cmd"] <= s.control_upper + 1e-9)
     assert "invalid_command" not in set(r["solver_status"])
