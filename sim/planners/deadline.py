@@ -111,8 +111,8 @@ class DeadlineController:
                                         nmpc_settings or NMPCSettings())
         if problem.settings.min_standoff > 0 and "min_standoff" not in backend_class(s.backend).supported_constraints:
             raise ConfigError(f"[deadline] backend = {s.backend!r} cannot keep the close-range phase's standoff "
-                              f"(min_standoff = {problem.settings.min_standoff:.1f} m, the default of a bearing-only "
-                              f"sensor); allowed: {', '.join(backends_supporting('min_standoff'))}")
+                              f"(min_standoff = {problem.settings.min_standoff:.1f} m; bearing-only sensors get one "
+                              f"by default); allowed: {', '.join(backends_supporting('min_standoff'))}")
         self.long_range = LongRangePlanner(context.Ts, context.sensors, context.target_model, speed_bounds,
                                            parts=s.parts, legs=s.legs, fusions=s.fusions, max_iter=s.max_iter)
         self.nmpc = NMPCController(problem, make_backend(s.backend, problem,
