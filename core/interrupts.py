@@ -6,7 +6,7 @@ and raise :class:`Interrupted`, a :class:`KeyboardInterrupt` that knows its sign
 130 for SIGINT, 143 for SIGTERM). Python code stops at once. Code that may swallow the exception
 (a solver library that turns Ctrl-C into a failed solve and returns) is followed by one call::
 
-    from uavtrack.core.interrupts import raise_if_interrupted
+    from .interrupts import raise_if_interrupted
 
     solution = solver(x0=..., p=...)
     raise_if_interrupted()        # a signal during the solve stops the run; it is no solver failure

@@ -4,7 +4,7 @@ from __future__ import annotations
 import importlib
 from types import ModuleType
 
-from uavtrack.core.errors import ConfigError
+from .errors import ConfigError
 
 
 class MissingDependency(ConfigError):

@@ -21,7 +21,7 @@ from typing import Annotated, Any, Iterable, Mapping
 from pydantic import AfterValidator, BaseModel, ConfigDict, PlainSerializer, ValidationError
 from pydantic_core import PydanticCustomError
 
-from uavtrack.core.errors import ConfigError
+from .errors import ConfigError
 
 
 class Settings(BaseModel):

@@ -18,9 +18,9 @@ from typing import Mapping, Sequence
 import numpy as np
 from scipy.stats import binom, chi2
 
-from uavtrack.estimation.innovations import MeasurementStatus
-from uavtrack.estimation.metrics import nees
-from uavtrack.estimation.target_model import POSITION_INDEX
+from .innovations import MeasurementStatus
+from .metrics import nees
+from .target_model import POSITION_INDEX
 
 BAND_PROBABILITY = 0.95
 """Coverage of the two-sided ANEES and gate-count bands."""

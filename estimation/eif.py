@@ -13,10 +13,10 @@ from typing import Sequence
 
 import numpy as np
 
-from uavtrack.estimation.innovations import linearize_measurements
-from uavtrack.estimation.linalg import spd_inverse, spd_solve, symmetrize
-from uavtrack.estimation.sensors import SensorModel
-from uavtrack.estimation.target_model import TargetModel
+from .innovations import linearize_measurements
+from .linalg import spd_inverse, spd_solve, symmetrize
+from .sensors import SensorModel
+from .target_model import TargetModel
 
 
 @dataclass(frozen=True)

@@ -22,9 +22,9 @@ from typing import Sequence
 import casadi as ca
 import numpy as np
 
-from uavtrack.estimation.innovations import MeasurementStatus, gate_threshold
-from uavtrack.estimation.sensors import SensorModel
-from uavtrack.estimation.target_model import TargetModel
+from .innovations import MeasurementStatus, gate_threshold
+from .sensors import SensorModel
+from .target_model import TargetModel
 
 N_SENSOR_PARAMETERS = 7
 """Per sensor in the parameter vector: the diagonals of R and of R^-1 (range, bearing; 0 where the

@@ -11,10 +11,10 @@ from typing import Sequence
 import numpy as np
 from scipy.linalg import block_diag
 
-from uavtrack.estimation.innovations import linearize_measurements
-from uavtrack.estimation.linalg import symmetrize
-from uavtrack.estimation.sensors import SensorModel
-from uavtrack.estimation.target_model import TargetModel
+from .innovations import linearize_measurements
+from .linalg import symmetrize
+from .sensors import SensorModel
+from .target_model import TargetModel
 
 
 @dataclass(frozen=True)

@@ -7,7 +7,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from uavtrack.estimation.mathns import is_symbolic
+from .mathns import is_symbolic
 
 
 def wrap_angle(angle):

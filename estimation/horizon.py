@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from uavtrack.estimation.mathns import namespace
+from .mathns import namespace
 
 HORIZON_M_PER_SQRT_M = 4120.0
 """m of horizon distance per sqrt(m) of height: 4.12 km / sqrt(m), the 4/3-Earth radius model."""

@@ -14,8 +14,8 @@ from typing import Sequence
 
 import numpy as np
 
-from uavtrack.estimation.sensors import SensorModel
-from uavtrack.estimation.target_model import POSITION_INDEX
+from .sensors import SensorModel
+from .target_model import POSITION_INDEX
 
 
 class MeasurementStatus(IntEnum):

@@ -3,8 +3,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from uavtrack.estimation.linalg import logdet_spd, spd_solve
-from uavtrack.estimation.target_model import POSITION_INDEX
+from .linalg import logdet_spd, spd_solve
+from .target_model import POSITION_INDEX
 
 
 def gaussian_entropy(covariance: np.ndarray) -> float:

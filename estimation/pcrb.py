@@ -46,10 +46,10 @@ from typing import Mapping, NamedTuple, Sequence
 import numpy as np
 from scipy.linalg.lapack import dpotrf, dpotrs
 
-from uavtrack.estimation.innovations import MeasurementStatus
-from uavtrack.estimation.linalg import spd_inverse, symmetrize
-from uavtrack.estimation.sensors import SensorModel
-from uavtrack.estimation.target_model import POSITION_INDEX, TargetModel
+from .innovations import MeasurementStatus
+from .linalg import spd_inverse, symmetrize
+from .sensors import SensorModel
+from .target_model import POSITION_INDEX, TargetModel
 
 _POS = list(POSITION_INDEX)
 

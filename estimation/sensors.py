@@ -20,9 +20,9 @@ from typing import Literal, get_args
 import numpy as np
 from pydantic import Field
 
-from uavtrack.core.settings import Settings
-from uavtrack.estimation.geometry import wrap_angle
-from uavtrack.estimation.mathns import components, namespace
+from ..core.settings import Settings
+from .geometry import wrap_angle
+from .mathns import components, namespace
 
 RANGE_FLOOR = 1e-9
 """m: the smallest range at which the geometry counts as defined, whatever

@@ -31,11 +31,11 @@ from dataclasses import dataclass
 import numpy as np
 from pydantic import Field, model_validator
 
-from uavtrack.core.settings import Settings, invalid
-from uavtrack.estimation.geometry import wrap_angle
-from uavtrack.estimation.horizon import beyond_horizon, horizon_distance, visibility_weight
-from uavtrack.estimation.mathns import components, namespace
-from uavtrack.estimation.sensors import RANGE_FLOOR, SensorModel
+from ..core.settings import Settings, invalid
+from .geometry import wrap_angle
+from .horizon import beyond_horizon, horizon_distance, visibility_weight
+from .mathns import components, namespace
+from .sensors import RANGE_FLOOR, SensorModel
 
 
 class SlantSettings(Settings):

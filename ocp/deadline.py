@@ -39,8 +39,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from uavtrack.estimation.sensors import SensorModel
-from uavtrack.estimation.target_model import TargetModel
+from ..estimation.sensors import SensorModel
+from ..estimation.target_model import TargetModel
 
 
 def leg_parts(parts: int, legs: int) -> tuple[int, ...]:

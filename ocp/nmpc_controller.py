@@ -22,11 +22,11 @@ from typing import Any
 
 import numpy as np
 
-from uavtrack.estimation.linalg import cholesky_succeeds
-from uavtrack.ocp.backends.base import Backend, PlanningInstance, WarmStart
-from uavtrack.ocp.prediction import predict_next_instance
-from uavtrack.ocp.protocol import ControlStats
-from uavtrack.ocp.problem import TrackingProblem
+from ..estimation.linalg import cholesky_succeeds
+from .backends.base import Backend, PlanningInstance, WarmStart
+from .prediction import predict_next_instance
+from .protocol import ControlStats
+from .problem import TrackingProblem
 
 BOUND_TOL = 1e-9
 

@@ -13,9 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from uavtrack.estimation.linalg import logdet_spd, spd_inverse, symmetrize
-from uavtrack.ocp.problem import TrackingProblem
-from uavtrack.ocp.uav_model import euler_step
+from ..estimation.linalg import logdet_spd, spd_inverse, symmetrize
+from .problem import TrackingProblem
+from .uav_model import euler_step
 
 
 @dataclass(frozen=True)

@@ -51,11 +51,11 @@ from typing import Any, Literal, Sequence, get_args
 import numpy as np
 from pydantic import Field
 
-from uavtrack.estimation.sensors import SensorModel
-from uavtrack.estimation.target_model import TargetModel
-from uavtrack.ocp.uav_model import FIRST_STEERED_SAMPLE, UAVParams, fleet_bounds
-from uavtrack.core.errors import ConfigError
-from uavtrack.core.settings import Settings
+from ..estimation.sensors import SensorModel
+from ..estimation.target_model import TargetModel
+from .uav_model import FIRST_STEERED_SAMPLE, UAVParams, fleet_bounds
+from ..core.errors import ConfigError
+from ..core.settings import Settings
 
 class NMPCSettings(Settings):
     """The NMPC problem of eq. (19)-(20), shared by every backend (every key optional).
@@ -252,7 +252,7 @@ class TrackingProblem:
     def check_instance(self, uav_state: np.ndarray, target_mean: np.ndarray,
                        target_information: np.ndarray) -> None:
         """Refuse a planning instance with wrong shapes or non-finite / non-SPD data (ConfigError)."""
-        from uavtrack.estimation.linalg import is_spd
+        from ..estimation.linalg import is_spd
 
         n = self.n_uavs
         x = np.asarray(uav_state, dtype=float)

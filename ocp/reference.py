@@ -13,9 +13,9 @@ from typing import Iterable
 import numpy as np
 from scipy.optimize import minimize
 
-from uavtrack.ocp.backends.base import PlanningInstance
-from uavtrack.ocp.prediction import normalized_objective
-from uavtrack.ocp.problem import TrackingProblem
+from .backends.base import PlanningInstance
+from .prediction import normalized_objective
+from .problem import TrackingProblem
 
 
 def lbfgsb_reference(problem: TrackingProblem, instance: PlanningInstance,
@@ -25,7 +25,7 @@ def lbfgsb_reference(problem: TrackingProblem, instance: PlanningInstance,
     Phi is re-evaluated with the numpy reference at the returned plan, with the
     normalization the search used.
     """
-    from uavtrack.ocp.backends.gradient.solver import GradientBackend, PenalizedCost
+    from .backends.gradient.solver import GradientBackend, PenalizedCost
 
     ev = PenalizedCost(GradientBackend(problem, {"penalty": 0.0}), instance)
     shape = (problem.horizon, problem.n_uavs, 2)

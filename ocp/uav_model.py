@@ -10,8 +10,8 @@ from __future__ import annotations
 import numpy as np
 from pydantic import Field, model_validator
 
-from uavtrack.core.settings import Settings, invalid
-from uavtrack.estimation.mathns import components, namespace
+from ..core.settings import Settings, invalid
+from ..estimation.mathns import components, namespace
 
 UAV_STATE_LABELS = ("x", "y", "psi", "v", "omega")
 UAV_STATE_UNITS = ("m", "m", "rad", "m/s", "rad/s")

@@ -18,9 +18,9 @@ import casadi as ca
 import numpy as np
 from pydantic import Field, model_validator
 
-from uavtrack.core.settings import Settings, invalid
-from uavtrack.estimation.mathns import components, is_symbolic, namespace
-from uavtrack.ocp.uav_model import CONTROL_LABELS, NU, NX, UAV_STATE_LABELS, euler_step
+from ..core.settings import Settings, invalid
+from ..estimation.mathns import components, is_symbolic, namespace
+from .uav_model import CONTROL_LABELS, NU, NX, UAV_STATE_LABELS, euler_step
 
 ALTITUDE_LABELS = ("h", "h_dot")
 ALTITUDE_UNITS = ("m", "m/s")

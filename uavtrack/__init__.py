@@ -20,13 +20,12 @@ on first use, so ``import uavtrack`` itself is quick.
 from __future__ import annotations
 
 import importlib
-from pathlib import Path as _Path
+from typing import TYPE_CHECKING
 
-# Installed, the sub-packages ``uavtrack.core``, ``uavtrack.estimation``, ``uavtrack.ocp`` and
-# ``uavtrack.sim`` sit inside this package. In a source checkout they are the folders beside this one.
-_checkout = _Path(__file__).resolve().parent.parent
-if not (_Path(__file__).resolve().parent / "ocp").is_dir() and (_checkout / "ocp" / "__init__.py").is_file():
-    __path__.append(str(_checkout))
+# The sub-packages ``uavtrack.core``, ``uavtrack.estimation``, ``uavtrack.ocp`` and ``uavtrack.sim``
+# are the top-level folders of the repository. Installed, they sit inside this package; in a
+# source checkout, ``uavtrack/core`` and its siblings are symbolic links to those folders, so
+# that Python, type checkers and editors resolve ``uavtrack.ocp`` without installing.
 
 _EXPORTS = {
     # scenarios
@@ -50,6 +49,22 @@ _EXPORTS = {
 }
 
 __all__ = sorted(_EXPORTS) + ["__version__"]
+
+if TYPE_CHECKING:   # the names as type checkers and editors see them; at run time they load on first use
+    from uavtrack.core.errors import ConfigError
+    from uavtrack.core.settings import Settings
+    from uavtrack.ocp.backends import Backend, register_backend
+    from uavtrack.ocp.protocol import Controller, ControlStats
+    from uavtrack.sim.campaign.execute import run_campaign
+    from uavtrack.sim.campaign.plan import plan_campaign
+    from uavtrack.sim.closed_loop.runner import build_controller, run_closed_loop, simulate
+    from uavtrack.sim.config.scenario import Scenario, load_scenario
+    from uavtrack.sim.planners.registry import PlannerContext, known_controllers, register_controller
+    from uavtrack.sim.report.campaign_report import aggregate_campaign, write_report
+    from uavtrack.sim.report.figures import figure, plot_run
+    from uavtrack.sim.results.run_result import ResultsError, RunResult
+
+    __version__: str
 
 
 def __getattr__(name: str):

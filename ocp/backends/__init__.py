@@ -25,9 +25,9 @@ import warnings
 from importlib.metadata import entry_points
 from typing import Any, Mapping
 
-from uavtrack.ocp.backends.base import Backend, BackendSolution, PlanningInstance, WarmStart
-from uavtrack.ocp.problem import TrackingProblem
-from uavtrack.core.errors import ConfigError
+from .base import Backend, BackendSolution, PlanningInstance, WarmStart
+from ..problem import TrackingProblem
+from ...core.errors import ConfigError
 
 ENTRY_POINT_GROUP = "uavtrack.backends"
 _BACKENDS: dict[str, type[Backend]] = {}
@@ -85,7 +85,7 @@ PROCESS_OPTIONS = ("solver_process", "hang_limit")
 def make_backend(name: str, problem: TrackingProblem, options: Mapping[str, Any] | None = None) -> Backend:
     """Construct backend ``name`` for ``problem`` with its ``options`` table (in a stoppable
     solver process if its option ``solver_process`` asks for one, see the module docstring)."""
-    from uavtrack.ocp.backends.worker import HANG_LIMIT, SolverProcess, wants_solver_process
+    from .worker import HANG_LIMIT, SolverProcess, wants_solver_process
 
     options = dict(options or {})
     where = f"[nmpc.options.{name}]"

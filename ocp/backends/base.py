@@ -13,10 +13,10 @@ from typing import Any, ClassVar, Mapping
 
 import numpy as np
 
-from uavtrack.core.errors import ConfigError
-from uavtrack.core.settings import Settings
-from uavtrack.ocp.prediction import Normalization, normalization_from_values, probe_plans, raw_objective
-from uavtrack.ocp.problem import TrackingProblem
+from ...core.errors import ConfigError
+from ...core.settings import Settings
+from ..prediction import Normalization, normalization_from_values, probe_plans, raw_objective
+from ..problem import TrackingProblem
 
 
 @dataclass(frozen=True)

@@ -39,8 +39,8 @@ from typing import Any
 
 import numpy as np
 
-from uavtrack.core.interrupts import raise_if_interrupted
-from uavtrack.ocp.backends.base import Backend, BackendSolution, PlanningInstance, WarmStart
+from ...core.interrupts import raise_if_interrupted
+from .base import Backend, BackendSolution, PlanningInstance, WarmStart
 
 POLL = 0.02
 """s between two looks of the waiting process at the clock (signals act at once)."""

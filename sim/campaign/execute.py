@@ -33,12 +33,12 @@ from typing import Any, Iterator
 
 import numpy as np
 
-from uavtrack.core.interrupts import deferred_interrupts
-from uavtrack.sim.campaign.manifest import (RunSummary, _check_usable, _directory_lock, create_directory,
+from ...core.interrupts import deferred_interrupts
+from .manifest import (RunSummary, _check_usable, _directory_lock, create_directory,
                                             load_verified_run, planned_manifest, remove_created, write_manifest)
-from uavtrack.sim.campaign.plan import CAMPAIGN_FILE, CampaignError, CampaignPlan, RunTask, _as_count
-from uavtrack.sim.config.scenario import Scenario
-from uavtrack.sim.results.run_result import ResultsError, RunResult
+from .plan import CAMPAIGN_FILE, CampaignError, CampaignPlan, RunTask, _as_count
+from ..config.scenario import Scenario
+from ..results.run_result import ResultsError, RunResult
 
 # Times the scheduler of a local cluster reschedules a task whose worker died
 # before it gives up on it (KilledWorker).
@@ -62,9 +62,9 @@ def execute_run(scenario_dict: dict[str, Any], controller: str, seed: int, durat
     run's wall time in the worker; ``worker``: the worker's address). A run that diverged
     returns the steps flown with ``meta["aborted"]`` saying why.
     """
-    from uavtrack.sim.closed_loop.runner import build_controller
-    from uavtrack.sim.closed_loop.runner import run_closed_loop
-    from uavtrack.sim.closed_loop.watch import RunAborted
+    from ..closed_loop.runner import build_controller
+    from ..closed_loop.runner import run_closed_loop
+    from ..closed_loop.watch import RunAborted
 
     t0 = time.perf_counter()
     scenario = Scenario.from_dict(scenario_dict).replace(controller=controller, duration=float(duration))
@@ -92,8 +92,8 @@ def _worker_address() -> str | None:
 
 def toolkit_version() -> str:
     """The uavtrack version of this process (what a worker reports to the client)."""
-    import uavtrack
-    return str(uavtrack.__version__)
+    from ..results.provenance import toolkit_version as _version
+    return str(_version()["version"])
 
 
 def check_worker_versions(client: Any) -> None:
@@ -337,7 +337,7 @@ def run_campaign(plan: CampaignPlan, directory: str | Path, *, workers: int | No
 
 
 def _undo_manifest(path: Path, before: bytes | None) -> None:
-    from uavtrack.sim.results.io import atomic_write_bytes
+    from ..results.io import atomic_write_bytes
 
     with contextlib.suppress(OSError):
         if before is None:
@@ -359,7 +359,7 @@ def _execute(plan: CampaignPlan, out: Path, todo: list[RunTask], client: Any,
              outcome: CampaignOutcome, progress: bool | None) -> None:
     from distributed import as_completed
 
-    from uavtrack.core.progress import Progress
+    from ...core.progress import Progress
 
     outcome.workers = len(client.nthreads())
     scenario_dict = plan.scenario_dict

@@ -21,10 +21,10 @@ from pathlib import Path
 from typing import Any, Iterator
 
 
-from uavtrack.sim.campaign.plan import (CAMPAIGN_FILE, CAMPAIGN_KIND, CAMPAIGN_SCHEMA_VERSION, RUNS_DIR, CampaignError,
+from .plan import (CAMPAIGN_FILE, CAMPAIGN_KIND, CAMPAIGN_SCHEMA_VERSION, RUNS_DIR, CampaignError,
                                         CampaignPlan, RunTask, _hashed_scenario, config_hash_of_dict)
-from uavtrack.sim.results.io import FILE_MODE, atomic_write_json, make_dirs, remove_empty_dirs
-from uavtrack.sim.results.run_result import ResultsError, RunResult
+from ..results.io import FILE_MODE, atomic_write_json, make_dirs, remove_empty_dirs
+from ..results.run_result import ResultsError, RunResult
 
 LOCK_FILE = ".campaign.lock"
 

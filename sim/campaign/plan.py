@@ -16,8 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from uavtrack.core.errors import ConfigError
-from uavtrack.sim.config.scenario import Scenario
+from ...core.errors import ConfigError
+from ..config.scenario import Scenario
 
 CAMPAIGN_FILE = "campaign.json"
 CAMPAIGN_SCHEMA_VERSION = 1
@@ -161,7 +161,7 @@ def plan_campaign(scenario: Scenario, runs: int, controllers: list[str] | tuple[
     ConfigError
         one line on a bad value.
     """
-    from uavtrack.sim.planners.registry import known_controllers
+    from ..planners.registry import known_controllers
 
     runs = _as_count(runs, "runs")
     first = scenario.seed if first_seed is None else _as_count(first_seed, "first seed", minimum=0)

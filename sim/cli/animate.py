@@ -5,9 +5,9 @@ import argparse
 
 
 def _cmd_animate(args: argparse.Namespace) -> int:
-    from uavtrack.core.errors import ConfigError
-    from uavtrack.sim.report.animation import ANIMATION_DPI, animate_run, check_animation_format
-    from uavtrack.sim.report.style import check_dpi
+    from ...core.errors import ConfigError
+    from ..report.animation import ANIMATION_DPI, animate_run, check_animation_format
+    from ..report.style import check_dpi
 
     check_animation_format(args.format)
     dpi = check_dpi(ANIMATION_DPI if args.dpi is None else args.dpi)
@@ -21,8 +21,8 @@ def _cmd_animate(args: argparse.Namespace) -> int:
 
 def add_parser(subparsers) -> None:
     """Register the ``animate`` sub-command."""
-    from uavtrack.sim.cli.main import _number
-    from uavtrack.sim.report.animation_defaults import ANIMATION_DPI, DEFAULT_FPS, DEFAULT_MAX_FRAMES
+    from .main import _number
+    from ..report.animation_defaults import ANIMATION_DPI, DEFAULT_FPS, DEFAULT_MAX_FRAMES
 
     p = subparsers.add_parser(
         "animate", help="render a saved run as an animation (GIF, MP4)",

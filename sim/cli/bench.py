@@ -40,9 +40,9 @@ from typing import Any
 
 import numpy as np
 
-from uavtrack.core.errors import ConfigError
-from uavtrack.sim.config.examples import examples_dir
-from uavtrack.sim.results.io import atomic_write_json
+from ...core.errors import ConfigError
+from ..config.examples import examples_dir
+from ..results.io import atomic_write_json
 
 _SCENARIOS = {2: "two_uavs.toml", 3: "three_uavs.toml", 4: "four_uavs.toml", 5: "five_uavs.toml",
               10: "ten_uavs.toml", 20: "twenty_uavs.toml"}
@@ -78,7 +78,7 @@ def parse_setting(text: str) -> tuple[str, dict[str, Any]]:
 
 def setting_scenario(scenario, text: str):
     """The scenario flown by setting ``text`` (controller name and its ``[nmpc.options.<name>]``)."""
-    from uavtrack.sim.config.scenario import Scenario
+    from ..config.scenario import Scenario
 
     name, options = parse_setting(text)
     sc = scenario.replace(controller=name)
@@ -91,7 +91,7 @@ def setting_scenario(scenario, text: str):
 
 
 def _check_settings(settings: list[str], uavs: list[int]) -> None:
-    from uavtrack.sim.planners.registry import known_controllers
+    from ..planners.registry import known_controllers
 
     known = known_controllers()
     for s in settings:
@@ -106,8 +106,8 @@ def _check_settings(settings: list[str], uavs: list[int]) -> None:
 # ------------------------------------------------------------------ timing
 def time_setting(scenario, setting: str, steps: int, seed: int) -> dict[str, float]:
     """One closed-loop run of ``steps`` sample times from t = 0: the per-step figures."""
-    from uavtrack.sim.closed_loop.runner import run_closed_loop
-    from uavtrack.sim.closed_loop.runner import build_controller
+    from ..closed_loop.runner import run_closed_loop
+    from ..closed_loop.runner import build_controller
 
     sc = setting_scenario(scenario, setting)
     t0 = time.perf_counter()
@@ -163,11 +163,11 @@ def instances_path(directory: Path, n: int) -> Path:
 
 def optimality(scenario, setting: str, path: Path) -> dict[str, Any]:
     """Fraction of ``J_hold - J_ref`` recovered on the stored instances, warm and cold (median, min)."""
-    from uavtrack.ocp import prediction as pr
-    from uavtrack.ocp.backends import make_backend
-    from uavtrack.ocp.backends.base import PlanningInstance, WarmStart
-    from uavtrack.ocp.nmpc_controller import shift_plan
-    from uavtrack.sim.planners.nmpc import build_problem
+    from ...ocp import prediction as pr
+    from ...ocp.backends import make_backend
+    from ...ocp.backends.base import PlanningInstance, WarmStart
+    from ...ocp.nmpc_controller import shift_plan
+    from ..planners.nmpc import build_problem
 
     sc = setting_scenario(scenario, setting)
     name, _ = parse_setting(setting)
@@ -199,8 +199,8 @@ def optimality(scenario, setting: str, path: Path) -> dict[str, Any]:
 # ------------------------------------------------------------------ closed-loop quality
 def run_metrics(res) -> dict[str, Any]:
     """Final entropy, final pairwise LOS angles (deg), time-averaged position RMSE (m) of one run."""
-    from uavtrack.estimation.metrics import position_error
-    from uavtrack.estimation.geometry import los_angle
+    from ...estimation.metrics import position_error
+    from ...estimation.geometry import los_angle
 
     tpos = res["target_state"][-1][[0, 2]]
     uav = res["uav_state"][-1][:, :2]
@@ -218,8 +218,8 @@ def quality(scenario, settings: list[str], seeds: int, duration: float, echo=pri
     cache : directory where every run's metrics are kept (one JSON file per scenario, setting,
         seed and duration); a run found there is not flown again.
     """
-    from uavtrack.sim.closed_loop.runner import run_closed_loop
-    from uavtrack.sim.closed_loop.runner import build_controller
+    from ..closed_loop.runner import run_closed_loop
+    from ..closed_loop.runner import build_controller
 
     runs: dict[str, list[dict]] = {}
     order = [REFERENCE] + [s for s in settings if s != REFERENCE]
@@ -272,7 +272,7 @@ def run_bench(backends: list[str], uavs: list[int], steps: int, repeat: int, exa
               quality_uavs: list[int] | None = None, quality_seeds: int = 0, quality_duration: float = 1500.0,
               quality_cache: Path | None = None) -> dict:
     """Timing (interleaved, repeated), optional optimality and closed-loop quality; JSON-ready."""
-    from uavtrack.sim.config.scenario import load_scenario
+    from ..config.scenario import load_scenario
 
     if codegen:
         backends = [_with_option(b, "codegen", True) for b in backends]
@@ -318,9 +318,9 @@ def _with_option(setting: str, key: str, value) -> str:
     if key in options:
         return setting
     try:
-        from uavtrack.ocp.backends import available_backends, backend_class
-        from uavtrack.ocp.backends.casadi.rti import RTIBackend
-        from uavtrack.ocp.backends.casadi.solvers import CasadiNLPBackend
+        from ...ocp.backends import available_backends, backend_class
+        from ...ocp.backends.casadi.rti import RTIBackend
+        from ...ocp.backends.casadi.solvers import CasadiNLPBackend
         if name not in available_backends() or not issubclass(backend_class(name), (CasadiNLPBackend, RTIBackend)):
             return setting
     except ConfigError:
@@ -428,7 +428,7 @@ def _print_tables(result: dict) -> None:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    from uavtrack.sim.cli.main import UserError
+    from .main import UserError
 
     if args.figure_from:
         parts = []

@@ -57,7 +57,7 @@ def _can_supervise() -> bool:
 def run(argv: list[str] | None = None) -> int:
     """The ``uavtrack`` entry point: :func:`uavtrack.sim.cli.main.main` under the supervisor."""
     if not _can_supervise():
-        from uavtrack.sim.cli.main import main
+        from .main import main
         return main(argv)
     sys.stdout.flush()
     sys.stderr.flush()
@@ -81,7 +81,7 @@ def _child_main(argv: list[str] | None) -> int:
     for sig in _SIGNALS:
         signal.signal(sig, _early_stop)
     try:
-        from uavtrack.sim.cli.main import main
+        from .main import main
         code = main(argv)
     except KeyboardInterrupt as err:
         signum = err.signum if isinstance(err, _EarlyStop) else int(signal.SIGINT)

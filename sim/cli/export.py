@@ -5,8 +5,8 @@ import argparse
 
 
 def _cmd_export(args: argparse.Namespace) -> int:
-    from uavtrack.sim.cli.main import UserError
-    from uavtrack.sim.results.interop import EXPORT_FORMATS, export_run
+    from .main import UserError
+    from ..results.interop import EXPORT_FORMATS, export_run
 
     if args.format not in EXPORT_FORMATS:
         raise UserError(f"--format {args.format}: unknown export format; allowed: {', '.join(EXPORT_FORMATS)}")

@@ -15,12 +15,12 @@ import os
 import sys
 from pathlib import Path
 
-from uavtrack.core.errors import ConfigError
-from uavtrack.core.interrupts import Interrupted, deferred_interrupts, handle_interrupts
-from uavtrack.core.progress import plural
-from uavtrack.sim.results.io import StorageError
-from uavtrack.sim.results.run_result import check_replaceable
-from uavtrack.sim.results.summary import summary_lines
+from ...core.errors import ConfigError
+from ...core.interrupts import Interrupted, deferred_interrupts, handle_interrupts
+from ...core.progress import plural
+from ..results.io import StorageError
+from ..results.run_result import check_replaceable
+from ..results.summary import summary_lines
 
 # Modules providing further sub-commands via ``add_parser(subparsers)``.
 _COMMAND_MODULES: tuple[str, ...] = ("uavtrack.sim.cli.plot", "uavtrack.sim.cli.animate", "uavtrack.sim.cli.export",
@@ -37,12 +37,12 @@ class RunFailed(Exception):
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from uavtrack.sim.closed_loop.runner import build_controller
-    from uavtrack.sim.closed_loop.runner import run_closed_loop
-    from uavtrack.sim.config.examples import resolve_scenario
-    from uavtrack.sim.config.scenario import load_scenario
+    from ..closed_loop.runner import build_controller
+    from ..closed_loop.runner import run_closed_loop
+    from ..config.examples import resolve_scenario
+    from ..config.scenario import load_scenario
 
-    from uavtrack.sim.closed_loop.watch import RunAborted
+    from ..closed_loop.watch import RunAborted
 
     scenario = load_scenario(resolve_scenario(args.scenario))
     if args.controller:
@@ -69,10 +69,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
         saved = result.save(out, force=args.force)
     figures = []
     if args.plot:
-        from uavtrack.sim.report.figures import plot_run
+        from ..report.figures import plot_run
         figures = plot_run(saved, formats=formats, dpi=dpi)
     if args.json:
-        from uavtrack.sim.results.io import strict_json
+        from ..results.io import strict_json
         print(strict_json({"scenario_name": scenario.name, "controller": scenario.controller,
                            "seed": result.meta["seed"], "results_dir": str(saved),
                            "figures": [str(p) for p in figures], **result.summary()}, sort_keys=True))
@@ -109,7 +109,7 @@ def check_duration(scenario, duration: float | None, option: str = "--duration")
 
 
 def _check_output(out: Path, force: bool) -> None:
-    from uavtrack.sim.results.run_result import recover_interrupted_replace
+    from ..results.run_result import recover_interrupted_replace
 
     recover_interrupted_replace(out)   # an old run an interrupted replace moved aside comes back first
     if (out.exists() or out.is_symlink()) and not force:
@@ -126,7 +126,7 @@ def _check_output(out: Path, force: bool) -> None:
 
 
 def _cmd_controllers(args: argparse.Namespace) -> int:
-    from uavtrack.sim.planners.registry import controller_descriptions
+    from ..planners.registry import controller_descriptions
     for name, desc in controller_descriptions().items():
         print(f"{name:12s} {desc}")
     return 0
@@ -151,7 +151,7 @@ def _number(text: str):
 
 def figure_options(args: argparse.Namespace, option: str = "--format") -> tuple[tuple[str, ...], int]:
     """The checked ``--format`` and ``--dpi`` of a command (ConfigError, one line, if wrong)."""
-    from uavtrack.sim.report.style import DEFAULT_DPI, check_dpi, parse_formats
+    from ..report.style import DEFAULT_DPI, check_dpi, parse_formats
     return parse_formats(args.format, option), check_dpi(DEFAULT_DPI if args.dpi is None else args.dpi)
 
 
@@ -170,7 +170,7 @@ def version_text() -> str:
     """``uavtrack 0.1.1.dev88+g47c655b38 (commit 47c655b38a2e..., Python 3.11.7)``."""
     import platform
 
-    from uavtrack.sim.results.provenance import toolkit_version
+    from ..results.provenance import toolkit_version
     v = toolkit_version()
     commit = f"commit {v['git_commit']}{' with local changes' if v['git_dirty'] else ''}, " if v["git_commit"] else ""
     return f"uavtrack {v['version']} ({commit}Python {platform.python_version()})"

@@ -37,13 +37,13 @@ def add_parser(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from uavtrack.sim.campaign.execute import run_campaign
-    from uavtrack.sim.campaign.plan import CampaignError, plan_campaign
-    from uavtrack.core.interrupts import Interrupted
-    from uavtrack.sim.cli.main import UserError, check_duration, check_out_option
-    from uavtrack.sim.config.examples import resolve_scenario
-    from uavtrack.sim.config.scenario import load_scenario
-    from uavtrack.core.progress import plural
+    from ..campaign.execute import run_campaign
+    from ..campaign.plan import CampaignError, plan_campaign
+    from ...core.interrupts import Interrupted
+    from .main import UserError, check_duration, check_out_option
+    from ..config.examples import resolve_scenario
+    from ..config.scenario import load_scenario
+    from ...core.progress import plural
 
     if args.workers is not None and args.workers < 1:
         raise UserError(f"--workers {args.workers}: must be >= 1")

@@ -8,9 +8,9 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     import json
     from pathlib import Path
 
-    from uavtrack.sim.cli.main import check_out_option, figure_options
-    from uavtrack.sim.report.figures import plot_run
-    from uavtrack.sim.results.run_result import META_FILE
+    from .main import check_out_option, figure_options
+    from ..report.figures import plot_run
+    from ..results.run_result import META_FILE
 
     if args.out is not None:
         check_out_option(args.out)
@@ -25,7 +25,7 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 
 def add_parser(subparsers) -> None:
     """Register the ``plot`` sub-command."""
-    from uavtrack.sim.cli.main import add_dpi_option
+    from .main import add_dpi_option
 
     p = subparsers.add_parser("plot", help="draw the figures of a saved run (PNG, PDF, SVG)",
                               description="Draw trajectories, line-of-sight angles, speed and yaw rate "

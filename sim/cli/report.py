@@ -3,12 +3,12 @@ from __future__ import annotations
 
 import argparse
 
-from uavtrack.core.progress import plural
-from uavtrack.sim.report.time_to_accuracy import summary_lines
+from ...core.progress import plural
+from ..report.time_to_accuracy import summary_lines
 
 
 def add_parser(subparsers) -> None:
-    from uavtrack.sim.cli.main import add_dpi_option
+    from .main import add_dpi_option
 
     p = subparsers.add_parser(
         "report", help="aggregate a campaign: RMSE and entropy over time, geometry, solve times",
@@ -73,9 +73,9 @@ def _print_bounds(c: dict) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from uavtrack.sim.campaign.plan import CampaignError
-    from uavtrack.sim.cli.main import UserError, figure_options
-    from uavtrack.sim.report.campaign_report import write_comparison, write_report
+    from ..campaign.plan import CampaignError
+    from .main import UserError, figure_options
+    from ..report.campaign_report import write_comparison, write_report
 
     if args.out is not None and not args.out.strip():
         raise UserError(f"--out {args.out!r}: must name a directory")

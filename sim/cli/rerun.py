@@ -6,8 +6,8 @@ from pathlib import Path
 
 
 def _cmd_rerun(args: argparse.Namespace) -> int:
-    from uavtrack.sim.cli.main import _check_output
-    from uavtrack.sim.closed_loop.rerun import rerun
+    from .main import _check_output
+    from ..closed_loop.rerun import rerun
 
     out = Path(args.out) if args.out else None
     if out is not None:

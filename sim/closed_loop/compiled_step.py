@@ -24,12 +24,12 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from uavtrack.estimation.eif import ExtendedInformationFilter, InformationEstimate
-from uavtrack.estimation.eif_graph import eif_step_function, eif_step_parameters
-from uavtrack.estimation.sensors import SensorModel
-from uavtrack.ocp.backends.casadi.codegen import BufferedCall, cached_functions, codegen_default
-from uavtrack.ocp.uav_model import NX, euler_step
-from uavtrack.sim.closed_loop.plant import Plant
+from ...estimation.eif import ExtendedInformationFilter, InformationEstimate
+from ...estimation.eif_graph import eif_step_function, eif_step_parameters
+from ...estimation.sensors import SensorModel
+from ...ocp.backends.casadi.codegen import BufferedCall, cached_functions, codegen_default
+from ...ocp.uav_model import NX, euler_step
+from .plant import Plant
 
 SOURCES = ("estimation/eif_graph.py", "estimation/innovations.py", "estimation/sensors.py",
            "estimation/mathns.py", "ocp/uav_model.py", "sim/closed_loop/compiled_step.py")

@@ -5,8 +5,8 @@ from typing import Sequence
 
 import numpy as np
 
-from uavtrack.ocp.backends.base import PlanningInstance
-from uavtrack.sim.config.scenario import Scenario
+from ...ocp.backends.base import PlanningInstance
+from ..config.scenario import Scenario
 
 
 def initial_instance(scenario: Scenario, seed: int | None = None) -> PlanningInstance:
@@ -17,8 +17,8 @@ def initial_instance(scenario: Scenario, seed: int | None = None) -> PlanningIns
 def closed_loop_instances(scenario: Scenario, times: Sequence[float], controller: str = "cruise",
                           seed: int | None = None) -> list[PlanningInstance]:
     """Instances at the given times (s) of a closed loop flown by ``controller`` (default cruise)."""
-    from uavtrack.sim.closed_loop.runner import build_controller
-    from uavtrack.sim.closed_loop.runner import run_closed_loop
+    from .runner import build_controller
+    from .runner import run_closed_loop
 
     times = [float(t) for t in times]
     ks = [int(round(t / scenario.Ts)) for t in times]

@@ -15,9 +15,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from uavtrack.estimation.geometry import wrap_angle
-from uavtrack.estimation.target_model import POSITION_INDEX
-from uavtrack.ocp.uav_model import euler_step, saturate
+from ...estimation.geometry import wrap_angle
+from ...estimation.target_model import POSITION_INDEX
+from ...ocp.uav_model import euler_step, saturate
 
 
 class Plant:

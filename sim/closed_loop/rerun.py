@@ -12,13 +12,13 @@ from typing import Any
 
 import numpy as np
 
-from uavtrack.core.errors import ConfigError
-from uavtrack.sim.closed_loop.runner import build_controller, run_closed_loop
-from uavtrack.sim.config.scenario import Scenario
-from uavtrack.sim.planners.registry import known_controllers
-from uavtrack.sim.results.io import npz_bytes
-from uavtrack.sim.results.run_result import ResultsError, RunResult
-from uavtrack.sim.results.schema import RESULTS_FILE, TIMING_KEYS
+from ...core.errors import ConfigError
+from .runner import build_controller, run_closed_loop
+from ..config.scenario import Scenario
+from ..planners.registry import known_controllers
+from ..results.io import npz_bytes
+from ..results.run_result import ResultsError, RunResult
+from ..results.schema import RESULTS_FILE, TIMING_KEYS
 
 # Environment entries whose change can change results (set beside the recorded ones in a report).
 _COMPARED_ENVIRONMENT = ("uavtrack", "git_commit", "numpy", "scipy", "casadi", "python", "platform")

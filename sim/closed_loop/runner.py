@@ -18,29 +18,29 @@ from typing import Any
 
 import numpy as np
 
-from uavtrack.core.interrupts import interruptible, raise_if_interrupted
-from uavtrack.estimation.eif import ExtendedInformationFilter, InformationEstimate
-from uavtrack.estimation.innovations import MeasurementStatus
-from uavtrack.estimation.metrics import gaussian_entropy_from_information
-from uavtrack.estimation.pcrb import pcrb_along_run
-from uavtrack.ocp.protocol import ControlStats, Controller
-from uavtrack.sim.closed_loop.plant import Plant
-from uavtrack.sim.closed_loop import compiled_step as _compiled
-from uavtrack.sim.closed_loop import three_d as _3d
-from uavtrack.sim.closed_loop.watch import PlantWatch, RunAborted, truncate_arrays
-from uavtrack.sim.results.provenance import environment_info, invocation_info
-from uavtrack.sim.results.run_result import RunResult
-from uavtrack.sim.results.schema import allocate
-from uavtrack.sim.results.summary import run_summary
-from uavtrack.sim.config.scenario import Scenario, load_scenario
-from uavtrack.sim.planners.registry import known_controllers, make_controller
+from ...core.interrupts import interruptible, raise_if_interrupted
+from ...estimation.eif import ExtendedInformationFilter, InformationEstimate
+from ...estimation.innovations import MeasurementStatus
+from ...estimation.metrics import gaussian_entropy_from_information
+from ...estimation.pcrb import pcrb_along_run
+from ...ocp.protocol import ControlStats, Controller
+from .plant import Plant
+from . import compiled_step as _compiled
+from . import three_d as _3d
+from .watch import PlantWatch, RunAborted, truncate_arrays
+from ..results.provenance import environment_info, invocation_info
+from ..results.run_result import RunResult
+from ..results.schema import allocate
+from ..results.summary import run_summary
+from ..config.scenario import Scenario, load_scenario
+from ..planners.registry import known_controllers, make_controller
 
 
 def build_controller(scenario: Scenario, name: str | None = None) -> Controller:
     """The controller ``name`` (default: the scenario's), built from what it may know of ``scenario``."""
     name = scenario.controller if name is None else name
     if scenario.three_d is not None and name == "ipopt":   # the 3-D NMPC (the loader refuses other backends)
-        from uavtrack.sim.planners.three_d import ThreeDNMPC
+        from ..planners.three_d import ThreeDNMPC
         return ThreeDNMPC(scenario.planner_context(name), scenario.three_d)
     return make_controller(name, scenario.planner_context(name))
 
@@ -270,5 +270,5 @@ def _progress_bar(total: int, progress: bool | None, desc: str):
         progress = sys.stderr.isatty() and total > 400
     if not progress:
         return None
-    from uavtrack.core.progress import Progress
+    from ...core.progress import Progress
     return Progress(total, desc, unit="step")

@@ -15,14 +15,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from uavtrack.estimation.geometry import wrap_angle
-from uavtrack.estimation.innovations import MeasurementStatus
-from uavtrack.estimation.pcrb import PCRB, pcrb_recursion, position_sigma
-from uavtrack.estimation.slant_sensor import SlantSensor
-from uavtrack.estimation.target_model import POSITION_INDEX
-from uavtrack.ocp.uav_model_3d import altitude_step
-from uavtrack.sim.closed_loop.plant import Plant
-from uavtrack.sim.results.schema import THREE_D_ARRAYS, allocate
+from ...estimation.geometry import wrap_angle
+from ...estimation.innovations import MeasurementStatus
+from ...estimation.pcrb import PCRB, pcrb_recursion, position_sigma
+from ...estimation.slant_sensor import SlantSensor
+from ...estimation.target_model import POSITION_INDEX
+from ...ocp.uav_model_3d import altitude_step
+from .plant import Plant
+from ..results.schema import THREE_D_ARRAYS, allocate
 
 
 def slant_sensors(scenario) -> tuple[SlantSensor, ...]:

@@ -16,7 +16,7 @@ import math
 
 import numpy as np
 
-from uavtrack.sim.config.limits import WATCH_POSITION
+from ..config.limits import WATCH_POSITION
 
 _BIG = float(np.finfo(float).max)     # a finite bound that catches inf and NaN (NaN fails every comparison)
 
@@ -120,7 +120,7 @@ class PlantWatch:
 
 def truncate_arrays(arrays: dict[str, np.ndarray], steps: int) -> dict[str, np.ndarray]:
     """The arrays of the first ``steps`` control steps (``steps + 1`` sample times) of a run."""
-    from uavtrack.sim.results.schema import spec_of
+    from ..results.schema import spec_of
 
     out = {}
     for name, a in arrays.items():

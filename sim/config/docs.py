@@ -10,12 +10,12 @@ import argparse
 import sys
 from pathlib import Path
 
-from uavtrack.core.settings import markdown_table
-from uavtrack.estimation.sensors import SensorModel
-from uavtrack.ocp.backends import available_backends, backend_class
-from uavtrack.sim.config.tables import (ControllerTable, DropoutFault, FilterTable, FleetTable, OutlierFault,
+from ...core.settings import markdown_table
+from ...estimation.sensors import SensorModel
+from ...ocp.backends import available_backends, backend_class
+from .tables import (ControllerTable, DropoutFault, FilterTable, FleetTable, OutlierFault,
                                         RunTable, TargetTable, ThreeDTable, UAVStart)
-from uavtrack.sim.planners.registry import known_sections
+from ..planners.registry import known_sections
 
 PAGE = Path(__file__).resolve().parents[2] / "docs" / "scenarios.md"
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from uavtrack.core.errors import ConfigError
+from ...core.errors import ConfigError
 
 
 def examples_dir() -> Path:
@@ -18,10 +18,8 @@ def examples_dir() -> Path:
     The installed package's ``uavtrack/examples``, else the ``examples/`` folder of the source
     checkout the package is imported from. ConfigError if neither holds them.
     """
-    import uavtrack
-
-    pkg = Path(uavtrack.__file__).resolve().parent
-    for candidate in (pkg / "examples", pkg.parent / "examples"):
+    pkg = Path(__file__).resolve().parents[2]   # the installed uavtrack/, or a checkout's root
+    for candidate in (pkg / "examples",):
         if (candidate / "two_uavs.toml").is_file():
             return candidate
     raise ConfigError(f"the bundled example scenarios are missing (looked in {pkg / 'examples'}); "

@@ -34,8 +34,8 @@ from typing import Sequence
 
 import numpy as np
 
-from uavtrack.estimation.geometry import wrap_angle
-from uavtrack.sim.config.tables import DropoutFault, OutlierFault
+from ...estimation.geometry import wrap_angle
+from .tables import DropoutFault, OutlierFault
 
 
 @dataclass(frozen=True)

@@ -156,10 +156,10 @@ def limits_problems(run, fleet, uav_tables, source: str = "") -> list[str]:
 
 def planner_size_problems(controller: str, planner_tables, n_uavs: int) -> list[str]:
     """The NLP size rule (:func:`nlp_size_problem`) for a controller that builds a CasADi NLP."""
-    from uavtrack.ocp.backends import available_backends, backend_class
-    from uavtrack.ocp.backends.casadi.solvers import CasadiNLPBackend
-    from uavtrack.ocp.problem import NMPCSettings
-    from uavtrack.sim.planners.registry import controller_entry
+    from ...ocp.backends import available_backends, backend_class
+    from ...ocp.backends.casadi.solvers import CasadiNLPBackend
+    from ...ocp.problem import NMPCSettings
+    from ..planners.registry import controller_entry
 
     entry = controller_entry(controller)
     if entry.section != "nmpc" or controller not in available_backends() \

@@ -29,16 +29,16 @@ from typing import Any, Mapping
 import numpy as np
 from pydantic import ValidationError
 
-from uavtrack.core.errors import ConfigError
-from uavtrack.core.settings import Settings, problems
-from uavtrack.estimation.sensors import SensorModel
-from uavtrack.estimation.target_model import TargetModel
-from uavtrack.ocp.uav_model import UAVParams, fleet_bounds
-from uavtrack.sim.config.faults import FaultSchedule, build_schedule
-from uavtrack.sim.config.limits import limits_problems, planner_size_problems
-from uavtrack.sim.config.tables import (ControllerTable, FaultTable, FilterTable, FleetTable, RunTable,
+from ...core.errors import ConfigError
+from ...core.settings import Settings, problems
+from ...estimation.sensors import SensorModel
+from ...estimation.target_model import TargetModel
+from ...ocp.uav_model import UAVParams, fleet_bounds
+from .faults import FaultSchedule, build_schedule
+from .limits import limits_problems, planner_size_problems
+from .tables import (ControllerTable, FaultTable, FilterTable, FleetTable, RunTable,
                                         TargetTable, ThreeDTable, UAVStart)
-from uavtrack.sim.planners.registry import PlannerContext, controller_entry, known_controllers, known_sections
+from ..planners.registry import PlannerContext, controller_entry, known_controllers, known_sections
 
 # Tables every scenario may hold, by key; planner tables ([nmpc], [lvfg], plug-ins') come from the registry.
 _TABLES: dict[str, type[Settings]] = {"target": TargetTable, "filter": FilterTable, "sensor": SensorModel,

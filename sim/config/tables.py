@@ -15,12 +15,12 @@ from typing import Annotated, Any, Literal, Union
 import numpy as np
 from pydantic import Field, field_validator, model_validator
 
-from uavtrack.core.settings import Matrix, Settings, Vector, invalid
-from uavtrack.estimation.linalg import is_spd
-from uavtrack.estimation.slant_sensor import SlantSettings
-from uavtrack.ocp.uav_model import UAVParams
-from uavtrack.ocp.uav_model_3d import AltitudeParams
-from uavtrack.sim.config import limits
+from ...core.settings import Matrix, Settings, Vector, invalid
+from ...estimation.linalg import is_spd
+from ...estimation.slant_sensor import SlantSettings
+from ...ocp.uav_model import UAVParams
+from ...ocp.uav_model_3d import AltitudeParams
+from . import limits
 
 
 class RunTable(Settings):

@@ -6,8 +6,8 @@ from typing import Any
 
 import numpy as np
 
-from uavtrack.ocp.protocol import ControlStats
-from uavtrack.sim.planners.registry import PlannerContext, register_controller
+from ...ocp.protocol import ControlStats
+from .registry import PlannerContext, register_controller
 
 
 class CruiseController:

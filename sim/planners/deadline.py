@@ -27,16 +27,16 @@ from typing import Any
 import numpy as np
 from pydantic import Field, model_validator
 
-from uavtrack.core.errors import ConfigError
-from uavtrack.core.settings import Settings
-from uavtrack.estimation.geometry import wrap_angle
-from uavtrack.estimation.linalg import spd_inverse
-from uavtrack.ocp.backends import backend_class, backends_supporting, make_backend
-from uavtrack.ocp.deadline import LongRangePlanner
-from uavtrack.ocp.nmpc_controller import NMPCController
-from uavtrack.ocp.problem import NMPCSettings, TrackingProblem
-from uavtrack.ocp.protocol import ControlStats
-from uavtrack.sim.planners.registry import PlannerContext, register_controller, register_section
+from ...core.errors import ConfigError
+from ...core.settings import Settings
+from ...estimation.geometry import wrap_angle
+from ...estimation.linalg import spd_inverse
+from ...ocp.backends import backend_class, backends_supporting, make_backend
+from ...ocp.deadline import LongRangePlanner
+from ...ocp.nmpc_controller import NMPCController
+from ...ocp.problem import NMPCSettings, TrackingProblem
+from ...ocp.protocol import ControlStats
+from .registry import PlannerContext, register_controller, register_section
 
 SECTION = "deadline"
 

@@ -38,11 +38,11 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import Field
 
-from uavtrack.core.settings import Settings
-from uavtrack.estimation.geometry import wrap_angle
-from uavtrack.ocp.protocol import ControlStats
-from uavtrack.ocp.uav_model import saturate
-from uavtrack.sim.planners.registry import PlannerContext, register_controller, register_section
+from ...core.settings import Settings
+from ...estimation.geometry import wrap_angle
+from ...ocp.protocol import ControlStats
+from ...ocp.uav_model import saturate
+from .registry import PlannerContext, register_controller, register_section
 
 SECTION = "lvfg"
 _TINY_RANGE = 1e-9   # m; keeps the field finite exactly at the centre

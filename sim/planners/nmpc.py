@@ -9,11 +9,11 @@ from __future__ import annotations
 
 import logging
 
-from uavtrack.core.errors import ConfigError
-from uavtrack.ocp.backends import available_backends, backend_class, backends_supporting, make_backend
-from uavtrack.ocp.nmpc_controller import NMPCController
-from uavtrack.ocp.problem import NMPCSettings, TrackingProblem
-from uavtrack.sim.planners.registry import PlannerContext, register_controller, register_provider, register_section
+from ...core.errors import ConfigError
+from ...ocp.backends import available_backends, backend_class, backends_supporting, make_backend
+from ...ocp.nmpc_controller import NMPCController
+from ...ocp.problem import NMPCSettings, TrackingProblem
+from .registry import PlannerContext, register_controller, register_provider, register_section
 
 SECTION = "nmpc"
 log = logging.getLogger("uavtrack.nmpc")

@@ -30,12 +30,12 @@ from typing import Any, Callable, Iterable
 
 import numpy as np
 
-from uavtrack.core.errors import ConfigError
-from uavtrack.core.settings import Settings
-from uavtrack.estimation.sensors import SensorModel
-from uavtrack.estimation.target_model import TargetModel
-from uavtrack.ocp.protocol import Controller
-from uavtrack.ocp.uav_model import UAVParams, fleet_bounds
+from ...core.errors import ConfigError
+from ...core.settings import Settings
+from ...estimation.sensors import SensorModel
+from ...estimation.target_model import TargetModel
+from ...ocp.protocol import Controller
+from ...ocp.uav_model import UAVParams, fleet_bounds
 
 ENTRY_POINT_GROUP = "uavtrack.controllers"
 

@@ -14,13 +14,13 @@ from typing import Any
 
 import numpy as np
 
-from uavtrack.estimation.linalg import spd_inverse
-from uavtrack.estimation.slant_sensor import SlantSensor
-from uavtrack.ocp.backends.casadi.three_d import ThreeDTranscription
-from uavtrack.ocp.problem import NMPCSettings, TrackingProblem
-from uavtrack.ocp.protocol import ControlStats
-from uavtrack.ocp.uav_model_3d import NX3, AltitudeParams
-from uavtrack.sim.planners.registry import PlannerContext
+from ...estimation.linalg import spd_inverse
+from ...estimation.slant_sensor import SlantSensor
+from ...ocp.backends.casadi.three_d import ThreeDTranscription
+from ...ocp.problem import NMPCSettings, TrackingProblem
+from ...ocp.protocol import ControlStats
+from ...ocp.uav_model_3d import NX3, AltitudeParams
+from .registry import PlannerContext
 
 
 class ThreeDNMPC:

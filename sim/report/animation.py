@@ -27,14 +27,14 @@ import numpy as np
 from matplotlib import rc_context
 from matplotlib.patches import Ellipse
 
-from uavtrack.core.optional import MissingDependency
-from uavtrack.estimation.geometry import los_angles_to_first
-from uavtrack.estimation.target_model import POSITION_INDEX
-from uavtrack.sim.report.figures import _map_scale, uav_labels
-from uavtrack.sim.report.style import (ESTIMATE_COLOR, STYLE, TARGET_COLOR, check_dpi, colors, new_figure)
-from uavtrack.sim.results.io import FILE_MODE, make_dirs
+from ...core.optional import MissingDependency
+from ...estimation.geometry import los_angles_to_first
+from ...estimation.target_model import POSITION_INDEX
+from .figures import _map_scale, uav_labels
+from .style import (ESTIMATE_COLOR, STYLE, TARGET_COLOR, check_dpi, colors, new_figure)
+from ..results.io import FILE_MODE, make_dirs
 
-from uavtrack.sim.report.animation_defaults import ANIMATION_DPI, ANIMATION_FORMATS, DEFAULT_FPS, DEFAULT_MAX_FRAMES  # noqa: E402
+from .animation_defaults import ANIMATION_DPI, ANIMATION_FORMATS, DEFAULT_FPS, DEFAULT_MAX_FRAMES  # noqa: E402
 
 ELLIPSE_CHI2_95 = 5.991464547107979
 """The 0.95 quantile of the chi-square distribution with 2 degrees of freedom."""
@@ -72,7 +72,7 @@ def _ffmpeg_path() -> str | None:
 
 def check_animation_format(fmt: str, option: str = "--format") -> str:
     """``fmt`` if it can be written here; ConfigError/MissingDependency (one line) otherwise."""
-    from uavtrack.core.errors import ConfigError
+    from ...core.errors import ConfigError
     if fmt not in ANIMATION_FORMATS:
         raise ConfigError(f"{option} {fmt}: unknown animation format; allowed: {', '.join(ANIMATION_FORMATS)}")
     if fmt == "mp4" and _ffmpeg_path() is None:
@@ -258,8 +258,8 @@ def animate_run(run, out: str | Path | None = None, fmt: str = "gif", *, fps: in
     """
     from matplotlib import animation
 
-    from uavtrack.core.errors import ConfigError
-    from uavtrack.sim.results.run_result import ResultsError, RunResult
+    from ...core.errors import ConfigError
+    from ..results.run_result import ResultsError, RunResult
 
     fmt = check_animation_format(fmt, "format")
     dpi = check_dpi(dpi, "dpi")

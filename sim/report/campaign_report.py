@@ -51,22 +51,22 @@ from typing import Any
 
 import numpy as np
 
-from uavtrack.core.errors import ConfigError
-from uavtrack.core.progress import plural
-from uavtrack.estimation.consistency import BAND_PROBABILITY, anees_summary, gate_summary
-from uavtrack.estimation.innovations import MeasurementStatus
-from uavtrack.estimation.metrics import nees
-from uavtrack.estimation.pcrb import measurement_information, pcrb_along_run, pcrb_recursion, position_sigma
-from uavtrack.estimation.target_model import POSITION_INDEX
-from uavtrack.sim.config.scenario import Scenario
-from uavtrack.sim.campaign.manifest import load_verified_run, manifest_tasks, read_manifest
-from uavtrack.sim.report.figures import band_figure
-from uavtrack.sim.report.time_to_accuracy import accuracy_statistics, run_row
-from uavtrack.sim.report.style import DEFAULT_DPI, check_dpi, figure_bytes, parse_formats
-from uavtrack.sim.results.io import atomic_write_bytes, make_dirs, strict_json
-from uavtrack.sim.results.run_result import ResultsError
-from uavtrack.sim.results.summary import time_stats_ms
-from uavtrack.estimation.geometry import pairwise_los_angles
+from ...core.errors import ConfigError
+from ...core.progress import plural
+from ...estimation.consistency import BAND_PROBABILITY, anees_summary, gate_summary
+from ...estimation.innovations import MeasurementStatus
+from ...estimation.metrics import nees
+from ...estimation.pcrb import measurement_information, pcrb_along_run, pcrb_recursion, position_sigma
+from ...estimation.target_model import POSITION_INDEX
+from ..config.scenario import Scenario
+from ..campaign.manifest import load_verified_run, manifest_tasks, read_manifest
+from .figures import band_figure
+from .time_to_accuracy import accuracy_statistics, run_row
+from .style import DEFAULT_DPI, check_dpi, figure_bytes, parse_formats
+from ..results.io import atomic_write_bytes, make_dirs, strict_json
+from ..results.run_result import ResultsError
+from ..results.summary import time_stats_ms
+from ...estimation.geometry import pairwise_los_angles
 
 SUMMARY_FILE = "summary.json"
 TIMESERIES_FILE = "timeseries.csv"

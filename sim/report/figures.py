@@ -32,10 +32,10 @@ from typing import Mapping, Sequence
 import numpy as np
 from matplotlib.figure import Figure
 
-from uavtrack.estimation.metrics import position_error
-from uavtrack.estimation.target_model import POSITION_INDEX
-from uavtrack.estimation.geometry import line_of_sight_bearings, los_angles_to_first
-from uavtrack.sim.report.style import (DEFAULT_DPI, ESTIMATE_COLOR, TARGET_COLOR, check_dpi, colors,
+from ...estimation.metrics import position_error
+from ...estimation.target_model import POSITION_INDEX
+from ...estimation.geometry import line_of_sight_bearings, los_angles_to_first
+from .style import (DEFAULT_DPI, ESTIMATE_COLOR, TARGET_COLOR, check_dpi, colors,
                                        figure_bytes, new_figure, parse_formats, save_figure, styled)
 
 __all__ = ["FIGURE_NAMES", "trajectories_figure", "los_angles_figure", "speed_yaw_rate_figure",
@@ -489,7 +489,7 @@ def trajectories_3d_figure(uav_xyh: np.ndarray, target_xy: np.ndarray, *,
 
 def three_d_figures(result, band: tuple[float, float] | None = None) -> dict[str, Figure]:
     """The figures of :data:`THREE_D_FIGURE_NAMES` of a 3-D run (arrays ``uav_altitude``, ``climb``)."""
-    from uavtrack.estimation.horizon import HORIZON_M_PER_SQRT_M
+    from ...estimation.horizon import HORIZON_M_PER_SQRT_M
 
     t = np.asarray(result["t"])
     h = np.asarray(result["uav_altitude"])[..., 0]
@@ -537,9 +537,9 @@ def run_figures(result, control_lower: np.ndarray, control_upper: np.ndarray) ->
 
 def _stored_bounds(result, where: str) -> tuple[np.ndarray, np.ndarray]:
     """The (n, 2) command bounds of the scenario stored with a run."""
-    from uavtrack.core.errors import ConfigError
-    from uavtrack.sim.config.scenario import Scenario
-    from uavtrack.sim.results.run_result import ResultsError
+    from ...core.errors import ConfigError
+    from ..config.scenario import Scenario
+    from ..results.run_result import ResultsError
 
     try:
         scenario = Scenario.from_dict(result.meta["scenario"])
@@ -585,8 +585,8 @@ def plot_run(run, out_dir: str | Path | None = None, formats: Sequence[str] | st
     ResultsError : the run is missing, incomplete or its stored scenario cannot be read (one line).
     Nothing is written in either case.
     """
-    from uavtrack.sim.results.io import atomic_write_bytes, make_dirs
-    from uavtrack.sim.results.run_result import ResultsError, RunResult
+    from ..results.io import atomic_write_bytes, make_dirs
+    from ..results.run_result import ResultsError, RunResult
 
     formats = parse_formats(formats, "formats" if not isinstance(formats, str) else "--format")
     dpi = check_dpi(dpi)

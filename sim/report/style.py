@@ -17,8 +17,8 @@ from matplotlib import rc_context
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from uavtrack.core.errors import ConfigError
-from uavtrack.sim.results.io import atomic_write_bytes
+from ...core.errors import ConfigError
+from ..results.io import atomic_write_bytes
 
 FIGURE_FORMATS = ("png", "pdf", "svg")
 """File formats of the figures."""

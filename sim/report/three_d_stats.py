@@ -20,12 +20,12 @@ import time
 
 import numpy as np
 
-from uavtrack.estimation.geometry import los_angles_to_first
-from uavtrack.estimation.innovations import MeasurementStatus
-from uavtrack.estimation.target_model import POSITION_INDEX
-from uavtrack.sim.closed_loop.runner import simulate
-from uavtrack.sim.closed_loop.three_d import slant_sensors
-from uavtrack.sim.config.scenario import load_scenario
+from ...estimation.geometry import los_angles_to_first
+from ...estimation.innovations import MeasurementStatus
+from ...estimation.target_model import POSITION_INDEX
+from ..closed_loop.runner import simulate
+from ..closed_loop.three_d import slant_sensors
+from ..config.scenario import load_scenario
 
 
 def _det2(I: np.ndarray) -> float:

@@ -24,11 +24,11 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from uavtrack.core.optional import require
-from uavtrack.estimation.metrics import position_error
-from uavtrack.estimation.target_model import POSITION_INDEX
-from uavtrack.sim.results.io import atomic_write_bytes, make_dirs, strict_json
-from uavtrack.sim.results.schema import LABELS, spec_of
+from ...core.optional import require
+from ...estimation.metrics import position_error
+from ...estimation.target_model import POSITION_INDEX
+from .io import atomic_write_bytes, make_dirs, strict_json
+from .schema import LABELS, spec_of
 
 EXPORT_FORMATS = ("csv", "netcdf")
 """Formats of :func:`export_run`."""
@@ -325,7 +325,7 @@ def export_run(directory: str | Path, fmt: str, out: str | Path | None = None) -
 
     Nothing is written when one of these is raised.
     """
-    from uavtrack.sim.results.run_result import ResultsError, RunResult
+    from .run_result import ResultsError, RunResult
 
     if fmt not in EXPORT_FORMATS:
         raise ValueError(f"format {fmt!r} is unknown; allowed: {', '.join(EXPORT_FORMATS)}")

@@ -42,9 +42,10 @@ NONDETERMINISTIC_CAMPAIGN_META = ("wall_time_s", "worker")
 
 
 def _package_root() -> Path:
-    """The directory of the ``uavtrack`` package itself."""
-    import uavtrack
-    return Path(uavtrack.__file__).resolve().parent
+    """The directory that holds the ``uavtrack`` package's sub-packages: the installed
+    ``uavtrack/`` folder, or the root of a source checkout (where ``sim/`` sits beside
+    ``uavtrack/``). ``_checkout_root`` looks for ``pyproject.toml`` and ``.git`` there."""
+    return Path(__file__).resolve().parents[2]
 
 
 def _git(args: list[str], cwd: Path) -> str | None:
@@ -61,7 +62,7 @@ def source_checkout() -> Path | None:
     A checkout is recognised by its ``pyproject.toml`` naming the ``uavtrack`` project beside the
     ``uavtrack`` package folder, with git metadata (a ``.git`` directory or file).
     """
-    root = _package_root().parent
+    root = _package_root()
     pyproject = root / "pyproject.toml"
     if not (root / ".git").exists() or not pyproject.is_file():
         return None

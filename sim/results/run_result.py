@@ -46,10 +46,10 @@ from typing import Any
 
 import numpy as np
 
-from uavtrack.sim.results.io import DIR_MODE, FILE_MODE, StorageError, make_dirs, npz_bytes, read_npz, strict_json
-from uavtrack.sim.results.schema import (REQUIRED, RESULTS_FILE, TIMING_FILE, TIMING_KEYS, SchemaError,
+from .io import DIR_MODE, FILE_MODE, StorageError, make_dirs, npz_bytes, read_npz, strict_json
+from .schema import (REQUIRED, RESULTS_FILE, TIMING_FILE, TIMING_KEYS, SchemaError,
                                          check_arrays)
-from uavtrack.sim.results.summary import run_summary
+from .summary import run_summary
 
 SCHEMA_VERSION = 1
 META_FILE = "meta.json"
@@ -95,14 +95,14 @@ class RunResult:
     def to_xarray(self):
         """The run as an ``xarray.Dataset`` with named dimensions, units and metadata
         (:func:`~uavtrack.sim.results.interop.to_xarray`; needs ``uavtrack[data]``)."""
-        from uavtrack.sim.results.interop import to_xarray
+        from .interop import to_xarray
         return to_xarray(self)
 
     def to_dataframe(self, per: str = "time"):
         """The run as a tidy ``pandas.DataFrame``, one row per sample time (``per="time"``) or per
         sample time and UAV (``per="uav"``) (:func:`~uavtrack.sim.results.interop.to_dataframe`;
         needs ``uavtrack[data]``)."""
-        from uavtrack.sim.results.interop import to_dataframe
+        from .interop import to_dataframe
         return to_dataframe(self, per)
 
     # ------------------------------------------------------------- saving
@@ -115,7 +115,7 @@ class RunResult:
         complete new one in one step (see the module docstring); a SIGINT or SIGTERM
         during the exchange takes effect once it is done.
         """
-        from uavtrack.core.interrupts import deferred_interrupts
+        from ...core.interrupts import deferred_interrupts
 
         out = Path(directory)
         recover_interrupted_replace(out)

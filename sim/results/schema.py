@@ -17,10 +17,10 @@ from typing import Mapping
 
 import numpy as np
 
-from uavtrack.estimation.innovations import MeasurementStatus
-from uavtrack.estimation.target_model import TARGET_STATE_LABELS
-from uavtrack.ocp.uav_model import CONTROL_LABELS, UAV_STATE_LABELS
-from uavtrack.ocp.uav_model_3d import ALTITUDE_LABELS
+from ...estimation.innovations import MeasurementStatus
+from ...estimation.target_model import TARGET_STATE_LABELS
+from ...ocp.uav_model import CONTROL_LABELS, UAV_STATE_LABELS
+from ...ocp.uav_model_3d import ALTITUDE_LABELS
 
 RESULTS_FILE = "results.npz"
 TIMING_FILE = "timing.npz"

@@ -9,10 +9,10 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from uavtrack.estimation.geometry import pairwise_los_angles
-from uavtrack.estimation.innovations import MeasurementStatus
-from uavtrack.estimation.metrics import position_error
-from uavtrack.estimation.target_model import POSITION_INDEX, TARGET_STATE_LABELS
+from ...estimation.geometry import pairwise_los_angles
+from ...estimation.innovations import MeasurementStatus
+from ...estimation.metrics import position_error
+from ...estimation.target_model import POSITION_INDEX, TARGET_STATE_LABELS
 
 VELOCITY_INDEX = tuple(TARGET_STATE_LABELS.index(k) for k in ("vx", "vy"))
 """Indices of the velocity components in the target state."""

@@ -50,14 +50,73 @@ def layer_of_module(name: str) -> str | None:
     return sub[0]
 
 
+def package_of_file(path: Path) -> list[str]:
+    """The dotted package a module of the checkout belongs to, as a list (``["uavtrack", "ocp"]``)."""
+    parts = list(path.relative_to(REPO).with_suffix("").parts)
+    if parts[0] == "uavtrack":
+        parts = parts[1:]
+    return ["uavtrack"] + parts[:-1]
+
+
 def imports(path: Path) -> list[str]:
+    """Absolute names of the modules a file imports; relative imports resolved against its package."""
     out = []
+    package = package_of_file(path)
     for node in ast.walk(ast.parse(path.read_text())):
-        if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-            out.append(node.module)
+        if isinstance(node, ast.ImportFrom):
+            if node.level == 0:
+                if node.module:
+                    out.append(node.module)
+                continue
+            base = package[:len(package) - node.level + 1]
+            assert len(base) >= 1, f"{path}: a relative import reaches above the uavtrack package"
+            if node.module:
+                out.append(".".join(base + node.module.split(".")))
+            else:
+                out.extend(".".join(base + [a.name]) for a in node.names)
         elif isinstance(node, ast.Import):
             out.extend(a.name for a in node.names)
     return out
+
+
+def test_relative_imports_resolve_to_files_of_the_checkout():
+    """Every relative import inside the package names a module or package folder that exists, so
+    that static tools (type checkers, editors) follow it from the checkout without installing."""
+    missing = []
+    for top in ("core", "estimation", "ocp", "sim"):
+        for path in sorted((REPO / top).rglob("*.py")):
+            for module in imports(path):
+                if not module.startswith("uavtrack."):
+                    continue
+                target = REPO.joinpath(*module.split(".")[1:])
+                if not (target.with_suffix(".py").is_file() or (target / "__init__.py").is_file()):
+                    # ``from .. import name`` may name an attribute of a package, not a module
+                    parent = target.parent
+                    if (parent / "__init__.py").is_file() or parent.with_suffix(".py").is_file():
+                        continue
+                    missing.append(f"{path.relative_to(REPO)}: {module}")
+    assert not missing, "imports that name no file of the checkout:\n" + "\n".join(missing)
+
+
+def test_the_library_imports_its_own_modules_relatively():
+    """Inside core/, estimation/, ocp/ and sim/ no module imports ``uavtrack.*`` absolutely: a
+    relative import is what a static tool resolves against the folder the file sits in."""
+    absolute = []
+    for top in ("core", "estimation", "ocp", "sim"):
+        for path in sorted((REPO / top).rglob("*.py")):
+            for node in ast.walk(ast.parse(path.read_text())):
+                names = ([node.module] if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module
+                         else [a.name for a in node.names] if isinstance(node, ast.Import) else [])
+                absolute += [f"{path.relative_to(REPO)}: {n}" for n in names if n.split(".")[0] == "uavtrack"]
+    assert not absolute, "absolute imports of the package:\n" + "\n".join(absolute)
+
+
+def test_checkout_links_the_sub_packages_into_uavtrack():
+    """``uavtrack/core`` and its siblings are links to the top-level folders (no ``__path__`` trick)."""
+    for name in ("core", "estimation", "ocp", "sim", "examples"):
+        link = REPO / "uavtrack" / name
+        assert link.is_symlink() and link.resolve() == (REPO / name).resolve(), link
+    assert "__path__" not in (REPO / "uavtrack" / "__init__.py").read_text()
 
 
 def test_every_import_points_down_the_layers():

@@ -192,7 +192,7 @@ def _compile(functions: Sequence[ca.Function], lib: Path, compiler: str) -> None
 
 def compile_source(source: Path, lib: Path, compiler: str) -> None:
     """Compile one generated C file into the shared library ``lib`` (written atomically)."""
-    from uavtrack.core.errors import ConfigError
+    from ....core.errors import ConfigError
 
     lib.parent.mkdir(parents=True, exist_ok=True)
     part = lib.with_name(f".{lib.name}.{os.getpid()}.part")

@@ -48,8 +48,8 @@ import json
 import casadi as ca
 import numpy as np
 
-from uavtrack.ocp.backends.casadi.stage_model import NP_, SYM_INDEX, ScaledModel, ScaledTarget, _sym_entries
-from uavtrack.ocp.problem import TrackingProblem
+from .stage_model import NP_, SYM_INDEX, ScaledModel, ScaledTarget, _sym_entries
+from ...problem import TrackingProblem
 
 HESSIAN_BLOCKS = ("projected", "exact", "none")
 
@@ -73,7 +73,7 @@ def _cholesky_inverse(Y: list) -> list:
 
 def uav_groups(problem: TrackingProblem) -> list[list[int]]:
     """UAV indices grouped by identical performance and sensor parameters (one kernel per group)."""
-    from uavtrack.ocp.backends.casadi.codegen import _plain
+    from .codegen import _plain
 
     groups: dict[str, list[int]] = {}
     for i, (u, s) in enumerate(zip(problem.uavs, problem.sensors)):

@@ -29,7 +29,7 @@ from typing import Any, Mapping
 
 import casadi as ca
 
-from uavtrack.core.errors import ConfigError
+from ....core.errors import ConfigError
 
 FATROP_TYPES = {"max_iter": "integer", "tol": "real", "mu_init": "real", "print_level": "integer"}
 """The fatrop options this toolkit accepts, with the types fatrop's option registry gives them."""
@@ -85,7 +85,7 @@ def ipopt_option_types() -> dict[str, tuple[str, tuple[str, ...] | None]]:
             os.dup2(sink.fileno(), 1)
             ca.nlpsol("ipopt_doc", "ipopt", {"x": x, "f": x * x}, opts)(x0=1.0)
         finally:
-            from uavtrack.ocp.backends.casadi.solvers import _flush_c_stdio
+            from .solvers import _flush_c_stdio
             _flush_c_stdio()
             os.dup2(saved, 1)
             os.close(saved)

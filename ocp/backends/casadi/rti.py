@@ -56,16 +56,16 @@ import casadi as ca
 import numpy as np
 from pydantic import Field
 
-from uavtrack.ocp.backends import register_backend
-from uavtrack.ocp.backends.base import Backend, BackendSolution, PlanningInstance, WarmStart
-from uavtrack.ocp.backends.casadi.codegen import BufferedCall, cached_functions, codegen_default, problem_structure
-from uavtrack.ocp.backends.casadi.condensed import CondensedModel
-from uavtrack.ocp.backends.casadi.solvers import _first_line, _silenced
-from uavtrack.ocp.backends.casadi.stage_model import NP_, SYM_INDEX
-from uavtrack.core.errors import ConfigError
-from uavtrack.core.settings import Settings
-from uavtrack.ocp.prediction import Normalization
-from uavtrack.ocp.problem import TrackingProblem
+from .. import register_backend
+from ..base import Backend, BackendSolution, PlanningInstance, WarmStart
+from .codegen import BufferedCall, cached_functions, codegen_default, problem_structure
+from .condensed import CondensedModel
+from .solvers import _first_line, _silenced
+from .stage_model import NP_, SYM_INDEX
+from ....core.errors import ConfigError
+from ....core.settings import Settings
+from ...prediction import Normalization
+from ...problem import TrackingProblem
 
 QP_SOLVERS = ("qrqp", "daqp", "qpoases", "hpipm", "osqp", "proxqp")
 HESSIANS = ("projected", "clipped", "gauss-newton")

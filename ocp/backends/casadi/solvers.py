@@ -43,17 +43,17 @@ from typing import Any, ClassVar, Mapping
 import casadi as ca
 import numpy as np
 
-from uavtrack.ocp.backends import register_backend
-from uavtrack.ocp.backends.base import Backend, BackendSolution, PlanningInstance, WarmStart
-from uavtrack.ocp.prediction import probe_plans
-from uavtrack.ocp.problem import TrackingProblem
-from uavtrack.ocp.backends.casadi.codegen import (BufferedCall, cache_dir, codegen_default, compile_source,
+from .. import register_backend
+from ..base import Backend, BackendSolution, PlanningInstance, WarmStart
+from ...prediction import probe_plans
+from ...problem import TrackingProblem
+from .codegen import (BufferedCall, cache_dir, codegen_default, compile_source,
                                                   find_compiler, log, problem_structure, structure_key,
                                                   warn_no_compiler)
-from uavtrack.ocp.backends.casadi.option_types import check_fatrop_types, check_option_types
-from uavtrack.ocp.backends.casadi.transcription import LiftedTranscription
-from uavtrack.core.errors import ConfigError
-from uavtrack.core.interrupts import raise_if_interrupted
+from .option_types import check_fatrop_types, check_option_types
+from .transcription import LiftedTranscription
+from ....core.errors import ConfigError
+from ....core.interrupts import raise_if_interrupted
 
 _OWN_OPTIONS = ("verbose", "jit", "codegen", "iterations")
 # solver options that change which NLP functions are generated (the others, e.g. iteration

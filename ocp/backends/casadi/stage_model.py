@@ -20,9 +20,9 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from uavtrack.estimation.target_model import POSITION_INDEX
-from uavtrack.ocp.problem import TrackingProblem
-from uavtrack.ocp.uav_model import euler_step
+from ....estimation.target_model import POSITION_INDEX
+from ...problem import TrackingProblem
+from ...uav_model import euler_step
 
 # Unique entries of a symmetric 4x4 matrix, row-major upper triangle.
 SYM_INDEX = tuple((i, j) for i in range(4) for j in range(i, 4))

@@ -23,10 +23,10 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from uavtrack.estimation.target_model import POSITION_INDEX
-from uavtrack.ocp.backends.casadi.stage_model import SYM_INDEX, ScaledModel, ScaledTarget, _sym_entries, sym_to_vec
-from uavtrack.ocp.problem import TrackingProblem
-from uavtrack.ocp.uav_model_3d import NU3, NX3, AltitudeParams, euler_step_3d
+from ....estimation.target_model import POSITION_INDEX
+from .stage_model import SYM_INDEX, ScaledModel, ScaledTarget, _sym_entries, sym_to_vec
+from ...problem import TrackingProblem
+from ...uav_model_3d import NU3, NX3, AltitudeParams, euler_step_3d
 
 IPOPT_OPTIONS = {"ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": False, "ipopt.tol": 1e-8,
                  "ipopt.max_iter": 200, "ipopt.mu_strategy": "adaptive"}

@@ -45,10 +45,10 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from uavtrack.ocp.backends.casadi.stage_model import (  # noqa: F401  (re-exported)
+from .stage_model import (  # noqa: F401  (re-exported)
     NP_, SYM_INDEX, ScaledModel, ScaledTarget, _det4, _sym_entries, sym_to_vec, vec_to_sym)
-from uavtrack.ocp.problem import TrackingProblem
-from uavtrack.ocp.uav_model import FIRST_STEERED_SAMPLE
+from ...problem import TrackingProblem
+from ...uav_model import FIRST_STEERED_SAMPLE
 
 _UAV_NX = 5
 
@@ -394,7 +394,7 @@ class LiftedTranscription:
 
     def covariance_scale(self, target_information: np.ndarray) -> np.ndarray:
         """D: square roots of the current covariance's diagonal (4,)."""
-        from uavtrack.estimation.linalg import spd_inverse
+        from ....estimation.linalg import spd_inverse
         return np.sqrt(np.diag(spd_inverse(target_information)))
 
     def parameters(self, uav_state: np.ndarray, target_mean: np.ndarray, target_information: np.ndarray,

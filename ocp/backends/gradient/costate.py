@@ -41,10 +41,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from uavtrack.estimation.linalg import symmetrize
-from uavtrack.ocp.backends.gradient.information_gradient import position_information_gradient
-from uavtrack.ocp.problem import TrackingProblem
-from uavtrack.ocp.uav_model import euler_step, state_jacobian
+from ....estimation.linalg import symmetrize
+from .information_gradient import position_information_gradient
+from ...problem import TrackingProblem
+from ...uav_model import euler_step, state_jacobian
 
 GRADIENT_MODES = ("paper", "exact")
 

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from uavtrack.estimation.sensors import SensorModel
+from ....estimation.sensors import SensorModel
 
 
 def position_information_gradient(sensor: SensorModel, tx, ty, ux, uy) -> np.ndarray:

@@ -55,13 +55,13 @@ from typing import Any, Literal, Mapping
 import numpy as np
 from pydantic import Field, model_validator
 
-from uavtrack.ocp.backends import register_backend
-from uavtrack.ocp.backends.base import Backend, BackendSolution, PlanningInstance, WarmStart
-from uavtrack.ocp.backends.gradient.costate import CostateModel, InstanceContext
-from uavtrack.ocp.prediction import normalization_from_values, probe_plans
-from uavtrack.ocp.problem import TrackingProblem
-from uavtrack.core.errors import ConfigError
-from uavtrack.core.settings import Settings, invalid
+from .. import register_backend
+from ..base import Backend, BackendSolution, PlanningInstance, WarmStart
+from .costate import CostateModel, InstanceContext
+from ...prediction import normalization_from_values, probe_plans
+from ...problem import TrackingProblem
+from ....core.errors import ConfigError
+from ....core.settings import Settings, invalid
 
 _BATCH = 8            # step sizes tried per vectorized forward pass after a failure (normalized scaling)
 
