@@ -23,7 +23,7 @@ from uavtrack.ocp import prediction as pr  # noqa: E402
 from uavtrack.ocp.backends import make_backend  # noqa: E402
 from uavtrack.ocp.backends.base import PlanningInstance, WarmStart  # noqa: E402
 from uavtrack.ocp.backends.casadi.condensed import CondensedModel  # noqa: E402
-from uavtrack.ocp.backends.casadi.solvers import _silenced  # noqa: E402
+from uavtrack.ocp.backends.casadi.c_stdio import silenced as _silenced  # noqa: E402
 from uavtrack.sim.closed_loop.instances import closed_loop_instances  # noqa: E402
 from uavtrack.sim.config.scenario import load_scenario  # noqa: E402
 from uavtrack.sim.planners.nmpc import build_problem  # noqa: E402

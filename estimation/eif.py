@@ -60,6 +60,14 @@ class InformationEstimate:
         """Covariance P = Y^-1, shape (4, 4) (a copy)."""
         return self._covariance.copy()
 
+    @property
+    def covariance_view(self) -> np.ndarray:
+        """Covariance P = Y^-1, shape (4, 4), without a copy: a read-only view of the array the
+        estimate keeps (for the closed loop's hot path, which only reads it)."""
+        view = self._covariance.view()
+        view.flags.writeable = False
+        return view
+
     @cached_property
     def _covariance(self) -> np.ndarray:
         """``spd_inverse(Y)``, computed once per estimate (Y is never changed in place)."""

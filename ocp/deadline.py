@@ -9,7 +9,7 @@ near 6.2 m and never reaches 5 m (docs/deadline.md).
 This module plans instead over the whole time left, ``T_h = T_f - t`` (a shrinking horizon), on
 a coarse model: every UAV flies ``L`` straight legs, leg ``l`` with heading ``theta_{i,l}`` and
 speed ``v_{i,l}`` (decision variables; speed within eq. (2)), lasting ``d_l``. The legs lengthen
-geometrically toward the deadline (:func:`leg_durations`): the first ones are short, so the plan
+geometrically toward the deadline (:meth:`LongRangePlanner.leg_durations`): the first ones are short, so the plan
 the UAVs fly now is resolved finely, the last ones long, so that a horizon of 1500 s costs only
 ``L`` legs. Turns are taken as instantaneous: at 100 m/s and 0.35 rad/s a UAV reverses its
 heading in 9 s, within a leg. Each leg is split into ``substeps`` equal parts; over a part of

@@ -38,7 +38,7 @@ def shift_plan(plan: np.ndarray) -> np.ndarray:
 
 
 class NMPCController:
-    """The :class:`ocp.controller.Controller` that plans with an NMPC backend.
+    """The :class:`~uavtrack.ocp.protocol.Controller` that plans with an NMPC backend.
 
     Parameters
     ----------

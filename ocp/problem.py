@@ -104,26 +104,15 @@ default standoff at full speed; the rest is left for moving along the circle."""
 def close_range_standoff(uavs: Sequence[UAVParams], sensors: Sequence[SensorModel]) -> float:
     """The default ``min_standoff`` (m) of a fleet: its close-range rule.
 
-    A bearing-only sensor's information about the target, ``u u^T / (r^2 sigma_b^2)`` with u
-    perpendicular to the line of sight (eq. 9 without the range row), grows without bound as
-    the range r shrinks and has no range-independent part, so the entropy-optimal plan always
-    closes in further. Without a floor the planner stops only where the geometry breaks down:
-    the UAV flies over the target and the bearing sweeps 180 degrees within a few samples.
-
-    With a floor, two bearing-only UAVs end on it, circling the ship, and they hold their
-    lines of sight 90 degrees apart only by circling it in the same sense at the same
-    angular rate, adjusting speed and turn to stay in step. The floor is the radius of the
-    circle a UAV flies at full speed ``v = v0 + dv_max`` with :data:`CLOSE_RANGE_TURN_SHARE`
-    of its yaw-rate limit, ``r = v / (w_max / 3)`` (942.9 m for the paper's UAVs); the rest
-    of the turn rate keeps it in step. Measured on the paper's geometry with bearing-only
-    sensors (docs/reproduction.md, "Sensor kinds"): at 226 m the UAVs could not circle at all,
-    at 500 m they circled in opposite senses, at 942.9 m with a 9 s look-ahead they ended
-    within 2.5 degrees of 90 on four seeds (with the paper's 4.5 s, two of those four seeds
-    locked them 15 degrees apart: bearing-only scenarios want ``stage_span = 2``).
-    The fleet takes the largest value of its bearing-only UAVs. Range and range-bearing
-    sensors keep 0: a range's information ``1 / sigma_r^2`` does not depend on the distance,
-    so it never draws a UAV in on its own, and the paper's range-bearing problem has no
-    standoff.
+    A bearing-only sensor's information, ``u u^T / (r^2 sigma_b^2)`` with u perpendicular to the
+    line of sight (eq. 9 without its range row), has no range-independent part and grows without
+    bound as r shrinks, so without a floor the planner closes in until it flies over the ship.
+    The floor is the radius ``r = (v0 + dv_max) / (w_max * CLOSE_RANGE_TURN_SHARE)`` of the
+    circle a UAV flies at full speed with that share of its turn rate (942.9 m for the paper's
+    UAVs), which leaves the rest of the turn rate for keeping in step with its partner; the
+    fleet takes the largest value of its bearing-only UAVs, and range or range-bearing sensors
+    keep 0 (a range's information does not depend on distance). The runs that chose this rule
+    are in docs/reproduction.md, "Sensor kinds".
 
     uavs, sensors : the n UAVs and their sensors.
     """

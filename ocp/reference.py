@@ -3,7 +3,7 @@
 Used to judge the solvers (tests, benchmarks, the backend comparison): it
 minimizes Phi of :func:`ocp.prediction.normalized_objective` under the
 command bounds of eq. (2) with scipy's L-BFGS-B, using the vectorized
-prediction and the exact costate gradient of :mod:`ocp.costate` (both
+prediction and the exact costate gradient of :mod:`~uavtrack.ocp.backends.gradient.costate` (both
 checked against the numpy reference and CasADi's AD in the tests).
 """
 from __future__ import annotations

@@ -3,7 +3,7 @@
 A backend is constructed once per closed loop from the frozen
 :class:`ocp.problem.TrackingProblem` and its own option table, and then
 solves one planning instance per sample time. Warm starting, fallbacks and
-clipping are the job of :class:`ocp.mpc.NMPCController`, not the backend.
+clipping are the job of :class:`~uavtrack.ocp.nmpc_controller.NMPCController`, not the backend.
 """
 from __future__ import annotations
 

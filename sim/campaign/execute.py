@@ -1,7 +1,7 @@
 """Monte Carlo campaigns: N seeded closed-loop runs per controller, executed on Dask distributed.
 
 A campaign flies every controller on the same seeds (a paired comparison)
-and keeps one results directory per run (:class:`sim.results.RunResult`)::
+and keeps one results directory per run (:class:`~uavtrack.sim.results.run_result.RunResult`)::
 
     DIR/campaign.json                       manifest: scenario, controllers, seeds, hashes
     DIR/runs/<controller>/seed_<NNNN>/      results.npz + timing.npz + meta.json

@@ -240,12 +240,3 @@ def write_manifest(directory: Path, manifest: dict[str, Any]) -> None:
     atomic_write_json(directory / CAMPAIGN_FILE, manifest)
     for stale in directory.glob(f"{RUNS_DIR}/*/.seed_*.tmp-*"):
         shutil.rmtree(stale, ignore_errors=True)
-
-
-def _prepare_directory(plan: CampaignPlan, directory: Path) -> dict[str, Any]:
-    """Check the campaign directory and write its (merged) manifest."""
-    manifest = planned_manifest(plan, directory)
-    write_manifest(directory, manifest)
-    return manifest
-
-

@@ -213,7 +213,7 @@ class CompiledFilter:
         definite for every posterior and for a scenario's prior (the scenario checks it); the numpy
         filter would floor the eigenvalues of an indefinite one, this step does not look."""
         self._x[:] = est.x if est.x is not None else est.mean
-        self._P[:] = est._covariance.ravel()
+        self._P[:] = est.covariance_view.ravel()
         self._z[:] = np.asarray(measurements, dtype=float).ravel()
         self._pos[:] = np.asarray(uav_positions, dtype=float).ravel()
         self._call()

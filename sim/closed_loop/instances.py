@@ -9,11 +9,6 @@ from ...ocp.backends.base import PlanningInstance
 from ..config.scenario import Scenario
 
 
-def initial_instance(scenario: Scenario, seed: int | None = None) -> PlanningInstance:
-    """The instance the planner sees at t = 0: initial UAVs, the filter's first posterior."""
-    return closed_loop_instances(scenario, [0.0], seed=seed)[0]
-
-
 def closed_loop_instances(scenario: Scenario, times: Sequence[float], controller: str = "cruise",
                           seed: int | None = None) -> list[PlanningInstance]:
     """Instances at the given times (s) of a closed loop flown by ``controller`` (default cruise)."""

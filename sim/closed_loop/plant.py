@@ -6,7 +6,7 @@ noise, the measurement noise and the dropouts. The streams do not depend on
 the controller, so two controllers flown with the same seed see the same
 target track and the same noise draws (paired comparisons).
 
-Scheduled faults (``scenario.faults``, see :mod:`sim.faults`) are injected
+Scheduled faults (``scenario.faults``, see :mod:`~uavtrack.sim.config.faults`) are injected
 into the measurements after all draws of a step are made, so they never
 shift a random stream: a run with a fault differs from the run without it
 only in the measurements the fault names (and what the loop does with them).

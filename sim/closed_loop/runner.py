@@ -140,7 +140,7 @@ def run_closed_loop(scenario: Scenario, controller: Controller, *, seed: int | N
         arr["uav_state"][k] = plant.uav_state
         arr["target_state"][k] = plant.target_state
         arr["target_estimate"][k] = est.x if est.x is not None else est.mean
-        arr["target_covariance"][k] = est._covariance
+        arr["target_covariance"][k] = est.covariance_view
         arr["target_information"][k] = est.Y
         arr["entropy"][k] = gaussian_entropy_from_information(est.Y) if entropy is None else entropy
         arr["measurement"][k] = z[:, :2]

@@ -43,10 +43,9 @@ def _factory(backend: str):
                               f"(nmpc.min_standoff = {problem.settings.min_standoff:.1f} m); "
                               f"use {' or '.join(able)}, or set nmpc.min_standoff = 0 to fly without it")
         if default_standoff and problem.settings.stage_span == 1:
-            log.warning("uavtrack: bearing-only sensors on the default standoff (%.1f m) with nmpc.stage_span = 1; "
-                        "for the paper's UAVs that look-ahead let two of them lock 15 degrees apart on the standoff "
-                        "on two of four seeds, nmpc.stage_span = 2 held 90 degrees (docs/reproduction.md)",
-                        problem.settings.min_standoff)
+            log.warning("uavtrack: bearing-only sensors on the default standoff (%.1f m) with nmpc.stage_span = 1: "
+                        "the UAVs can lock short of 90 degrees apart; nmpc.stage_span = 2 avoids it "
+                        "(docs/reproduction.md, \"Sensor kinds\")", problem.settings.min_standoff)
         return NMPCController(problem, make_backend(backend, problem, problem.settings.backend_options(backend)))
     return build
 

@@ -85,8 +85,8 @@ def ipopt_option_types() -> dict[str, tuple[str, tuple[str, ...] | None]]:
             os.dup2(sink.fileno(), 1)
             ca.nlpsol("ipopt_doc", "ipopt", {"x": x, "f": x * x}, opts)(x0=1.0)
         finally:
-            from .solvers import _flush_c_stdio
-            _flush_c_stdio()
+            from .c_stdio import flush_c_stdio
+            flush_c_stdio()
             os.dup2(saved, 1)
             os.close(saved)
         sink.seek(0)

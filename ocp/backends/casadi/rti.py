@@ -60,7 +60,7 @@ from .. import register_backend
 from ..base import Backend, BackendSolution, PlanningInstance, WarmStart
 from .codegen import BufferedCall, cached_functions, codegen_default, problem_structure
 from .condensed import CondensedModel
-from .solvers import _first_line, _silenced
+from .c_stdio import first_line as _first_line, silenced as _silenced
 from .stage_model import NP_, SYM_INDEX
 from ....core.errors import ConfigError
 from ....core.settings import Settings

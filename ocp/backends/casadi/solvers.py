@@ -1,6 +1,6 @@
 """CasADi NLP backends on the lifted multiple-shooting transcription: ``ipopt``, ``sqpmethod``, ``fatrop``.
 
-All three solve the same NLP (:class:`ocp.transcription.LiftedTranscription`,
+All three solve the same NLP (:class:`~uavtrack.ocp.backends.casadi.transcription.LiftedTranscription`,
 built once per problem; the instance enters as parameters) with the command
 bounds of eq. (2) as simple bounds, so their plans satisfy them exactly.
 They differ only in the solver:
@@ -32,10 +32,8 @@ from __future__ import annotations
 import abc
 import weakref
 
-import contextlib
 import os
 from pathlib import Path
-import sys
 import tempfile
 import time
 from typing import Any, ClassVar, Mapping
@@ -50,6 +48,7 @@ from ...problem import TrackingProblem
 from .codegen import (BufferedCall, cache_dir, codegen_default, compile_source,
                                                   find_compiler, log, problem_structure, structure_key,
                                                   warn_no_compiler)
+from .c_stdio import first_line as _first_line, silenced as _silenced
 from .option_types import check_fatrop_types, check_option_types
 from .transcription import LiftedTranscription
 from ....core.errors import ConfigError
@@ -116,7 +115,7 @@ class CasadiNLPBackend(Backend):
 
         The libraries (NLP functions; rollout and probe functions) are named by a key over the
         problem structure, the solver and its options and the modules that write the
-        expressions (:func:`codegen.structure_key`), so a later construction loads them
+        expressions (:func:`~uavtrack.ocp.backends.casadi.codegen.structure_key`), so a later construction loads them
         without generating or compiling anything. The first compile of a structure takes
         15-60 s for 2-5 UAVs on a 2-core machine; one line says so. Returns None (the
         uncompiled solver is used) when there is no C compiler.
@@ -342,56 +341,6 @@ class CasadiNLPBackend(Backend):
         return d
 
 
-@contextlib.contextmanager
-def _silenced(active: bool, sink=None):
-    """Send what C/C++ code writes to stdout/stderr (IPOPT, fatrop, CasADi warnings) to a
-    scratch file (``sink``, or a new temporary file) while ``active``."""
-    if not active:
-        yield
-        return
-    for stream in (sys.stdout, sys.stderr):
-        try:
-            stream.flush()
-        except (AttributeError, ValueError):
-            pass
-    own = sink is None
-    if own:
-        sink = tempfile.TemporaryFile(mode="w+b")
-    saved = [os.dup(1), os.dup(2)]
-    try:
-        os.dup2(sink.fileno(), 1)
-        os.dup2(sink.fileno(), 2)
-        yield
-    finally:
-        _flush_c_stdio()
-        os.dup2(saved[0], 1)
-        os.dup2(saved[1], 2)
-        os.close(saved[0])
-        os.close(saved[1])
-        if own:
-            sink.close()
-        else:
-            sink.seek(0)
-            sink.truncate()
-
-
-def _flush_c_stdio() -> None:
-    """Flush the C library's stdout/stderr buffers (text printed by C code, e.g. qpOASES's banner,
-    would otherwise reach the terminal after the redirection ends)."""
-    global _libc
-    if _libc is None:
-        import ctypes
-        try:
-            _libc = ctypes.CDLL(None)
-        except OSError:
-            _libc = False
-    if _libc:
-        _libc.fflush(None)
-
-
-_libc = None
-
-
 def _reraise_interrupt(err: BaseException) -> None:
     """Raise the KeyboardInterrupt behind ``err``, if there is one.
 
@@ -409,16 +358,6 @@ def _reraise_interrupt(err: BaseException) -> None:
             raise cause
         seen.add(id(cause))
         cause = cause.__cause__ or cause.__context__
-
-
-def _first_line(err: Exception) -> str:
-    """The informative line of a CasADi error message."""
-    lines = [ln.strip() for ln in str(err).splitlines() if ln.strip()]
-    for key in ("Unknown option", "No such", "not supported", "Invalid", "NaN"):
-        for ln in lines:
-            if key in ln:
-                return ln[ln.find(key):] if key != "NaN" else ln
-    return lines[-1] if lines else type(err).__name__
 
 
 @register_backend

@@ -85,7 +85,6 @@ class ThreeDTranscription:
         inv_sigma = ca.SX.sym("inv_sigma")
         Uprev = ca.SX.sym("u_prev", n * NU3)
         params = ca.vertcat(X0, M0, D, P0, Jh, inv_sigma, Uprev)
-        self._n_params = params.numel()
 
         d = [D[i] for i in range(4)]
         target = ScaledTarget.build(p, d)
@@ -175,11 +174,6 @@ class ThreeDTranscription:
     def objective(self, plan: np.ndarray, uav_state, target_mean, covariance) -> float:
         """J (the summed stage cost) of a physical plan (N, n, 3)."""
         return float(self._J(self.to_hat(plan).ravel(), self.parameters(uav_state, target_mean, covariance)))
-
-    def predicted_altitude(self, plan: np.ndarray, uav_state, target_mean, covariance) -> np.ndarray:
-        """(N * span, n) predicted altitudes (m) of a physical plan."""
-        H = self._H(self.to_hat(plan).ravel(), self.parameters(uav_state, target_mean, covariance))
-        return np.asarray(H).reshape(self.N * self.span, self.n)
 
     def solve(self, uav_state, target_mean, covariance, guess: np.ndarray | None = None) -> Solution3D:
         """Solve one instance: UAV states (n, 7), target mean (4,), covariance (4, 4); guess (N, n, 3) physical."""

@@ -339,7 +339,6 @@ class LiftedTranscription:
         step = {"gap": 1, "path": span}
         self.g_shift_source = np.array([where.get((kind, k + step[kind], i), r)
                                         for r, (kind, k, i) in enumerate(g_keys)], dtype=int)
-        self.J_expr = J
         phi = (J - J_hold) * inv_sigma + rho * smooth_sum
         wv = ca.vertcat(*w)
         gv = ca.vertcat(*g)
@@ -391,11 +390,6 @@ class LiftedTranscription:
         u_hat = np.clip(np.asarray(w)[self.layout.u], -1.0, 1.0)
         plan = self.u_centre + self.u_half * u_hat
         return np.minimum(np.maximum(plan, self.problem.control_lower), self.problem.control_upper)
-
-    def covariance_scale(self, target_information: np.ndarray) -> np.ndarray:
-        """D: square roots of the current covariance's diagonal (4,)."""
-        from ....estimation.linalg import spd_inverse
-        return np.sqrt(np.diag(spd_inverse(target_information)))
 
     def parameters(self, uav_state: np.ndarray, target_mean: np.ndarray, target_information: np.ndarray,
                    J_hold: float = 0.0, sigma: float = 1.0,

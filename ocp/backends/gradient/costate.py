@@ -13,7 +13,7 @@ backward sweep, as the paper does in eq. (25)-(37):
   (penalty terms are added by the backend);
 * the stage-cost derivative ``dL_j/dx_j`` lives in the UAV position only and
   passes through the position block of ``H^T R^-1 H`` (eq. 32-33,
-  :mod:`ocp.information_gradient`).
+  :mod:`~uavtrack.ocp.backends.gradient.information_gradient`).
 
 Two variants of ``dL_j/dx_j`` (the ``mode`` argument):
 

@@ -1,7 +1,7 @@
 """The paper's own solution method (section 3.3, Table 1 "IENMPC") as a reference backend.
 
 Problem (20) is turned into the penalized cost (21): the UAV dynamics are
-eliminated by the costates (computed by :class:`ocp.costate.CostateModel`,
+eliminated by the costates (computed by :class:`~uavtrack.ocp.backends.gradient.costate.CostateModel`,
 eq. 25-27, 32-33, 36-37) and the command limits of eq. (2) enter as
 ``mu * l * S`` with ``S_v = (|u_v - v0| - dv_max) / dv_max``,
 ``S_w = (|u_w| - w_max) / w_max`` and the switch ``l = 1`` only where
@@ -13,7 +13,7 @@ once ``Delta < epsilon``.
 Options (``[nmpc.options.gradient]``):
 
 ``gradient`` : ``"exact"`` (default) | ``"paper"``
-    the total derivative, or the paper's stage-wise eq. (32) (see :mod:`ocp.costate`).
+    the total derivative, or the paper's stage-wise eq. (32) (see :mod:`~uavtrack.ocp.backends.gradient.costate`).
 ``scaling`` : ``"normalized"`` (default) | ``"literal"``
     ``literal``: the paper as written: the raw cost ``J + penalty`` (J of the
     problem's objective, eq. 19), ``u <- u - Delta * dC/du`` in physical
