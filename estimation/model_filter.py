@@ -139,13 +139,17 @@ class ModelEIF(ModelFilterCore):
         """One prediction and update: mean (nx,), covariance (nx, nx), information Y (nx, nx), status (n,)."""
         x_pred, P_pred = self.predict_moments(x, P)
         accepted, status = self.linearize(x_pred, P_pred, measurements, poses)
-        Y = spd_inverse(P_pred)
+        x_post, P_post = self.fuse(x_pred, P_pred, accepted)
+        return x_post, P_post, spd_inverse(P_post) if accepted else spd_inverse(P_pred), status
+
+    def fuse(self, x_pred: np.ndarray, P_pred: np.ndarray, accepted: Sequence[Accepted]) -> tuple[np.ndarray, np.ndarray]:
+        """The information update of the accepted measurements: mean (nx,), covariance (nx, nx)."""
         if not accepted:
-            return x_pred, P_pred, Y, status
-        Y_post = symmetrize(Y + sum(a.H.T @ a.R_inverse @ a.H for a in accepted))    # eq. (12)
-        i_nu = sum(a.H.T @ a.R_inverse @ a.innovation for a in accepted)             # eq. (13)
-        x_post = x_pred + spd_solve(Y_post, i_nu)                                     # eq. (14), increment form
-        return x_post, spd_inverse(Y_post), Y_post, status
+            return x_pred, P_pred
+        Y_post = symmetrize(spd_inverse(P_pred) + sum(a.H.T @ a.R_inverse @ a.H for a in accepted))   # eq. (12)
+        i_nu = sum(a.H.T @ a.R_inverse @ a.innovation for a in accepted)                            # eq. (13)
+        x_post = x_pred + spd_solve(Y_post, i_nu)                                                    # eq. (14)
+        return x_post, spd_inverse(Y_post)
 
 
 def model_pcrb(target: Any, sensors: Sequence[Any], Ts: float, truth: np.ndarray, poses: np.ndarray,

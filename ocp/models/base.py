@@ -22,7 +22,7 @@ Conventions (every built-in and every plug-in):
 from __future__ import annotations
 
 import abc
-from functools import cached_property
+from functools import lru_cache
 from typing import Any, ClassVar
 
 import casadi as ca
@@ -215,12 +215,10 @@ class SensorModel(Model):
                 d[..., i] = wrap_angle(d[..., i])
         return d
 
-    @cached_property
+    @property
     def R_inverse(self) -> np.ndarray:
-        """R^-1 (dim, dim), read-only."""
-        inv = np.linalg.inv(self.noise_covariance())
-        inv.setflags(write=False)
-        return inv
+        """R^-1 (dim, dim), read-only (computed once per sensor)."""
+        return _noise_inverse(self)
 
     def functions(self, target: TargetMotionModel) -> dict[str, ca.Function]:
         """CasADi functions of this sensor observing ``target``: ``h(x, pose)`` and
@@ -229,6 +227,13 @@ class SensorModel(Model):
 
 
 # ------------------------------------------------------------------ caches
+@lru_cache(maxsize=256)
+def _noise_inverse(sensor: "SensorModel") -> np.ndarray:
+    inv = np.linalg.inv(sensor.noise_covariance())
+    inv.setflags(write=False)
+    return inv
+
+
 _FUNCTIONS: dict[tuple, dict[str, ca.Function]] = {}
 
 

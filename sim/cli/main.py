@@ -40,11 +40,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from ..closed_loop.runner import build_controller
     from ..closed_loop.runner import run_closed_loop
     from ..config.examples import resolve_scenario
-    from ..config.scenario import load_scenario
+    from ..config.scenario import Scenario, load_any_scenario
 
     from ..closed_loop.watch import RunAborted
 
-    scenario = load_scenario(resolve_scenario(args.scenario))
+    scenario = load_any_scenario(resolve_scenario(args.scenario))
+    if not isinstance(scenario, Scenario):
+        return _run_models(args, scenario)
     if args.controller:
         scenario = scenario.replace(controller=args.controller)
     check_duration(scenario, args.duration)
@@ -81,6 +83,55 @@ def _cmd_run(args: argparse.Namespace) -> int:
           f"{plural(scenario.n_uavs, 'UAV')}")
     for line in summary_lines(result.summary()):
         print("  " + line)
+    print(f"results written to {saved}")
+    for p in figures:
+        print(f"figure {p}")
+    return 0
+
+
+def _run_models(args: argparse.Namespace, scenario) -> int:
+    """``uavtrack run`` of a scenario that names its own models (vehicle, target, sensors)."""
+    from ..closed_loop.model_loop import build_model_controller, run_model_loop
+
+    if args.controller:
+        scenario = scenario.replace(controller=args.controller)
+    if args.duration is not None and not args.duration >= scenario.Ts:
+        raise UserError(f"--duration {args.duration:g}: must be at least one sample time ({scenario.Ts:g} s)")
+    if args.seed is not None and args.seed < 0:
+        raise UserError(f"--seed {args.seed}: must be >= 0")
+    seed = args.seed if args.seed is not None else scenario.seed
+    out = (Path(check_out_option(args.out)) if args.out is not None
+           else Path("runs") / f"{scenario.name}-{scenario.controller}-seed{seed}")
+    _check_output(out, args.force)
+    if args.plot:
+        formats, dpi = figure_options(args)
+    result = run_model_loop(scenario, build_model_controller(scenario), seed=seed, duration=args.duration,
+                            progress=not args.quiet)
+    with deferred_interrupts():
+        saved = result.save(out, force=args.force)
+    figures = []
+    if args.plot:
+        from ..report.model_figures import plot_model_run
+        figures = plot_model_run(result, saved, formats=formats, dpi=dpi)
+    summary = result.summary()
+    if args.json:
+        from ..results.io import strict_json
+        print(strict_json({"scenario_name": scenario.name, "controller": scenario.controller, "seed": seed,
+                           "results_dir": str(saved), "figures": [str(p) for p in figures], **summary},
+                          sort_keys=True))
+        return 0
+    print(f"{scenario.name}: controller {scenario.controller}, seed {seed}, {plural(scenario.n_uavs, 'UAV')} "
+          f"({', '.join(type(v).__name__ + '+' + type(s).__name__ for v, s in zip(scenario.vehicles, scenario.sensors))}), "
+          f"target {type(scenario.target).__name__}, filter {type(scenario.filter_model).__name__}")
+    print(f"  steps                {summary['steps']} ({summary['duration_s']:g} s)")
+    print(f"  final position error {summary['final_position_error_m']:.2f} m")
+    print(f"  position RMSE        {summary['position_rmse_m']:.2f} m (over time)")
+    print(f"  entropy              {summary['entropy_initial']:.3f} -> {summary['entropy_final']:.3f} nats")
+    if "anees_position" in summary:
+        lo, hi = summary["anees_band"]
+        print(f"  position ANEES       {summary['anees_position']:.2f} (95 % band {lo:.2f}-{hi:.2f} for white errors)")
+    print(f"  target in view       " + ", ".join(f"UAV {i + 1} {100 * f:.1f} %" for i, f in enumerate(summary["in_view_fraction"])))
+    print(f"  solver failures      {summary['solver_failures']}, fallbacks {summary['fallbacks']}")
     print(f"results written to {saved}")
     for p in figures:
         print(f"figure {p}")

@@ -32,7 +32,8 @@ from ..results.provenance import environment_info, invocation_info
 from ..results.run_result import RunResult
 from ..results.schema import allocate
 from ..results.summary import run_summary
-from ..config.scenario import Scenario, load_scenario
+from ..config.model_scenario import ModelScenario
+from ..config.scenario import Scenario, load_any_scenario
 from ..planners.registry import known_controllers, make_controller
 
 
@@ -52,7 +53,9 @@ def simulate(scenario: Scenario | str | Path, controller: str | Controller | Non
 
     Parameters
     ----------
-    scenario : a :class:`Scenario`, or the path of a scenario TOML file.
+    scenario : a :class:`Scenario`, a :class:`~uavtrack.sim.config.model_scenario.ModelScenario`
+        (the user's own models; then the result is a
+        :class:`~uavtrack.sim.results.model_result.ModelRunResult`), or the path of a scenario file.
     controller : a registered controller name (default: the scenario's), or a
         :class:`~uavtrack.ocp.protocol.Controller` object.
     seed : seed of the run's random streams (default: the scenario's).
@@ -60,8 +63,15 @@ def simulate(scenario: Scenario | str | Path, controller: str | Controller | Non
     progress : show progress on stderr: a bar on a terminal, a line every few seconds
         otherwise (None: a bar on a terminal, for long runs).
     """
-    if not isinstance(scenario, Scenario):
-        scenario = load_scenario(scenario)
+    if not isinstance(scenario, (Scenario, ModelScenario)):
+        scenario = load_any_scenario(scenario)
+    if isinstance(scenario, ModelScenario):     # a scenario of the user's own models
+        from .model_loop import build_model_controller, run_model_loop
+        if isinstance(controller, str):
+            scenario = scenario.replace(controller=controller)
+        if controller is None or isinstance(controller, str):
+            controller = build_model_controller(scenario)
+        return run_model_loop(scenario, controller, seed=seed, duration=duration, progress=bool(progress))
     if controller is None or isinstance(controller, str):
         if controller is not None:
             scenario = scenario.replace(controller=controller)

@@ -248,7 +248,19 @@ class Scenario:
 
 
 def load_scenario(path: str | Path) -> Scenario:
-    """Read and validate a scenario TOML file; ConfigError on any problem."""
+    """Read and validate a scenario TOML file of the paper's models; ConfigError on any problem
+    (also for a file that names its own models: :func:`load_any_scenario` reads those)."""
+    scenario = load_any_scenario(path)
+    if not isinstance(scenario, Scenario):
+        raise ConfigError(f"{path}: names its own models ([vehicle] or a model key); fly it with "
+                          "'uavtrack run' or uavtrack.simulate (campaigns, benchmarks and reports take the "
+                          "paper's models only)")
+    return scenario
+
+
+def load_any_scenario(path: str | Path):
+    """A :class:`Scenario`, or a :class:`~uavtrack.sim.config.model_scenario.ModelScenario` for a
+    file that names its own models; ConfigError on any problem."""
     p = Path(path)
     if not p.is_file():
         raise ConfigError(f"{p}: scenario file not found" if not p.exists() else f"{p}: is not a file")
@@ -260,6 +272,9 @@ def load_scenario(path: str | Path) -> Scenario:
         raise ConfigError(f"{p}: not a text (UTF-8) file") from None
     except OSError as err:
         raise ConfigError(f"{p}: cannot be read ({err.strerror or err})") from None
+    from .model_scenario import is_model_scenario, model_scenario_from_dict
+    if is_model_scenario(raw):
+        return model_scenario_from_dict(raw, source=str(p))
     return Scenario.from_dict(raw, source=str(p))
 
 

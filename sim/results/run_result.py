@@ -42,7 +42,7 @@ import shutil
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -61,6 +61,9 @@ RUN_FILES = (META_FILE, RESULTS_FILE, TIMING_FILE) + FIGURE_FILES
 _TMP_MARK = ".tmp-"
 
 
+RUN_KIND = "paper"
+
+
 class ResultsError(StorageError):
     """A results directory cannot be written or read. ``str(err)`` is one line."""
 
@@ -71,6 +74,8 @@ class RunResult:
 
     arrays: dict[str, np.ndarray]
     meta: dict[str, Any] = field(default_factory=dict)
+    run_kind: ClassVar[str] = "paper"
+    """``meta["run_kind"]`` of the runs this class reads (absent: a run of the paper's models)."""
 
     def __getitem__(self, key: str) -> np.ndarray:
         return self.arrays[key]
@@ -123,10 +128,7 @@ class RunResult:
             raise ResultsError(f"{out}: already exists; pass --force (force=True) to overwrite it")
         check_replaceable(out)
         parent = out.parent if str(out.parent) else Path(".")
-        try:
-            check_arrays(self.arrays, str(out))
-        except SchemaError as err:
-            raise ResultsError(str(err)) from None
+        self.check_schema(self.arrays, str(out))
         if "aborted" in self.meta and not isinstance(self.meta["aborted"], str):
             raise ResultsError(f"{out}: meta['aborted'] must be a one-line reason (str)")
         try:
@@ -183,6 +185,9 @@ class RunResult:
         if "aborted" in meta and not (isinstance(meta["aborted"], str) and meta["aborted"]):
             raise ResultsError(f"{meta_path}: 'aborted' must be the one-line reason the run was stopped, "
                                f"got {meta['aborted']!r}")
+        if meta.get("run_kind", RUN_KIND) != cls.run_kind:
+            raise ResultsError(f"{d}: holds a run of kind {meta.get('run_kind')!r}; "
+                               f"read it with {'ModelRunResult' if cls.run_kind == RUN_KIND else 'RunResult'}.load")
         try:
             arrays = read_npz(d / RESULTS_FILE)
             if (d / TIMING_FILE).exists():
@@ -191,10 +196,18 @@ class RunResult:
                 if foreign:
                     raise ResultsError(f"{d / TIMING_FILE}: holds arrays that belong elsewhere: {', '.join(foreign)}")
                 arrays.update(timing)
-            check_arrays(arrays, str(d))
-        except (StorageError, SchemaError) as err:
+            cls.check_schema(arrays, str(d))
+        except StorageError as err:
             raise ResultsError(str(err)) from None
         return cls(arrays=arrays, meta=meta)
+
+    @classmethod
+    def check_schema(cls, arrays: dict[str, np.ndarray], where: str) -> None:
+        """ResultsError (one line) unless ``arrays`` fit this kind of run's schema."""
+        try:
+            check_arrays(arrays, where)
+        except SchemaError as err:
+            raise ResultsError(str(err)) from None
 
 
 def _is_run_file(entry: Path) -> bool:

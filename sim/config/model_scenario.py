@@ -1,0 +1,287 @@
+"""Scenarios that name their own models: a team of any vehicles and sensors tracking a target of
+any motion model, written in TOML or built in Python.
+
+A scenario file becomes a model scenario when it has a ``[vehicle]`` table, or a ``model`` key
+in ``[target]``, ``[filter]`` or ``[sensor]``, or a ``[uav.vehicle]`` / ``[uav.sensor]``
+sub-table::
+
+    Ts = 0.5
+    duration = 1500.0
+
+    [target]                       # the truth
+    model = "coordinated_turn"     # a built-in name, an entry point, or "package.module:Class"
+    turn_rate_deg = 0.5            # the model's own parameters, checked by its declaration
+    position = [80000.0, 80000.0]  # m; these three keys place the target (model.initial_state)
+    speed = 8.5                    # m/s
+    heading_deg = 0.0
+
+    [filter]                       # the estimator's model: default the truth's
+    model = "constant_velocity"
+    P0_diag = [100.0, 50.0, 100.0, 50.0]
+
+    [vehicle]                      # every UAV's vehicle
+    model = "double_integrator"
+    [sensor]                       # every UAV's sensor
+    model = "range_bearing"
+
+    [[uav]]
+    initial_state = [0.0, 0.0, 10.0, 0.0]
+    [uav.sensor]                   # this UAV's own sensor (a whole table)
+    model = "camera"
+
+In Python, :class:`ModelScenario` takes the model objects directly
+(``ModelScenario(target=CoordinatedTurn(), vehicles=[...], sensors=[...], initial_states=[...])``).
+"""
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass, field, replace
+from typing import Any, Literal, Mapping, Sequence
+
+import numpy as np
+from pydantic import Field
+
+from ...core.errors import ConfigError
+from ...core.settings import Settings, Vector
+from ...estimation.linalg import is_spd
+from ...ocp.models.base import SensorModel, TargetMotionModel, VehicleModel
+from ...ocp.models.loading import build_model, check_finite_jacobians
+from ...ocp.problem import NMPCSettings
+from . import limits
+
+MODEL_CONTROLLERS = ("ipopt", "cruise")
+"""The controllers that fly any models: the model NMPC on IPOPT, and holding every command."""
+
+_PLACEMENT = ("position", "speed", "heading_deg")
+
+
+class ModelRunTable(Settings):
+    """The top level of a model scenario file."""
+
+    name: str | None = Field(None, min_length=1, max_length=limits.NAME_MAX_LENGTH, description="scenario name")
+    description: str = Field("", description="free text")
+    Ts: float = Field(gt=0, le=60.0, description="s, sample time")
+    duration: float = Field(gt=0, description="s, simulated time")
+    seed: int = Field(0, ge=0, description="default seed")
+
+
+class PlacementTable(Settings):
+    """Where the target starts: position (m), speed (m/s), course (deg from +x)."""
+
+    position: Vector(2) = Field(description="m, initial position [x, y]")
+    speed: float = Field(ge=0, le=1000.0, description="m/s, initial speed")
+    heading_deg: float = Field(0.0, description="deg, initial course, counter-clockwise from +x")
+
+
+class ModelFilterTable(Settings):
+    """The estimator's settings besides its model."""
+
+    P0_diag: list[float] | None = Field(None, description="prior variances, one per filter state")
+    initial_estimate: Literal["sampled", "truth"] = Field("sampled", description="prior mean: a draw from "
+                                                                                "N(truth, P0), or the truth")
+    gating: bool = Field(True, description="chi-square innovation gate")
+    gate_probability: float = Field(0.9999, gt=0, lt=1, description="probability mass inside the gate")
+
+
+@dataclass(frozen=True, eq=False)
+class ModelScenario:
+    """A team of vehicle and sensor models tracking a target model (see the module docstring).
+
+    target : the true motion model; filter_model : the estimator's (default: ``target``);
+    vehicles, sensors, initial_states : one per UAV; position, speed, heading_deg : where the
+    target starts (m, m/s, deg); prior_variances : the filter's P0 diagonal (default 100 m^2 for
+    positions, 50 (m/s)^2 for velocities, 1e-4 for any further state).
+    """
+
+    target: TargetMotionModel
+    vehicles: tuple[VehicleModel, ...]
+    sensors: tuple[SensorModel, ...]
+    initial_states: tuple[np.ndarray, ...]
+    position: tuple[float, float] = (80000.0, 80000.0)
+    speed: float = 8.5
+    heading_deg: float = 0.0
+    filter_model: TargetMotionModel | None = None
+    prior_variances: tuple[float, ...] | None = None
+    initial_estimate: str = "sampled"
+    gate_probability: float | None = 0.9999
+    dropout_probability: tuple[float, ...] | None = None
+    Ts: float = 0.5
+    duration: float = 1500.0
+    seed: int = 0
+    controller: str = "ipopt"
+    nmpc: NMPCSettings = field(default_factory=NMPCSettings)
+    name: str = "scenario"
+    description: str = ""
+    source: str = field(default="", compare=False)
+
+    def __post_init__(self):
+        object.__setattr__(self, "vehicles", tuple(self.vehicles))
+        object.__setattr__(self, "sensors", tuple(self.sensors))
+        object.__setattr__(self, "initial_states", tuple(np.array(x, dtype=float) for x in self.initial_states))
+        if self.filter_model is None:
+            object.__setattr__(self, "filter_model", self.target)
+        self._check()
+
+    # ---------------------------------------------------------------- checks
+    def _check(self) -> None:
+        n = len(self.vehicles)
+        if n < 1 or len(self.sensors) != n or len(self.initial_states) != n:
+            raise ConfigError(f"a model scenario needs one vehicle, one sensor and one initial state per UAV; "
+                              f"got {n} vehicles, {len(self.sensors)} sensors, {len(self.initial_states)} states")
+        problem = limits.name_problem(self.name)
+        if problem:
+            raise ConfigError(f"name = {self.name[:40]!r}: {problem}")
+        if self.controller not in MODEL_CONTROLLERS:
+            raise ConfigError(f"[controller] name = {self.controller!r} cannot fly a scenario of its own models; "
+                              f"allowed: {', '.join(MODEL_CONTROLLERS)}")
+        for i, (v, s, x) in enumerate(zip(self.vehicles, self.sensors, self.initial_states), start=1):
+            where = f"[uav.{i}]"
+            if x.shape != (v.nx,) or not np.all(np.isfinite(x)):
+                raise ConfigError(f"{where} initial_state = {x.tolist()}: must be {v.nx} finite numbers "
+                                  f"[{', '.join(v.state_names)}] for the vehicle {type(v).__name__}")
+            if s.needs_heading and not v.has_heading:
+                raise ConfigError(f"{where} sensor {type(s).__name__} needs a heading; the vehicle "
+                                  f"{type(v).__name__} has none")
+            check_finite_jacobians(v, f"{where} vehicle", x=x, Ts=self.Ts)
+        x0 = self.filter_model.initial_state(self.position, self.speed, math.radians(self.heading_deg))
+        check_finite_jacobians(self.filter_model, "[filter]", x=x0, Ts=self.Ts)
+        check_finite_jacobians(self.target, "[target]", x=self.initial_target_state, Ts=self.Ts)
+        for i, (v, s, x) in enumerate(zip(self.vehicles, self.sensors, self.initial_states), start=1):
+            check_finite_jacobians(s, f"[uav.{i}] sensor", x=x0, target=self.filter_model,
+                                   pose=np.asarray(v.pose(x), dtype=float))
+        P0 = self.prior_covariance
+        if P0.shape != (self.filter_model.nx,) * 2 or not is_spd(P0):
+            raise ConfigError(f"[filter] P0_diag: must be {self.filter_model.nx} positive variances, one per state "
+                              f"[{', '.join(self.filter_model.state_names)}] of {type(self.filter_model).__name__}")
+        if np.min(np.diag(P0)) < limits.MIN_PRIOR_VARIANCE or np.max(P0) > limits.MAX_PRIOR_VARIANCE:
+            raise ConfigError(f"[filter] P0_diag: variances must be within [{limits.MIN_PRIOR_VARIANCE:g}, "
+                              f"{limits.MAX_PRIOR_VARIANCE:g}]")
+        if self.initial_estimate not in ("sampled", "truth"):
+            raise ConfigError(f"[filter] initial_estimate = {self.initial_estimate!r}: allowed: sampled, truth")
+        if not (self.Ts > 0 and math.isfinite(self.Ts) and self.duration >= self.Ts and math.isfinite(self.duration)):
+            raise ConfigError(f"Ts = {self.Ts!r}, duration = {self.duration!r}: need 0 < Ts <= duration, both finite")
+        problem = limits.steps_problem(self.duration, self.Ts)
+        if problem:
+            raise ConfigError(f"duration = {self.duration!r}: {problem}")
+
+    # ------------------------------------------------------------- derived
+    @property
+    def n_uavs(self) -> int:
+        return len(self.vehicles)
+
+    @property
+    def steps(self) -> int:
+        return int(round(self.duration / self.Ts))
+
+    @property
+    def initial_target_state(self) -> np.ndarray:
+        return self.target.initial_state(self.position, self.speed, math.radians(self.heading_deg))
+
+    @property
+    def prior_covariance(self) -> np.ndarray:
+        if self.prior_variances is not None:
+            return np.diag(np.asarray(self.prior_variances, dtype=float))
+        defaults = {"m": 100.0, "m/s": 50.0}
+        return np.diag([defaults.get(u, 1e-4) for u in self.filter_model.state_units])
+
+    @property
+    def mismatched(self) -> bool:
+        """The filter's model is not the truth's (then no PCRB and no full-state NEES are computed)."""
+        return self.filter_model != self.target
+
+    @property
+    def dropouts(self) -> np.ndarray:
+        return np.asarray(self.dropout_probability if self.dropout_probability is not None
+                          else [0.0] * self.n_uavs, dtype=float)
+
+    def replace(self, **changes: Any) -> "ModelScenario":
+        """A checked copy with fields changed (``controller``, ``duration``, ``seed``, ...)."""
+        return replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The scenario as plain data (models as their ``describe()`` tables)."""
+        return {"name": self.name, "description": self.description, "Ts": self.Ts, "duration": self.duration,
+                "seed": self.seed, "controller": self.controller,
+                "target": {**self.target.describe(), "position": list(self.position), "speed": self.speed,
+                           "heading_deg": self.heading_deg},
+                "filter": {**self.filter_model.describe(), "P0_diag": np.diag(self.prior_covariance).tolist(),
+                           "initial_estimate": self.initial_estimate,
+                           "gate_probability": self.gate_probability},
+                "nmpc": self.nmpc.to_table(),
+                "uav": [{"vehicle": v.describe(), "sensor": s.describe(), "initial_state": x.tolist(),
+                         "dropout_probability": float(p)}
+                        for v, s, x, p in zip(self.vehicles, self.sensors, self.initial_states, self.dropouts)]}
+
+
+# ------------------------------------------------------------------ TOML
+def is_model_scenario(raw: Mapping[str, Any]) -> bool:
+    """Whether a parsed scenario file names its own models (see the module docstring)."""
+    if "vehicle" in raw:
+        return True
+    for key in ("target", "filter", "sensor"):
+        if isinstance(raw.get(key), Mapping) and "model" in raw[key]:
+            return True
+    uavs = raw.get("uav", [])
+    return isinstance(uavs, list) and any(isinstance(u, Mapping) and ("vehicle" in u or "sensor" in u) for u in uavs)
+
+
+def _table(raw: Mapping[str, Any], key: str) -> dict[str, Any]:
+    value = raw.get(key, {})
+    if not isinstance(value, Mapping):
+        raise ConfigError(f"[{key}] must be a table")
+    return copy.deepcopy(dict(value))
+
+
+_TOP_KEYS = {"name", "description", "Ts", "duration", "seed", "target", "filter", "vehicle", "sensor", "uav",
+             "controller", "nmpc"}
+
+
+def model_scenario_from_dict(raw: Mapping[str, Any], source: str = "") -> ModelScenario:
+    """A :class:`ModelScenario` from a parsed TOML document; ConfigError (one line) on a problem."""
+    unknown = sorted(set(raw) - _TOP_KEYS)
+    if unknown:
+        raise ConfigError(f"unknown table or key {unknown[0]!r} in a model scenario; allowed: "
+                          f"{', '.join(sorted(_TOP_KEYS))}")
+    run = ModelRunTable.from_table({k: raw[k] for k in ("name", "description", "Ts", "duration", "seed") if k in raw})
+    target_table = _table(raw, "target")
+    placement = PlacementTable.from_table({k: target_table.pop(k) for k in _PLACEMENT if k in target_table}, "[target]")
+    target = build_model("target", target_table, "[target]", default="constant_velocity")
+    filter_table = _table(raw, "filter")
+    settings = ModelFilterTable.from_table({k: filter_table.pop(k) for k in list(ModelFilterTable.model_fields)
+                                            if k in filter_table}, "[filter]")
+    filter_model = build_model("target", filter_table, "[filter]") if filter_table else target
+    fleet_vehicle, fleet_sensor = _table(raw, "vehicle"), _table(raw, "sensor")
+    uavs = raw.get("uav", [])
+    if not isinstance(uavs, list) or not uavs:
+        raise ConfigError("[[uav]]: a model scenario needs at least one [[uav]] table with its initial_state")
+    vehicles, sensors, states, drops = [], [], [], []
+    for i, u in enumerate(uavs, start=1):
+        if not isinstance(u, Mapping):
+            raise ConfigError(f"[uav.{i}] must be a table")
+        extra = sorted(set(u) - {"initial_state", "vehicle", "sensor", "dropout_probability"})
+        if extra:
+            raise ConfigError(f"[uav.{i}] unknown key {extra[0]!r}; allowed: initial_state, vehicle, sensor, "
+                              "dropout_probability")
+        vehicles.append(build_model("vehicle", u.get("vehicle", fleet_vehicle), f"[uav.{i}] vehicle",
+                                    default="unicycle_lag"))
+        sensors.append(build_model("sensor", u.get("sensor", fleet_sensor), f"[uav.{i}] sensor",
+                                   default="range_bearing"))
+        x = u.get("initial_state")
+        if not isinstance(x, list) or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in x):
+            raise ConfigError(f"[uav.{i}] initial_state = {x!r}: must be a list of numbers")
+        states.append(np.array(x, dtype=float))
+        p = u.get("dropout_probability", 0.0)
+        if not isinstance(p, (int, float)) or isinstance(p, bool) or not 0.0 <= p <= 1.0:
+            raise ConfigError(f"[uav.{i}] dropout_probability = {p!r}: must be a number in [0, 1]")
+        drops.append(float(p))
+    controller = _table(raw, "controller").get("name", "ipopt")
+    nmpc = NMPCSettings.from_table(_table(raw, "nmpc"), "[nmpc]")
+    name = run.name or (source.rsplit("/", 1)[-1].removesuffix(".toml") if source else "scenario")
+    return ModelScenario(target=target, filter_model=filter_model, vehicles=tuple(vehicles), sensors=tuple(sensors),
+                         initial_states=tuple(states), position=tuple(placement.position), speed=placement.speed,
+                         heading_deg=placement.heading_deg,
+                         prior_variances=tuple(settings.P0_diag) if settings.P0_diag is not None else None, initial_estimate=settings.initial_estimate,
+                         gate_probability=settings.gate_probability if settings.gating else None,
+                         dropout_probability=tuple(drops), Ts=run.Ts, duration=run.duration, seed=run.seed,
+                         controller=controller, nmpc=nmpc, name=name, description=run.description, source=source)
