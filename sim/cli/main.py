@@ -130,7 +130,7 @@ def _run_models(args: argparse.Namespace, scenario) -> int:
     if "anees_position" in summary:
         lo, hi = summary["anees_band"]
         print(f"  position ANEES       {summary['anees_position']:.2f} (95 % band {lo:.2f}-{hi:.2f} for white errors)")
-    print(f"  target in view       " + ", ".join(f"UAV {i + 1} {100 * f:.1f} %" for i, f in enumerate(summary["in_view_fraction"])))
+    print("  target in view       " + ", ".join(f"UAV {i + 1} {100 * f:.1f} %" for i, f in enumerate(summary["in_view_fraction"])))
     print(f"  solver failures      {summary['solver_failures']}, fallbacks {summary['fallbacks']}")
     print(f"results written to {saved}")
     for p in figures:

@@ -1,0 +1,201 @@
+"""Scenarios of the user's own models: TOML and Python, flown closed loop, stored, refused in one line."""
+from __future__ import annotations
+
+import math
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from uavtrack.core.errors import ConfigError
+from uavtrack.estimation.mathns import components, namespace
+from uavtrack.ocp.models import sensors as S
+from uavtrack.ocp.models import targets as T
+from uavtrack.ocp.models import vehicles as V
+from uavtrack.ocp.models.base import VehicleModel
+from uavtrack.sim.closed_loop.model_loop import run_model_loop
+from uavtrack.sim.closed_loop.runner import simulate
+from uavtrack.sim.config.model_scenario import ModelScenario
+from uavtrack.sim.config.scenario import load_any_scenario, load_scenario
+from uavtrack.sim.results.model_result import ModelRunResult
+from uavtrack.sim.results.run_result import ResultsError, RunResult
+
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
+
+
+class Glider(VehicleModel):
+    """A user's vehicle, defined outside the package: constant speed, commanded turn rate."""
+
+    state_names = ("x", "y", "psi")
+    state_units = ("m", "m", "rad")
+    control_names = ("omega",)
+    control_units = ("rad/s",)
+    has_heading = True
+    speed: float = 30.0
+    w_max: float = 0.3
+
+    def step(self, x, u, Ts):
+        px, py, psi = components(x, 3)
+        (w,) = components(u, 1)
+        ns = namespace(x, u)
+        return ns.stack([px + Ts * self.speed * ns.cos(psi), py + Ts * self.speed * ns.sin(psi), psi + Ts * w])
+
+    def pose(self, x):
+        px, py, psi = components(x, 3)
+        return namespace(x).stack([px, py, 0.0 * px, psi])
+
+    def control_bounds(self):
+        return np.array([-self.w_max]), np.array([self.w_max])
+
+    def hold_control(self, x):
+        return np.zeros(1)
+
+
+def _team(**changes):
+    base = dict(target=T.ConstantVelocity(), vehicles=[Glider(), V.DoubleIntegrator()],
+                sensors=[S.RangeBearing(), S.Bearing()], initial_states=[[0.0, 0.0, 0.5], [300.0, 0.0, 5.0, 5.0]],
+                position=(3000.0, 2000.0), duration=10.0, name="user_models")
+    base.update(changes)
+    return ModelScenario(**base)
+
+
+def test_a_user_vehicle_defined_in_a_test_module_is_flown_by_ipopt_and_stored(tmp_path):
+    scenario = _team()
+    result = simulate(scenario, seed=3)
+    assert isinstance(result, ModelRunResult) and result.steps == 20
+    a = result.arrays
+    assert np.isnan(a["uav_state"][:, 0, 3:]).all() and np.isfinite(a["uav_state"][:, 1]).all()   # padded
+    assert np.all(np.abs(a["control"][:, 0, 0]) <= 0.3 + 1e-12)
+    assert not a["fallback"].any() and a["solver_success"].all()
+    # the glider's states re-simulate exactly from the recorded controls
+    x = np.array([0.0, 0.0, 0.5])
+    for k in range(result.steps):
+        x = Glider().step(x, a["control"][k, 0, :1], 0.5)
+        assert np.array_equal(x, a["uav_state"][k + 1, 0, :3])
+    saved = result.save(tmp_path / "run")
+    back = ModelRunResult.load(saved)
+    assert back.summary() == result.summary()
+    with pytest.raises(ResultsError, match="read it with ModelRunResult.load"):
+        RunResult.load(saved)
+
+
+def test_seeded_model_runs_reproduce_bit_for_bit():
+    a = run_model_loop(_team(), seed=4).arrays
+    b = run_model_loop(_team(), seed=4).arrays
+    for key in a:
+        if key not in ("solve_time", "solver_time"):
+            assert np.array_equal(a[key], b[key], equal_nan=a[key].dtype.kind == "f"), key
+
+
+def test_a_camera_fuses_nothing_outside_its_view():
+    scenario = _team(vehicles=[V.UnicycleLag(), V.UnicycleLag()], sensors=[S.RangeBearing(), S.Camera(fov_deg=30.0)],
+                     initial_states=[[0.0, 0.0, 0.0, 100.0, 0.0], [0.0, 500.0, math.pi, 100.0, 0.0]],
+                     controller="cruise", duration=20.0)
+    a = run_model_loop(scenario).arrays
+    assert not a["in_view"][:, 1].any()                      # flying away from the ship
+    assert np.all(a["measurement_status"][:, 1] == 1)        # so nothing was measured or fused
+    assert np.all(np.isnan(a["measurement"][:, 1]))
+    assert a["in_view"][:, 0].all()
+
+
+def test_the_multirotor_example_keeps_its_bounds():
+    scenario = load_any_scenario(EXAMPLES / "multirotor_two_uavs.toml")
+    assert isinstance(scenario, ModelScenario)
+    a = run_model_loop(scenario, duration=15.0).arrays
+    assert np.all(np.abs(a["control"]) <= 3.0 + 1e-12)
+    speed = np.hypot(a["uav_state"][..., 2], a["uav_state"][..., 3])
+    assert np.all(speed <= 20.0 + 1e-9)
+    for i in range(2):   # the states re-simulate exactly from the applied accelerations
+        x = a["uav_state"][0, i]
+        for k in range(a["control"].shape[0]):
+            x = V.DoubleIntegrator().step(x, a["control"][k, i], 0.5)
+            assert np.array_equal(x, a["uav_state"][k + 1, i])
+
+
+@pytest.mark.parametrize("name", ["multirotor_two_uavs", "turning_ship", "radar_and_camera"])
+def test_model_examples_load_and_name_their_models(name):
+    scenario = load_any_scenario(EXAMPLES / f"{name}.toml")
+    assert isinstance(scenario, ModelScenario) and scenario.name == name
+    with pytest.raises(ConfigError, match="names its own models"):
+        load_scenario(EXAMPLES / f"{name}.toml")
+
+
+def test_mismatch_is_flown_and_skips_the_pcrb():
+    scenario = load_any_scenario(EXAMPLES / "turning_ship.toml").replace(
+        filter_model=T.ConstantVelocity(), prior_variances=(100.0, 50.0, 100.0, 50.0), controller="cruise")
+    result = run_model_loop(scenario, duration=20.0)
+    assert scenario.mismatched and "pcrb_position_sigma" not in result.arrays
+    assert result.arrays["target_state"].shape[1] == 5 and result.arrays["target_estimate"].shape[1] == 4
+
+
+def _write(tmp_path, body: str) -> Path:
+    p = tmp_path / "s.toml"
+    p.write_text(textwrap.dedent(body))
+    return p
+
+
+BASE = """
+Ts = 0.5
+duration = 10.0
+[target]
+position = [3000.0, 2000.0]
+speed = 5.0
+{target}
+[vehicle]
+{vehicle}
+[sensor]
+{sensor}
+[[uav]]
+initial_state = {state}
+"""
+
+
+@pytest.mark.parametrize("target, vehicle, sensor, state, message", [
+    ("", 'model = "nowhere.module:Thing"', "", "[0.0, 0.0, 0.0, 100.0, 0.0]",
+     r"^\[uav.1\] vehicle model = 'nowhere.module:Thing': module 'nowhere.module' does not import"),
+    ("", "", 'model = "camera"\nfov_deg = 0.0', "[0.0, 0.0, 0.0, 100.0, 0.0]",
+     r"^\[uav.1\] sensor fov_deg = 0.0: must be in \(0, 360\]"),
+    ("", "", 'model = "camera"\nfov_deg = 400.0', "[0.0, 0.0, 0.0, 100.0, 0.0]", r"fov_deg = 400.0"),
+    ('model = "uavtrack.ocp.models.sensors:Camera"', "", "", "[0.0, 0.0, 0.0, 100.0, 0.0]",
+     r"^\[target\] model = 'uavtrack.ocp.models.sensors:Camera': .* is not a target model"),
+    ("", 'model = "double_integrator"', "", "[0.0, 0.0, 0.0, 100.0, 0.0]",
+     r"^\[uav.1\] initial_state = .*: must be 4 finite numbers \[x, y, vx, vy\]"),
+    ("", 'model = "double_integrator"\na_max = -1.0', "", "[0.0, 0.0, 0.0, 1.0]", r"a_max = -1.0"),
+    ("", 'model = "tests.models.test_model_scenarios:NaNVehicle"', "", "[0.0, 0.0, 0.0]",
+     r"^\[uav.1\] vehicle: the Jacobian of NaNVehicle at the initial state is not finite"),
+    ("", 'model = "tests.models.test_model_scenarios:NotAModel"', "", "[0.0, 0.0, 0.0]",
+     r"is not a vehicle model"),
+])
+def test_bad_models_are_refused_in_one_line_and_nothing_is_written(tmp_path, target, vehicle, sensor, state, message):
+    path = _write(tmp_path, BASE.format(target=target, vehicle=vehicle, sensor=sensor, state=state))
+    before = sorted(p.name for p in tmp_path.iterdir())
+    with pytest.raises(ConfigError, match=message) as err:
+        load_any_scenario(path)
+    assert "\n" not in str(err.value)
+    assert sorted(p.name for p in tmp_path.iterdir()) == before
+
+
+class NaNVehicle(Glider):
+    def step(self, x, u, Ts):
+        return super().step(x, u, Ts) + 1e-9 * namespace(x).sqrt(x)
+
+
+class NotAModel:
+    pass
+
+
+def test_a_controller_that_cannot_fly_models_is_refused_by_name():
+    with pytest.raises(ConfigError, match=r"\[controller\] name = 'rti' cannot fly a scenario of its own models; allowed: ipopt, cruise"):
+        _team(controller="rti")
+
+
+def test_the_cli_runs_a_model_scenario(tmp_path, capsys):
+    from uavtrack.sim.cli.main import main
+    out = tmp_path / "r"
+    code = main(["run", str(EXAMPLES / "radar_and_camera.toml"), "--duration", "5", "--out", str(out), "--quiet",
+                 "--controller", "cruise"])
+    text = capsys.readouterr().out
+    assert code == 0 and "target in view" in text and (out / "results.npz").is_file()
+    assert ModelRunResult.load(out).steps == 10
