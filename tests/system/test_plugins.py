@@ -93,3 +93,33 @@ def test_an_external_scheduler_campaign_flies_the_plugin(plugin_env, tmp_path, s
                          "--scheduler", str(sched_file), "--quiet", "--out", str(out)], plugin_env, tmp_path)
     assert proc.returncode == 0, proc.stderr
     assert len(list((out / "runs" / "greedy").glob("seed_*"))) == 2
+
+
+def test_a_plugin_sensor_model_is_found_by_its_entry_point_and_flown(plugin_env, tmp_path):
+    raw = {"Ts": 0.5, "duration": 5.0,
+           "target": {"position": [6000.0, 4000.0], "speed": 5.0},
+           "sensor": {"model": "direction_finder", "sigma_bearing_deg": 0.5},
+           "uav": [{"initial_state": [0.0, 0.0, 0.0, 100.0, 0.0]},
+                   {"initial_state": [1000.0, 0.0, 0.0, 100.0, 0.0]}]}
+    path = tmp_path / "df.toml"
+    path.write_text(tomli_w.dumps(raw))
+    proc = uavtrack(["run", str(path), "--out", str(tmp_path / "out"), "--quiet", "--json"], plugin_env, tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads(proc.stdout)
+    assert summary["steps"] == 10 and summary["measurements_used"] > 0
+    meta = json.loads((tmp_path / "out" / "meta.json").read_text())
+    assert meta["scenario"]["uav"][0]["sensor"]["model"] == "direction_finder"
+
+
+def test_without_the_plugin_its_sensor_model_is_refused_in_one_line(tmp_path):
+    raw = {"Ts": 0.5, "duration": 5.0, "target": {"position": [6000.0, 4000.0], "speed": 5.0},
+           "sensor": {"model": "direction_finder"}, "uav": [{"initial_state": [0.0, 0.0, 0.0, 100.0, 0.0]}]}
+    path = tmp_path / "df.toml"
+    path.write_text(tomli_w.dumps(raw))
+    proc = subprocess.run([sys.executable, "-m", "uavtrack", "run", str(path), "--out", str(tmp_path / "o")],
+                          cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines()[-1].endswith(
+        "[uav.1] sensor model = 'direction_finder' is not a known sensor model; known: bearing, camera, "
+        "range, range_bearing, slant_radar, or \"package.module:Class\"")
+    assert not (tmp_path / "o").exists()
