@@ -2,8 +2,8 @@
 any motion model, written in TOML or built in Python.
 
 A scenario file becomes a model scenario when it has a ``[vehicle]`` table, or a ``model`` key
-in ``[target]``, ``[filter]`` or ``[sensor]``, or a ``[uav.vehicle]`` / ``[uav.sensor]``
-sub-table::
+in ``[target]``, ``[filter]``, ``[sensor]`` or a ``[uav.sensor]`` sub-table, or a
+``[uav.vehicle]`` sub-table::
 
     Ts = 0.5
     duration = 1500.0
@@ -26,8 +26,8 @@ sub-table::
 
     [[uav]]
     initial_state = [0.0, 0.0, 10.0, 0.0]
-    [uav.sensor]                   # this UAV's own sensor (a whole table)
-    model = "camera"
+    [uav.sensor]                   # this UAV's own sensor (with model: replaces [sensor];
+    model = "camera"               # without: changes some of its parameters)
 
 In Python, :class:`ModelScenario` takes the model objects directly
 (``ModelScenario(target=CoordinatedTurn(), vehicles=[...], sensors=[...], initial_states=[...])``).
@@ -223,7 +223,9 @@ def is_model_scenario(raw: Mapping[str, Any]) -> bool:
         if isinstance(raw.get(key), Mapping) and "model" in raw[key]:
             return True
     uavs = raw.get("uav", [])
-    return isinstance(uavs, list) and any(isinstance(u, Mapping) and ("vehicle" in u or "sensor" in u) for u in uavs)
+    return isinstance(uavs, list) and any(
+        isinstance(u, Mapping) and ("vehicle" in u or isinstance(u.get("sensor"), Mapping) and "model" in u["sensor"])
+        for u in uavs)
 
 
 def _table(raw: Mapping[str, Any], key: str) -> dict[str, Any]:
@@ -231,6 +233,17 @@ def _table(raw: Mapping[str, Any], key: str) -> dict[str, Any]:
     if not isinstance(value, Mapping):
         raise ConfigError(f"[{key}] must be a table")
     return copy.deepcopy(dict(value))
+
+
+def _own(uav: Mapping[str, Any], key: str, fleet: dict[str, Any], i: int) -> dict[str, Any]:
+    """A UAV's own vehicle or sensor table: with a ``model`` key it replaces the fleet's table,
+    without one it changes some of the fleet's parameters."""
+    own = uav.get(key)
+    if own is None:
+        return fleet
+    if not isinstance(own, Mapping):
+        raise ConfigError(f"[uav.{i}] {key} must be a table")
+    return dict(own) if "model" in own else {**fleet, **own}
 
 
 _TOP_KEYS = {"name", "description", "Ts", "duration", "seed", "target", "filter", "vehicle", "sensor", "uav",
@@ -263,9 +276,9 @@ def model_scenario_from_dict(raw: Mapping[str, Any], source: str = "") -> ModelS
         if extra:
             raise ConfigError(f"[uav.{i}] unknown key {extra[0]!r}; allowed: initial_state, vehicle, sensor, "
                               "dropout_probability")
-        vehicles.append(build_model("vehicle", u.get("vehicle", fleet_vehicle), f"[uav.{i}] vehicle",
+        vehicles.append(build_model("vehicle", _own(u, "vehicle", fleet_vehicle, i), f"[uav.{i}] vehicle",
                                     default="unicycle_lag"))
-        sensors.append(build_model("sensor", u.get("sensor", fleet_sensor), f"[uav.{i}] sensor",
+        sensors.append(build_model("sensor", _own(u, "sensor", fleet_sensor, i), f"[uav.{i}] sensor",
                                    default="range_bearing"))
         x = u.get("initial_state")
         if not isinstance(x, list) or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in x):
