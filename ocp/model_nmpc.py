@@ -123,12 +123,10 @@ class ModelNMPC:
                             g.append(dx * dx + dy * dy)
                             lbg.append(self.settings.min_separation ** 2)
                             ubg.append(ca.inf)
-                Hs = ca.vertcat(*rows)
-                R = ca.diagcat(*noise)
-                S = Hs @ Pt @ Hs.T + R
-                K = ca.solve(S, Hs @ Pt).T
-                Pt = Pt - K @ Hs @ Pt
-                Pt = 0.5 * (Pt + Pt.T)
+                for Hs, R in zip(rows, noise):      # one vehicle at a time: the same as a batch update
+                    PH = Pt @ Hs.T
+                    Pt = Pt - PH @ _small_inverse(Hs @ PH + R) @ PH.T
+                    Pt = 0.5 * (Pt + Pt.T)
                 J = J + self._stage_cost(Pt, d)
         u_flat = ca.vertcat(*[ca.vertcat(*u_hat[i]) for i in range(n)])
         x_flat = ca.vertcat(*x0)
@@ -238,6 +236,18 @@ class ModelNMPC:
         if self.span > 1:
             return [p.copy() for p in self._plan]
         return [np.vstack([p[1:], p[-1:]]) for p in self._plan]
+
+
+def _small_inverse(S):
+    """The inverse of a small symmetric positive definite SX matrix: closed form for 1x1 and 2x2
+    (the measurement of one vehicle), a symbolic solve otherwise."""
+    if S.shape == (1, 1):
+        return 1.0 / S
+    if S.shape == (2, 2):
+        a, b, c = S[0, 0], S[0, 1], S[1, 1]
+        inv_det = 1.0 / (a * c - b * b)
+        return ca.vertcat(ca.horzcat(c * inv_det, -b * inv_det), ca.horzcat(-b * inv_det, a * inv_det))
+    return ca.inv(S)
 
 
 def _floored_pose(pose, p_target, floor: float):

@@ -22,7 +22,7 @@ LAYERS = [
     "sim.cli",                                # the command line
     "uavtrack",                               # the public API
 ]
-_OCP_CONTROLLER = {"nmpc_controller", "reference"}
+_OCP_CONTROLLER = {"nmpc_controller", "reference", "model_nmpc"}
 
 
 def layer_of_file(path: Path) -> str:
@@ -137,3 +137,16 @@ def test_the_package_installs_one_import_name():
     config = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]
     assert {p.split(".")[0] for p in config["packages"]} == {"uavtrack"}
     assert all(p.startswith("uavtrack") for p in config["package-dir"])
+
+
+def test_the_import_graph_ties_ocp_estimation_and_sim_together():
+    """The picture of the structure has arrows between the three main folders (not rooms apart)."""
+    edges = set()
+    for top in ("core", "estimation", "ocp", "sim"):
+        for path in sorted((REPO / top).rglob("*.py")):
+            for module in imports(path):
+                parts = module.split(".")
+                if parts[0] == "uavtrack" and len(parts) > 1 and parts[1] != top:
+                    edges.add((top, parts[1]))
+    assert {("ocp", "estimation"), ("sim", "ocp"), ("sim", "estimation"), ("ocp", "core")} <= edges
+    assert ("estimation", "sim") not in edges and ("ocp", "sim") not in edges    # and they point down
