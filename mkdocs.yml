@@ -58,6 +58,7 @@ nav:
       - Run records and data: records.md
       - Monte Carlo campaigns: campaigns.md
       - Your own controller: controllers.md
+      - Your own models: models.md
   - The method:
       - The NMPC: nmpc.md
       - The penalty-gradient solver: gradient.md
