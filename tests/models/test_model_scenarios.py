@@ -199,3 +199,20 @@ def test_the_cli_runs_a_model_scenario(tmp_path, capsys):
     text = capsys.readouterr().out
     assert code == 0 and "target in view" in text and (out / "results.npz").is_file()
     assert ModelRunResult.load(out).steps == 10
+
+
+def test_three_d_flight_is_a_model_flown_by_ipopt():
+    """The 3-D unicycle with a slant radar is a model scenario like any other: the altitude
+    band and the climb-rate limit hold on every step, and nothing is fused beyond the horizon."""
+    scenario = _team(vehicles=[V.UnicycleLag3D(h_min=300.0, h_max=3000.0), V.UnicycleLag3D(h_min=300.0, h_max=3000.0)],
+                     sensors=[S.SlantRadar(elevation=True), S.SlantRadar()],
+                     initial_states=[[0.0, 0.0, 0.0, 100.0, 0.0, 600.0, 0.0], [0.0, 1000.0, 0.0, 100.0, 0.0, 300.0, 0.0]],
+                     position=(80000.0, 20000.0), duration=15.0)
+    a = run_model_loop(scenario, seed=2).arrays
+    assert np.all(np.abs(a["control"][..., 2]) <= 10.0 + 1e-12)
+    h = a["uav_state"][..., 5]
+    assert np.all(h >= 300.0 - 1.0) and np.all(h <= 3000.0 + 1.0)
+    d = np.hypot(*(a["pose"][..., :2] - a["target_position"][:, None, :]).transpose(2, 0, 1))
+    beyond = d > 4120.0 * np.sqrt(np.maximum(a["pose"][..., 2], 0.0))
+    assert beyond[:, 1].any()                                    # the low UAV starts below the horizon
+    assert not np.any(a["measurement_status"][beyond] == 0)      # and nothing beyond it was fused
