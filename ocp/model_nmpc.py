@@ -38,17 +38,34 @@ from .protocol import ControlStats
 _STANDOFF_FROM = 3   # the first predicted sample a command can move (as FIRST_STEERED_SAMPLE)
 
 
+METHODS: dict[str, tuple[str, dict[str, Any]]] = {
+    "ipopt": ("ipopt", {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": 100,
+                        "ipopt.tol": 1e-6, "ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-3}),
+    "rti": ("sqpmethod", {"max_iter": 1, "qpsol": "qrqp", "hessian_approximation": "exact",
+                          "convexify_strategy": "eigen-clip", "convexify_margin": 1e-6, "print_time": False,
+                          "print_header": False, "print_iteration": False, "print_status": False,
+                          "error_on_fail": False, "qpsol_options": {"print_iter": False, "print_header": False,
+                                                                     "error_on_fail": False}}),
+}
+"""How each controller solves the model NLP: IPOPT to convergence, or one SQP iteration per sample
+(the real-time iteration: a convexified exact-Hessian QP solved by qrqp, with a line search),
+warm-started from the shifted last plan."""
+
+
 class ModelNMPC:
     """The planner for one team.
 
     vehicles, sensors : one model per vehicle; target : the filter's motion model; Ts : s;
-    settings : the ``[nmpc]`` table (its ``options["ipopt"]`` are passed to IPOPT).
+    settings : the ``[nmpc]`` table (its ``options[method]`` are passed to the solver);
+    method : ``"ipopt"`` or ``"rti"`` (:data:`METHODS`).
     """
 
-    name = "ipopt"
-
     def __init__(self, vehicles: Sequence[Any], sensors: Sequence[Any], target: Any, Ts: float,
-                 settings: NMPCSettings | None = None):
+                 settings: NMPCSettings | None = None, method: str = "ipopt"):
+        if method not in METHODS:
+            raise ConfigError(f"controller {method!r} cannot fly a scenario of its own models; allowed: "
+                              f"{', '.join(METHODS)}, cruise")
+        self.name = method
         self.vehicles, self.sensors, self.target = tuple(vehicles), tuple(sensors), target
         self.Ts = float(Ts)
         self.settings = settings if settings is not None else NMPCSettings()
@@ -139,16 +156,16 @@ class ModelNMPC:
         self._n_params = params.numel()
         p_all = ca.vertcat(params, J_hold, sigma, u_prev)
         nlp = {"x": u_flat, "p": p_all, "f": phi, "g": ca.vertcat(*g) if g else ca.SX(0, 1)}
-        opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": 100,
-                "ipopt.tol": 1e-6,
-                "ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-3}
-        opts.update({k: v for k, v in self.settings.backend_options("ipopt").items() if k not in ("verbose",)})
-        self._verbose = bool(self.settings.backend_options("ipopt").get("verbose", False))
+        user = self.settings.backend_options(self.name)
+        self._verbose = bool(user.pop("verbose", False))
+        plugin, opts = METHODS[self.name]
+        opts = {**opts, **user}
         try:
             with silenced(not self._verbose):
-                self._solver = ca.nlpsol("model_nmpc", "ipopt", nlp, opts)
+                self._solver = ca.nlpsol(f"model_{self.name}", plugin, nlp, opts)
         except RuntimeError as err:
-            raise ConfigError(f"[nmpc.options.ipopt]: IPOPT refused the options ({str(err).splitlines()[-1]})") from None
+            raise ConfigError(f"[nmpc.options.{self.name}]: {plugin} refused the options "
+                              f"({str(err).strip().splitlines()[-1]})") from None
         self._lbg, self._ubg = np.array(lbg, dtype=float), np.array(ubg, dtype=float)
         self._sizes = [v.nu * self.N for v in self.vehicles]
 
@@ -193,7 +210,8 @@ class ModelNMPC:
         self._plan = None
 
     def describe(self) -> dict[str, Any]:
-        return {"name": "ipopt", "backend": "model_nmpc", "settings": self.settings.to_table(),
+        return {"name": self.name, "backend": f"model_nmpc ({METHODS[self.name][0]})",
+                "nmpc": self.settings.model_dump(exclude={"options"}), "options": self.settings.backend_options(self.name),
                 "vehicles": [v.describe() for v in self.vehicles], "sensors": [s.describe() for s in self.sensors],
                 "target": self.target.describe()}
 
@@ -215,10 +233,14 @@ class ModelNMPC:
             sol = self._solver(x0=np.clip(u_prev, -1, 1), p=np.concatenate([params, [J_hold, 1.0 / sigma], u_prev]),
                                lbx=-1.0, ubx=1.0, lbg=self._lbg, ubg=self._ubg)
         wall = time.perf_counter() - t0
-        st = self._solver.stats()
+        try:
+            st = self._solver.stats()
+        except RuntimeError:      # sqpmethod's stats can fail to report a status after one iteration
+            st = {"iter_count": 1, "return_status": "Maximum_iterations_reached"}
         status = str(st.get("return_status", ""))
         u = np.asarray(sol["x"]).ravel()
-        ok = bool(st.get("success", False)) or status in ("Solved_To_Acceptable_Level", "Maximum_Iterations_Exceeded")
+        ok = bool(st.get("success", False)) or status in ("Solved_To_Acceptable_Level", "Maximum_Iterations_Exceeded",
+                                                           "Maximum_iterations_reached")
         ok = ok and bool(np.all(np.isfinite(u))) and np.isfinite(float(sol["f"]))
         if ok:
             plan = self._to_physical(u)

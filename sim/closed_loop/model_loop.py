@@ -55,10 +55,8 @@ def build_model_controller(scenario: ModelScenario, name: str | None = None):
     name = scenario.controller if name is None else name
     if name == "cruise":
         return HoldController(scenario.vehicles)
-    if name == "ipopt":
-        return ModelNMPC(scenario.vehicles, scenario.sensors, scenario.filter_model, scenario.Ts, scenario.nmpc)
-    from ...core.errors import ConfigError
-    raise ConfigError(f"controller {name!r} cannot fly a scenario of its own models; allowed: ipopt, cruise")
+    return ModelNMPC(scenario.vehicles, scenario.sensors, scenario.filter_model, scenario.Ts, scenario.nmpc,
+                     method=name)
 
 
 def _padded(rows, width: int) -> np.ndarray:

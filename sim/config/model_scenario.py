@@ -50,8 +50,9 @@ from ...ocp.models.loading import build_model, check_finite_jacobians
 from ...ocp.problem import NMPCSettings
 from . import limits
 
-MODEL_CONTROLLERS = ("ipopt", "cruise")
-"""The controllers that fly any models: the model NMPC on IPOPT, and holding every command."""
+MODEL_CONTROLLERS = ("ipopt", "rti", "cruise")
+"""The controllers that fly any models: the model NMPC solved by IPOPT or by one SQP iteration
+per sample, and holding every command."""
 
 _PLACEMENT = ("position", "speed", "heading_deg")
 

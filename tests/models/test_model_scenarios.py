@@ -187,8 +187,23 @@ class NotAModel:
 
 
 def test_a_controller_that_cannot_fly_models_is_refused_by_name():
-    with pytest.raises(ConfigError, match=r"\[controller\] name = 'rti' cannot fly a scenario of its own models; allowed: ipopt, cruise"):
-        _team(controller="rti")
+    with pytest.raises(ConfigError, match=r"\[controller\] name = 'fatrop' cannot fly a scenario of its own models; "
+                                          r"allowed: ipopt, rti, cruise"):
+        _team(controller="fatrop")
+
+
+def test_rti_flies_a_user_vehicle_and_gains_what_ipopt_gains():
+    """One SQP iteration per sample on the same NLP: it flies the user's glider within its bounds
+    and ends within a small margin of the entropy IPOPT's full solves reach."""
+    near = dict(duration=30.0, position=(800.0, 600.0))     # close enough for steering to matter
+    rti = run_model_loop(_team(controller="rti", **near), seed=1)
+    ipopt = run_model_loop(_team(controller="ipopt", **near), seed=1)
+    assert rti.arrays["solver_success"].all() and not rti.arrays["fallback"].any()
+    assert np.all(np.abs(rti.arrays["control"][:, 0, 0]) <= 0.3 + 1e-12)
+    hold = run_model_loop(_team(controller="cruise", **near), seed=1)
+    gain_rti = hold.summary()["entropy_final"] - rti.summary()["entropy_final"]
+    gain_ipopt = hold.summary()["entropy_final"] - ipopt.summary()["entropy_final"]
+    assert gain_ipopt > 0.5 and gain_rti > 0.7 * gain_ipopt      # measured: 0.83 of IPOPT's gain
 
 
 def test_the_cli_runs_a_model_scenario(tmp_path, capsys):
