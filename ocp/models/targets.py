@@ -26,6 +26,9 @@ class ConstantVelocity(TargetMotionModel):
     q: float = Field(0.01, gt=0, le=1e4, description="(m/s^2)^2, variance of each acceleration component")
 
     def transition(self, x, Ts: float):
+        if not is_symbolic(x):
+            return transition_matrix(Ts) @ np.asarray(x, dtype=float).T if np.ndim(x) == 1 else \
+                np.asarray(x, dtype=float) @ transition_matrix(Ts).T          # F x, eq. (5), as the paper's plant
         px, vx, py, vy = components(x, 4)
         return namespace(x).stack([px + Ts * vx, vx, py + Ts * vy, vy])   # F x, eq. (5)
 

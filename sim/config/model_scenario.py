@@ -104,6 +104,7 @@ class ModelScenario:
     heading_deg: float = 0.0
     filter_model: TargetMotionModel | None = None
     prior_variances: tuple[float, ...] | None = None
+    prior_matrix: tuple[tuple[float, ...], ...] | None = None
     initial_estimate: str = "sampled"
     gate_probability: float | None = 0.9999
     dropout_probability: tuple[float, ...] | None = None
@@ -181,6 +182,9 @@ class ModelScenario:
 
     @property
     def prior_covariance(self) -> np.ndarray:
+        """P0 (nx, nx) of the filter: ``prior_matrix``, else the diagonal ``prior_variances``, else defaults."""
+        if self.prior_matrix is not None:
+            return np.array(self.prior_matrix, dtype=float)
         if self.prior_variances is not None:
             return np.diag(np.asarray(self.prior_variances, dtype=float))
         defaults = {"m": 100.0, "m/s": 50.0}
@@ -299,3 +303,41 @@ def model_scenario_from_dict(raw: Mapping[str, Any], source: str = "") -> ModelS
                          gate_probability=settings.gate_probability if settings.gating else None,
                          dropout_probability=tuple(drops), Ts=run.Ts, duration=run.duration, seed=run.seed,
                          controller=controller, nmpc=nmpc, name=name, description=run.description, source=source)
+
+
+# ------------------------------------------------------------ the paper's
+_PAPER_SENSORS = {"range_bearing": ("RangeBearing", ("sigma_range", "sigma_bearing_deg", "min_range")),
+                  "range": ("Range", ("sigma_range", "min_range")),
+                  "bearing": ("Bearing", ("sigma_bearing_deg", "min_range"))}
+
+
+def paper_scenario_as_models(scenario, controller: str = "cruise") -> ModelScenario:
+    """A paper :class:`~uavtrack.sim.config.scenario.Scenario` written with the built-in models:
+    :class:`~uavtrack.ocp.models.vehicles.UnicycleLag` per UAV, the sensor of its kind, and
+    :class:`~uavtrack.ocp.models.targets.ConstantVelocity`. The model path then flies the same
+    truth with the same random draws (``tests/models/test_paper_as_models.py``).
+
+    ConfigError for what the model path does not take: 3-D runs and scheduled faults.
+    """
+    from ...ocp.models import sensors as builtin_sensors
+    from ...ocp.models.targets import ConstantVelocity
+    from ...ocp.models.vehicles import UnicycleLag
+
+    if scenario.three_d is not None or scenario.faults:
+        raise ConfigError(f"{scenario.name}: a scenario with [three_d] or [[fault]] tables has no model form; "
+                          "write its models in the file instead (docs/models.md)")
+    sensors = []
+    for s in scenario.sensors:
+        cls_name, fields = _PAPER_SENSORS[s.kind]
+        sensors.append(getattr(builtin_sensors, cls_name)(**{f: getattr(s, f) for f in fields}))
+    t = scenario.target
+    return ModelScenario(target=ConstantVelocity(q=t.process_noise_q),
+                         vehicles=tuple(UnicycleLag.from_params(p) for p in scenario.uav_params),
+                         sensors=tuple(sensors), initial_states=tuple(scenario.initial_uav_state),
+                         position=tuple(t.position), speed=t.speed, heading_deg=t.heading_deg,
+                         prior_matrix=tuple(map(tuple, scenario.prior_covariance)),
+                         initial_estimate=scenario.filter.initial_estimate,
+                         gate_probability=scenario.gate_probability,
+                         dropout_probability=tuple(u.dropout_probability for u in scenario.uavs),
+                         Ts=scenario.Ts, duration=scenario.duration, seed=scenario.seed, controller=controller,
+                         name=scenario.name, description=scenario.description)
