@@ -79,6 +79,7 @@ class ModelFilterTable(Settings):
     """The estimator's settings besides its model."""
 
     P0_diag: list[float] | None = Field(None, description="prior variances, one per filter state")
+    P0: list[list[float]] | None = Field(None, description="the full prior covariance, instead of P0_diag")
     initial_estimate: Literal["sampled", "truth"] = Field("sampled", description="prior mean: a draw from "
                                                                                 "N(truth, P0), or the truth")
     gating: bool = Field(True, description="chi-square innovation gate")
@@ -205,18 +206,37 @@ class ModelScenario:
         return replace(self, **changes)
 
     def to_dict(self) -> dict[str, Any]:
-        """The scenario as plain data (models as their ``describe()`` tables)."""
+        """The scenario in the form of its TOML file, every model and default written out:
+        ``model_scenario_from_dict(s.to_dict())`` gives ``s`` back."""
+        P0 = self.prior_covariance
+        filt: dict[str, Any] = {**self.filter_model.describe(), "initial_estimate": self.initial_estimate,
+                                "gating": self.gate_probability is not None}
+        if self.gate_probability is not None:
+            filt["gate_probability"] = self.gate_probability
+        if np.array_equal(P0, np.diag(np.diag(P0))):
+            filt["P0_diag"] = np.diag(P0).tolist()
+        else:
+            filt["P0"] = P0.tolist()
         return {"name": self.name, "description": self.description, "Ts": self.Ts, "duration": self.duration,
-                "seed": self.seed, "controller": self.controller,
+                "seed": self.seed, "controller": {"name": self.controller},
                 "target": {**self.target.describe(), "position": list(self.position), "speed": self.speed,
                            "heading_deg": self.heading_deg},
-                "filter": {**self.filter_model.describe(), "P0_diag": np.diag(self.prior_covariance).tolist(),
-                           "initial_estimate": self.initial_estimate,
-                           "gate_probability": self.gate_probability},
-                "nmpc": self.nmpc.to_table(),
+                "filter": filt, "nmpc": self.nmpc.to_table(),
                 "uav": [{"vehicle": v.describe(), "sensor": s.describe(), "initial_state": x.tolist(),
                          "dropout_probability": float(p)}
                         for v, s, x, p in zip(self.vehicles, self.sensors, self.initial_states, self.dropouts)]}
+
+    def __eq__(self, other):
+        if not isinstance(other, ModelScenario):
+            return NotImplemented
+        return _plain_json(self.to_dict()) == _plain_json(other.to_dict())
+
+    __hash__ = None  # type: ignore[assignment]
+
+
+def _plain_json(value: Any) -> str:
+    import json
+    return json.dumps(value, sort_keys=True)
 
 
 # ------------------------------------------------------------------ TOML
@@ -268,6 +288,8 @@ def model_scenario_from_dict(raw: Mapping[str, Any], source: str = "") -> ModelS
     filter_table = _table(raw, "filter")
     settings = ModelFilterTable.from_table({k: filter_table.pop(k) for k in list(ModelFilterTable.model_fields)
                                             if k in filter_table}, "[filter]")
+    if settings.P0 is not None and settings.P0_diag is not None:
+        raise ConfigError("[filter] give either P0 or P0_diag, not both")
     filter_model = build_model("target", filter_table, "[filter]") if filter_table else target
     fleet_vehicle, fleet_sensor = _table(raw, "vehicle"), _table(raw, "sensor")
     uavs = raw.get("uav", [])
@@ -299,7 +321,8 @@ def model_scenario_from_dict(raw: Mapping[str, Any], source: str = "") -> ModelS
     return ModelScenario(target=target, filter_model=filter_model, vehicles=tuple(vehicles), sensors=tuple(sensors),
                          initial_states=tuple(states), position=tuple(placement.position), speed=placement.speed,
                          heading_deg=placement.heading_deg,
-                         prior_variances=tuple(settings.P0_diag) if settings.P0_diag is not None else None, initial_estimate=settings.initial_estimate,
+                         prior_variances=tuple(settings.P0_diag) if settings.P0_diag is not None else None,
+                         prior_matrix=tuple(map(tuple, settings.P0)) if settings.P0 is not None else None, initial_estimate=settings.initial_estimate,
                          gate_probability=settings.gate_probability if settings.gating else None,
                          dropout_probability=tuple(drops), Ts=run.Ts, duration=run.duration, seed=run.seed,
                          controller=controller, nmpc=nmpc, name=name, description=run.description, source=source)

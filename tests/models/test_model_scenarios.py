@@ -231,3 +231,23 @@ def test_three_d_flight_is_a_model_flown_by_ipopt():
     beyond = d > 4120.0 * np.sqrt(np.maximum(a["pose"][..., 2], 0.0))
     assert beyond[:, 1].any()                                    # the low UAV starts below the horizon
     assert not np.any(a["measurement_status"][beyond] == 0)      # and nothing beyond it was fused
+
+
+@pytest.mark.parametrize("name", ["multirotor_two_uavs", "turning_ship", "radar_and_camera"])
+def test_a_model_scenario_round_trips_through_its_plain_form(name):
+    from uavtrack.sim.config.model_scenario import model_scenario_from_dict
+    scenario = load_any_scenario(EXAMPLES / f"{name}.toml")
+    again = model_scenario_from_dict(scenario.to_dict())
+    assert again == scenario and again.to_dict() == scenario.to_dict()
+    assert again.replace(seed=5) != scenario
+
+
+def test_a_user_model_and_a_full_prior_round_trip():
+    from uavtrack.sim.config.model_scenario import model_scenario_from_dict
+    P0 = np.diag([100.0, 50.0, 100.0, 50.0])
+    P0[0, 2] = P0[2, 0] = 30.0
+    scenario = _team(prior_matrix=tuple(map(tuple, P0)), gate_probability=None)
+    plain = scenario.to_dict()
+    assert plain["uav"][0]["vehicle"]["model"] == "tests.models.test_model_scenarios:Glider"
+    assert plain["filter"]["P0"][0][2] == 30.0 and plain["filter"]["gating"] is False
+    assert model_scenario_from_dict(plain) == scenario
