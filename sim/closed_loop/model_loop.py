@@ -176,7 +176,11 @@ def run_model_loop(scenario: ModelScenario, controller=None, *, seed: int | None
             bar.update(1)
     finally:
         bar.close()
-    return _result(scenario, controller, rec, K, seed)
+    from ..config.model_scenario import MODEL_CONTROLLERS
+    name = getattr(controller, "name", None)
+    flown = scenario.replace(seed=seed, duration=K * Ts,
+                             controller=name if name in MODEL_CONTROLLERS else scenario.controller)
+    return _result(flown, controller, rec, K, seed)
 
 
 def _result(scenario: ModelScenario, controller, rec, K: int, seed: int) -> ModelRunResult:

@@ -13,12 +13,25 @@ from typing import Any
 import numpy as np
 
 from ...core.errors import ConfigError
+from .model_loop import build_model_controller, run_model_loop
 from .runner import build_controller, run_closed_loop
+from ..config.model_scenario import model_scenario_from_dict
 from ..config.scenario import Scenario
 from ..planners.registry import known_controllers
 from ..results.io import npz_bytes
+from ..results.model_result import MODEL_RUN_KIND, ModelRunResult
 from ..results.run_result import ResultsError, RunResult
 from ..results.schema import RESULTS_FILE, TIMING_KEYS
+
+def _run_kind(d: Path) -> str | None:
+    """``meta["run_kind"]`` of a run directory (None where it cannot be read: the loader says why)."""
+    import json
+    try:
+        meta = json.loads((d / "meta.json").read_text())
+    except (OSError, ValueError):
+        return None
+    return meta.get("run_kind") if isinstance(meta, dict) else None
+
 
 # Environment entries whose change can change results (set beside the recorded ones in a report).
 _COMPARED_ENVIRONMENT = ("uavtrack", "git_commit", "numpy", "scipy", "casadi", "python", "platform")
@@ -64,9 +77,17 @@ def rerun(directory: str | Path, progress: bool | None = False) -> RerunOutcome:
     the directory is damaged or its scenario cannot be flown again.
     """
     d = Path(directory)
-    recorded = RunResult.load(d)
-    scenario = recorded_scenario(recorded, str(d))
-    result = run_closed_loop(scenario, build_controller(scenario), progress=progress)
+    if _run_kind(d) == MODEL_RUN_KIND:
+        recorded = ModelRunResult.load(d)
+        try:
+            scenario = model_scenario_from_dict(recorded.meta.get("scenario") or {})
+        except ConfigError as err:
+            raise ResultsError(f"{d}: the recorded scenario is not valid here: {err.problems[0]}") from None
+        result = run_model_loop(scenario, build_model_controller(scenario), progress=bool(progress))
+    else:
+        recorded = RunResult.load(d)
+        scenario = recorded_scenario(recorded, str(d))
+        result = run_closed_loop(scenario, build_controller(scenario), progress=progress)
     new = {k: v for k, v in result.arrays.items() if k not in TIMING_KEYS}
     identical = npz_bytes(new) == (d / RESULTS_FILE).read_bytes()
     differing = []

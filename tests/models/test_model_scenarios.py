@@ -251,3 +251,11 @@ def test_a_user_model_and_a_full_prior_round_trip():
     assert plain["uav"][0]["vehicle"]["model"] == "tests.models.test_model_scenarios:Glider"
     assert plain["filter"]["P0"][0][2] == 30.0 and plain["filter"]["gating"] is False
     assert model_scenario_from_dict(plain) == scenario
+
+
+def test_a_model_run_is_flown_again_from_its_meta_json(tmp_path):
+    from uavtrack.sim.closed_loop.rerun import rerun
+    saved = run_model_loop(_team(duration=5.0), seed=9).save(tmp_path / "run")
+    outcome = rerun(saved)
+    assert outcome.identical and isinstance(outcome.result, ModelRunResult)
+    assert outcome.result.meta["scenario"]["seed"] == 9 and outcome.result.meta["scenario"]["duration"] == 5.0
