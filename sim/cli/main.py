@@ -95,8 +95,13 @@ def _run_models(args: argparse.Namespace, scenario) -> int:
 
     if args.controller:
         scenario = scenario.replace(controller=args.controller)
-    if args.duration is not None and not args.duration >= scenario.Ts:
-        raise UserError(f"--duration {args.duration:g}: must be at least one sample time ({scenario.Ts:g} s)")
+    if args.duration is not None:
+        if not args.duration >= scenario.Ts:
+            raise UserError(f"--duration {args.duration:g}: must be at least one sample time ({scenario.Ts:g} s)")
+        try:
+            scenario = scenario.replace(duration=float(args.duration))
+        except ConfigError as err:
+            raise UserError(f"--duration {args.duration:g}: {str(err).split(': ', 1)[-1]}") from None
     if args.seed is not None and args.seed < 0:
         raise UserError(f"--seed {args.seed}: must be >= 0")
     seed = args.seed if args.seed is not None else scenario.seed

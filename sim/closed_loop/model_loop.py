@@ -82,6 +82,10 @@ def run_model_loop(scenario: ModelScenario, controller=None, *, seed: int | None
     duration = scenario.duration if duration is None else float(duration)
     if not math.isfinite(duration) or duration < scenario.Ts:
         raise ValueError(f"duration = {duration!r} s: must be a finite time of at least Ts = {scenario.Ts} s")
+    from ..config import limits
+    too_many = limits.steps_problem(duration, scenario.Ts)
+    if too_many:
+        raise ValueError(f"duration = {duration!r} s: {too_many}")
     K = int(round(duration / scenario.Ts))
     controller = build_model_controller(scenario) if controller is None else controller
     controller.reset()

@@ -121,13 +121,28 @@ class ModelScenario:
     def __post_init__(self):
         object.__setattr__(self, "vehicles", tuple(self.vehicles))
         object.__setattr__(self, "sensors", tuple(self.sensors))
-        object.__setattr__(self, "initial_states", tuple(np.array(x, dtype=float) for x in self.initial_states))
+        try:
+            states = tuple(np.array(x, dtype=float) for x in self.initial_states)
+        except (TypeError, ValueError):
+            raise ConfigError(f"initial_states = {self.initial_states!r}: must be one list of numbers per UAV") from None
+        object.__setattr__(self, "initial_states", states)
         if self.filter_model is None:
             object.__setattr__(self, "filter_model", self.target)
         self._check()
 
     # ---------------------------------------------------------------- checks
     def _check(self) -> None:
+        for where, value, protocol in (("target", self.target, TargetMotionModel),
+                                       ("filter_model", self.filter_model, TargetMotionModel)):
+            if not isinstance(value, protocol):
+                raise ConfigError(f"{where} = {value!r}: must be a {protocol.__name__} (uavtrack.ocp.models)")
+        for i, (v, s) in enumerate(zip(self.vehicles, self.sensors), start=1):
+            if not isinstance(v, VehicleModel):
+                raise ConfigError(f"[uav.{i}] vehicle = {v!r}: must be a VehicleModel (uavtrack.ocp.models)")
+            if not isinstance(s, SensorModel):
+                raise ConfigError(f"[uav.{i}] sensor = {s!r}: must be a SensorModel (uavtrack.ocp.models)")
+        if not (self.Ts > 0 and math.isfinite(self.Ts) and self.duration >= self.Ts and math.isfinite(self.duration)):
+            raise ConfigError(f"Ts = {self.Ts!r}, duration = {self.duration!r}: need 0 < Ts <= duration, both finite")
         n = len(self.vehicles)
         if n < 1 or len(self.sensors) != n or len(self.initial_states) != n:
             raise ConfigError(f"a model scenario needs one vehicle, one sensor and one initial state per UAV; "
@@ -162,8 +177,6 @@ class ModelScenario:
                               f"{limits.MAX_PRIOR_VARIANCE:g}]")
         if self.initial_estimate not in ("sampled", "truth"):
             raise ConfigError(f"[filter] initial_estimate = {self.initial_estimate!r}: allowed: sampled, truth")
-        if not (self.Ts > 0 and math.isfinite(self.Ts) and self.duration >= self.Ts and math.isfinite(self.duration)):
-            raise ConfigError(f"Ts = {self.Ts!r}, duration = {self.duration!r}: need 0 < Ts <= duration, both finite")
         problem = limits.steps_problem(self.duration, self.Ts)
         if problem:
             raise ConfigError(f"duration = {self.duration!r}: {problem}")
