@@ -9,19 +9,19 @@ from __future__ import annotations
 from typing import ClassVar
 
 import numpy as np
-from pydantic import Field, model_validator
+from pydantic import Field
 
-from ...core.settings import invalid
 from ...estimation.mathns import components, namespace
 from ..uav_model import (CONTROL_LABELS, CONTROL_UNITS, UAV_STATE_LABELS, UAV_STATE_UNITS, UAVParams,
                          euler_step)
-from ..uav_model_3d import ALTITUDE_UNITS, CONTROL3D_LABELS, UAV3D_STATE_LABELS, euler_step_3d
+from ..uav_model_3d import ALTITUDE_UNITS, CONTROL3D_LABELS, UAV3D_STATE_LABELS, AltitudeParams, euler_step_3d
 from .base import VehicleModel
 
 
-class UnicycleLag(VehicleModel):
+class UnicycleLag(UAVParams, VehicleModel):
     """The paper's fixed-wing UAV, eq. (1)-(3): state ``[x, y, psi, v, omega]``, commands
-    ``[u_v, u_omega]`` through first-order lags; ``|u_v - v0| <= dv_max``, ``|u_omega| <= w_max``."""
+    ``[u_v, u_omega]`` through first-order lags; ``|u_v - v0| <= dv_max``, ``|u_omega| <= w_max``.
+    Its parameters are the ``[fleet]`` table's (:class:`~uavtrack.ocp.uav_model.UAVParams`)."""
 
     model_name: ClassVar[str] = "unicycle_lag"
     state_names: ClassVar[tuple[str, ...]] = UAV_STATE_LABELS
@@ -30,18 +30,7 @@ class UnicycleLag(VehicleModel):
     control_units: ClassVar[tuple[str, ...]] = CONTROL_UNITS
     has_heading: ClassVar[bool] = True
 
-    v0: float = Field(100.0, gt=0, description="m/s, cruise speed")
-    dv_max: float = Field(10.0, gt=0, description="m/s, |u_v - v0| <= dv_max")
-    w_max: float = Field(0.35, gt=0, description="rad/s, |u_omega| <= w_max")
-    tau_v: float = Field(0.5, gt=0, description="s, time constant of the speed autopilot")
-    tau_w: float = Field(0.5, gt=0, description="s, time constant of the yaw-rate autopilot")
     altitude: float = Field(0.0, ge=0, description="m, the constant flight altitude a sensor sees")
-
-    @model_validator(mode="after")
-    def _speed_stays_positive(self):
-        if self.dv_max >= self.v0:
-            raise invalid("dv_max", self.dv_max, f"must be < v0 = {self.v0!r} (the slowest speed must stay positive)")
-        return self
 
     @classmethod
     def from_params(cls, params: UAVParams, altitude: float = 0.0) -> "UnicycleLag":
@@ -58,16 +47,18 @@ class UnicycleLag(VehicleModel):
         return ns.stack([px, py, 0.0 * px + self.altitude, psi])
 
     def control_bounds(self):
-        return (np.array([self.v0 - self.dv_max, -self.w_max]), np.array([self.v0 + self.dv_max, self.w_max]))
+        return self.control_lower, self.control_upper      # eq. (2)
 
     def hold_control(self, x):
-        return np.array([self.v0, 0.0])
+        return self.cruise_control
 
 
-class UnicycleLag3D(UnicycleLag):
+class UnicycleLag3D(UnicycleLag, AltitudeParams):
     """The unicycle with an altitude channel: state ``[x, y, psi, v, omega, h, h_dot]``, commands
     ``[u_v, u_omega, u_h]``; the climb rate follows ``u_h`` through a lag ``tau_h``, with
-    ``|u_h| <= climb_max`` and ``h_min <= h <= h_max``."""
+    ``|u_h| <= climb_max`` and ``h_min <= h <= h_max`` (the ``[three_d]`` table's
+    :class:`~uavtrack.ocp.uav_model_3d.AltitudeParams`). Its pose reports the altitude state h; the
+    planar model's constant ``altitude`` is not used."""
 
     model_name: ClassVar[str] = "unicycle_lag_3d"
     state_names: ClassVar[tuple[str, ...]] = UAV3D_STATE_LABELS
@@ -75,17 +66,6 @@ class UnicycleLag3D(UnicycleLag):
     control_names: ClassVar[tuple[str, ...]] = CONTROL3D_LABELS
     control_units: ClassVar[tuple[str, ...]] = CONTROL_UNITS + ("m/s",)
     three_d: ClassVar[bool] = True
-
-    climb_max: float = Field(10.0, gt=0, description="m/s, |u_h| <= climb_max")
-    tau_h: float = Field(1.0, gt=0, description="s, time constant of the climb-rate autopilot")
-    h_min: float = Field(300.0, gt=0, description="m, lowest altitude")
-    h_max: float = Field(6000.0, gt=0, description="m, highest altitude")
-
-    @model_validator(mode="after")
-    def _band_is_an_interval(self):
-        if not self.h_min < self.h_max:
-            raise invalid("h_min", self.h_min, f"must be < h_max = {self.h_max!r}")
-        return self
 
     def step(self, x, u, Ts: float):
         return euler_step_3d(x, u, Ts, self.tau_v, self.tau_w, self.tau_h)
