@@ -42,13 +42,14 @@ METHODS: dict[str, tuple[str, dict[str, Any]]] = {
     "ipopt": ("ipopt", {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": 100,
                         "ipopt.tol": 1e-6, "ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-3}),
     "rti": ("sqpmethod", {"max_iter": 1, "qpsol": "qrqp", "hessian_approximation": "exact",
-                          "convexify_strategy": "eigen-clip", "convexify_margin": 1e-6, "print_time": False,
+                          "convexify_strategy": "regularize", "convexify_margin": 1e-6, "print_time": False,
                           "print_header": False, "print_iteration": False, "print_status": False,
                           "error_on_fail": False, "qpsol_options": {"print_iter": False, "print_header": False,
                                                                      "error_on_fail": False}}),
 }
 """How each controller solves the model NLP: IPOPT to convergence, or one SQP iteration per sample
-(the real-time iteration: a convexified exact-Hessian QP solved by qrqp, with a line search),
+(the real-time iteration: an exact-Hessian QP, regularized where it is indefinite, solved by
+qrqp, with a line search),
 warm-started from the shifted last plan."""
 
 
@@ -233,14 +234,17 @@ class ModelNMPC:
             sol = self._solver(x0=np.clip(u_prev, -1, 1), p=np.concatenate([params, [J_hold, 1.0 / sigma], u_prev]),
                                lbx=-1.0, ubx=1.0, lbg=self._lbg, ubg=self._ubg)
         wall = time.perf_counter() - t0
+        u = np.asarray(sol["x"]).ravel()
         try:
             st = self._solver.stats()
         except RuntimeError:      # sqpmethod's stats can fail to report a status after one iteration
-            st = {"iter_count": 1, "return_status": "Maximum_iterations_reached"}
+            # then a plan that did not move from a non-stationary guess means the QP failed
+            moved = not np.array_equal(u, np.clip(u_prev, -1, 1))
+            st = {"iter_count": 1, "return_status": "Maximum_iterations_reached" if moved else "no_step",
+                  "success": moved}
         status = str(st.get("return_status", ""))
-        u = np.asarray(sol["x"]).ravel()
-        ok = bool(st.get("success", False)) or status in ("Solved_To_Acceptable_Level", "Maximum_Iterations_Exceeded",
-                                                           "Maximum_iterations_reached")
+        ok = bool(st.get("success", False)) or status in ("Solved_To_Acceptable_Level", "Maximum_Iterations_Exceeded") \
+            or (self.name == "rti" and status == "Maximum_iterations_reached")
         ok = ok and bool(np.all(np.isfinite(u))) and np.isfinite(float(sol["f"]))
         if ok:
             plan = self._to_physical(u)
