@@ -219,7 +219,4 @@ class NMPCController:
     def describe(self) -> dict[str, Any]:
         s = self.problem.settings
         return {"name": self.name, "backend": self.backend.describe(),
-                "nmpc": {"horizon": s.horizon, "stage_span": s.stage_span, "objective": s.objective,
-                         "objective_scale": s.objective_scale, "smoothing": s.smoothing,
-                         "min_standoff": s.min_standoff, "min_separation": s.min_separation,
-                         "state_bounds": s.state_bounds, "time_limit": s.time_limit}}
+                "nmpc": s.described()}

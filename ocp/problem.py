@@ -57,6 +57,11 @@ from .uav_model import FIRST_STEERED_SAMPLE, UAVParams, fleet_bounds
 from ..core.errors import ConfigError
 from ..core.settings import Settings
 
+SOLVE_TIME_ONLY = {"solve_time_only": True}
+"""Marks an ``[nmpc]`` field that acts only when solving (a time limit, options): it does not shape
+the NLP, so it stays out of the compiled-code cache key. Every other field is in the key."""
+
+
 class NMPCSettings(Settings):
     """The NMPC problem of eq. (19)-(20), shared by every backend (every key optional).
 
@@ -80,13 +85,24 @@ class NMPCSettings(Settings):
     min_separation: float = Field(0.0, ge=0, description="m, every pair of UAVs keeps this distance from the third "
                                                          "predicted sample on (0 = off)")
     state_bounds: bool = Field(False, description="the predicted speed and yaw-rate states also obey eq. (2)")
-    time_limit: float = Field(0.0, ge=0, description="s of wall time per solve (0 = none); over it the step falls back")
-    options: dict[str, dict[str, Any]] = Field(default_factory=dict,
+    time_limit: float = Field(0.0, ge=0, description="s of wall time per solve (0 = none); over it the step falls back",
+                              json_schema_extra=SOLVE_TIME_ONLY)
+    options: dict[str, dict[str, Any]] = Field(default_factory=dict, json_schema_extra=SOLVE_TIME_ONLY,
                                                description="per-backend option tables [nmpc.options.<backend>]")
 
     def backend_options(self, backend: str) -> dict[str, Any]:
         """The option table for ``backend`` (a copy; {} if none)."""
         return dict(self.options.get(backend, {}))
+
+    def problem_fields(self) -> dict[str, Any]:
+        """Every declared setting that shapes the NLP (all but those marked :data:`SOLVE_TIME_ONLY`):
+        the part of a compiled-code cache key that comes from ``[nmpc]``."""
+        return {k: getattr(self, k) for k, f in type(self).model_fields.items()
+                if not (f.json_schema_extra or {}).get("solve_time_only")}
+
+    def described(self) -> dict[str, Any]:
+        """Every declared setting but the backend option tables (each backend describes its own)."""
+        return {k: getattr(self, k) for k in type(self).model_fields if k != "options"}
 
 
 OBJECTIVES: tuple[str, ...] = get_args(NMPCSettings.model_fields["objective"].annotation)

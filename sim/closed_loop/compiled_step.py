@@ -27,7 +27,7 @@ import numpy as np
 from ...estimation.eif import ExtendedInformationFilter, InformationEstimate
 from ...estimation.eif_graph import eif_step_function, eif_step_parameters
 from ...estimation.sensors import SensorModel
-from ...ocp.backends.casadi.codegen import BufferedCall, cached_functions, codegen_default
+from ...core.compile_cache import BufferedCall, cached_functions, codegen_default
 from ...ocp.uav_model import NX, euler_step
 from .plant import Plant
 

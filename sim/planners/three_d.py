@@ -95,7 +95,6 @@ class ThreeDNMPC:
     def describe(self) -> dict[str, Any]:
         s = self.problem.settings
         return {"name": self.name, "backend": {"name": "ipopt", "model": "3-D single shooting"},
-                "nmpc": {"horizon": s.horizon, "stage_span": s.stage_span, "objective": s.objective,
-                         "objective_scale": s.objective_scale, "smoothing": s.smoothing},
+                "nmpc": s.described(),
                 "three_d": {"plan_altitude": self.plan_altitude, "visibility_width": self.visibility_width,
                             **self.altitude.to_table()}}

@@ -230,7 +230,7 @@ def test_without_a_codegen_option_the_environment_decides_and_an_explicit_option
 
 
 def test_without_a_c_compiler_the_functions_run_uncompiled_and_one_line_says_so(two, tmp_path, monkeypatch, caplog):
-    from uavtrack.ocp.backends.casadi import codegen
+    from uavtrack.core import compile_cache as codegen
 
     monkeypatch.setenv("UAVTRACK_CACHE", str(tmp_path))
     monkeypatch.setenv("CC", str(tmp_path / "no-such-compiler"))

@@ -341,7 +341,7 @@ def test_the_step_compiles_once_per_structure_and_a_later_process_loads_the_libr
     and a run identical to the one on CasADi's virtual machine."""
     import logging
 
-    from uavtrack.ocp.backends.casadi import codegen
+    from uavtrack.core import compile_cache as codegen
 
     if codegen.find_compiler() is None:
         pytest.skip("no C compiler on this machine")

@@ -47,9 +47,8 @@ from .. import register_backend
 from ..base import Backend, BackendSolution, PlanningInstance, WarmStart
 from ...prediction import probe_plans
 from ...problem import TrackingProblem
-from .codegen import (BufferedCall, cache_dir, codegen_default, compile_source,
-                                                  find_compiler, log, problem_structure, structure_key,
-                                                  warn_no_compiler)
+from .codegen import (BufferedCall, cached_library, codegen_default, generate_c, log, problem_structure,
+                      structure_key)
 from .option_types import check_fatrop_types, check_option_types
 from .transcription import LiftedTranscription
 from ....core.errors import ConfigError
@@ -126,33 +125,33 @@ class CasadiNLPBackend(Backend):
                      "fatrop_layout": self.fatrop_layout, "lift_covariance": self.lift_covariance,
                      "options": shaping}
         key = structure_key(self.solver_plugin, structure)
-        lib = cache_dir() / f"{self.solver_plugin}_{key}.so"
-        roll = cache_dir() / f"rollout_{key}.so"
-        if not (lib.exists() and roll.exists()):
-            compiler = find_compiler()
-            if compiler is None:
-                warn_no_compiler()
-                return None
+        def nlp_source(directory: Path) -> Path:
             solver = self._nlpsol(self.tr.nlp, solver_opts)
-            log.warning(f"uavtrack: compiling the {self.solver_plugin} NLP of a {self.problem.n_uavs}-UAV problem "
-                        "(once per machine and problem structure; tens of seconds) ...")
-            with tempfile.TemporaryDirectory() as tmp:
-                cwd = os.getcwd()
-                try:
-                    os.chdir(tmp)
-                    solver.generate_dependencies("nlp.c")
-                    cg = ca.CodeGenerator("rollout.c")
-                    cg.add(self.tr.rollout)
-                    cg.add(self.tr.rollout_probes)
-                    cg.generate()
-                finally:
-                    os.chdir(cwd)
-                compile_source(Path(tmp, "nlp.c"), lib, compiler)
-                compile_source(Path(tmp, "rollout.c"), roll, compiler)
-        self.tr.rollout = ca.external(self.tr.rollout.name(), str(roll))
-        self.tr.rollout_probes = ca.external(self.tr.rollout_probes.name(), str(roll))
+            cwd = os.getcwd()
+            try:
+                os.chdir(directory)
+                solver.generate_dependencies("nlp.c")
+            finally:
+                os.chdir(cwd)
+            return directory / "nlp.c"
+
+        what = f"the {self.solver_plugin} NLP of a {self.problem.n_uavs}-UAV problem (tens of seconds)"
+        lib = cached_library(self.solver_plugin, key, nlp_source, what)
+        roll = lib and cached_library("rollout", key, lambda d: generate_c(
+            [self.tr.rollout, self.tr.rollout_probes], d, "rollout.c"), f"the rollout functions of {what}")
+        if lib is None or roll is None:
+            return None
+        try:
+            rollout = ca.external(self.tr.rollout.name(), str(roll))
+            probes = ca.external(self.tr.rollout_probes.name(), str(roll))
+            solver = self._nlpsol(str(lib), solver_opts)
+        except (RuntimeError, ConfigError) as err:
+            log.warning(f"uavtrack: the cached {self.solver_plugin} libraries cannot be loaded "
+                        f"({_first_line(err)}); the NLP runs uncompiled")
+            return None
+        self.tr.rollout, self.tr.rollout_probes = rollout, probes
         self.compiled = True
-        return self._nlpsol(str(lib), solver_opts)
+        return solver
 
     def _apply_iteration_cap(self, solver_opts: dict, cap: int) -> None:
         """Real-time termination: at most ``cap`` solver iterations; the iterate is then applied."""
