@@ -39,6 +39,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from ..core.budget import SizeEstimate
 from ..estimation.sensors import SensorModel
 from ..estimation.target_model import TargetModel
 
@@ -110,6 +111,20 @@ class LongRangePlanner:
     legs : straight legs per UAV, spanning growing numbers of parts (:func:`leg_parts`).
     max_iter : IPOPT iterations per solve.
     """
+
+    # Measured (2 and 4 UAVs, legs 8-16, parts 32-64, fusions 4-16; exact Hessian): the graph has
+    # about parts x fusions x legs x n nodes per fused part; peak memory 90 MB + 0.18 MB, the build
+    # 1.6 ms and each IPOPT iteration 5 us per unit of legs x parts x fusions x n.
+    _BASE_MEMORY_GB, _GB_PER_UNIT = 0.09, 0.18e-3
+    _BUILD_S_PER_UNIT, _ITERATION_S_PER_UNIT = 1.6e-3, 5e-6
+
+    @classmethod
+    def size_estimate(cls, n_uavs: int, parts: int, legs: int, fusions: int, max_iter: int) -> SizeEstimate:
+        """Memory and time of the build and of the first (worst-case: ``max_iter`` iterations) solve."""
+        units = float(parts) * fusions * legs * n_uavs
+        return SizeEstimate(memory_gb=cls._BASE_MEMORY_GB + cls._GB_PER_UNIT * units,
+                            seconds=units * (cls._BUILD_S_PER_UNIT + cls._ITERATION_S_PER_UNIT * max_iter),
+                            basis="legs x parts x fusions x n, and max_iter")
 
     def __init__(self, Ts: float, sensors: tuple[SensorModel, ...], target_model: TargetModel,
                  speed_bounds: np.ndarray, parts: int = 32, legs: int = 8, fusions: int = 4,

@@ -13,6 +13,7 @@ from typing import Any, ClassVar, Mapping
 
 import numpy as np
 
+from ...core.budget import SizeEstimate
 from ...core.errors import ConfigError
 from ...core.settings import Settings
 from ..prediction import Normalization, normalization_from_values, probe_plans, raw_objective
@@ -109,6 +110,13 @@ class Backend(abc.ABC):
         if missing:
             raise ConfigError(f"backend {self.name!r} cannot impose {', '.join(missing)} exactly; "
                               f"use a backend that can (e.g. ipopt) or switch them off in [nmpc]")
+
+    @classmethod
+    def size_estimate(cls, n_uavs: int, settings, options: Mapping[str, Any] | None = None) -> SizeEstimate | None:
+        """Memory and time to build this backend for ``n_uavs`` UAVs and the ``[nmpc]`` ``settings``
+        (an :class:`~uavtrack.ocp.problem.NMPCSettings`), before anything is built; None: small
+        whatever the settings allow. Compared with the limits of :mod:`uavtrack.core.budget` at load."""
+        return None
 
     @abc.abstractmethod
     def solve(self, instance: PlanningInstance, warm: WarmStart) -> BackendSolution:

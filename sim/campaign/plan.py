@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from ...core.budget import SizeEstimate, Work
 from ...core.errors import ConfigError
 from ..config.scenario import Scenario
 
@@ -23,6 +24,7 @@ CAMPAIGN_FILE = "campaign.json"
 CAMPAIGN_SCHEMA_VERSION = 1
 CAMPAIGN_KIND = "uavtrack-campaign"
 RUNS_DIR = "runs"
+MAX_SEED = 2**63 - 1
 
 
 class CampaignError(ValueError):
@@ -109,6 +111,19 @@ class CampaignPlan:
         """The scenario every run starts from (duration set; controller set per run)."""
         return self.scenario.replace(duration=self.duration).to_dict()
 
+    # Results of one run: about 500 + 90 n bytes per step (sim/results/schema.py) plus 30 kB of
+    # meta.json and npz headers; a task held by the scheduler costs about 10 kB of memory.
+    _BYTES_PER_STEP, _BYTES_PER_STEP_PER_UAV, _BYTES_PER_RUN = 500.0, 90.0, 30e3
+    _TASK_MEMORY_BYTES = 10e3
+
+    @classmethod
+    def size_estimate(cls, runs: int, controllers: int, steps: int, n_uavs: int) -> SizeEstimate:
+        """Memory of the task graph and disk of the results of ``runs x controllers`` runs of ``steps`` steps."""
+        total = float(runs) * controllers
+        per_run = cls._BYTES_PER_RUN + steps * (cls._BYTES_PER_STEP + cls._BYTES_PER_STEP_PER_UAV * n_uavs)
+        return SizeEstimate(memory_gb=0.2 + total * cls._TASK_MEMORY_BYTES / 2**30, seconds=math.nan,
+                            basis="runs x controllers x steps x UAVs", disk_gb=total * per_run / 2**30)
+
     def tasks(self) -> list[RunTask]:
         """All runs, seed-major (every controller of a seed before the next seed)."""
         hashes = self.config_hashes
@@ -176,6 +191,16 @@ def plan_campaign(scenario: Scenario, runs: int, controllers: list[str] | tuple[
             or duration < scenario.Ts:
         raise ConfigError(f"duration {duration!r}: must be a number of seconds >= one sample time "
                           f"Ts = {scenario.Ts:g} s")
+    steps = int(round(float(duration) / scenario.Ts))
+    too_big = Work(where=f"runs = {runs}", what=f"{len(names)} controller(s) x {runs} runs x {steps} steps x "
+                                                 f"{scenario.n_uavs} UAV(s)",
+                   estimate=CampaignPlan.size_estimate(runs, len(names), steps, scenario.n_uavs),
+                   advice="ask for fewer runs or a shorter duration").problem()
+    if too_big:
+        raise ConfigError(too_big)
+    if first + runs - 1 > MAX_SEED:
+        raise ConfigError(f"runs = {runs}: the seeds {first} .. {first + runs - 1} go beyond the largest seed "
+                          f"{MAX_SEED}")
     for name in names:   # validates each controller's scenario (tables, duration) before any work
         scenario.replace(controller=name, duration=float(duration))
     return CampaignPlan(scenario=scenario, controllers=tuple(names),

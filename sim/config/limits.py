@@ -19,15 +19,13 @@ positions, by the runner's watch of the plant.
   multiplies the error ``x - u`` by ``1 - Ts / tau``: ``Ts = tau`` (the paper's 0.5 s) is
   deadbeat, beyond it the step overshoots, beyond ``2`` it diverges. A lag with
   ``Ts / tau > 1`` is refused.
-* :func:`nlp_build_estimate`: memory and time to build a CasADi NLP of the NMPC (exact Hessian)
-  from ``horizon x stage_span x n``, fitted to measured builds (the constants below). Above
-  :func:`nlp_memory_limit_gb` (default :data:`DEFAULT_NLP_MEMORY_GB`, environment variable
-  :data:`NLP_MEMORY_ENV`) the scenario is refused before anything is built.
+* :func:`planner_size_problems`: the size and time estimates of the chosen planner's builds,
+  each offered by the planner or backend that allocates (``Backend.size_estimate``, the
+  deadline planner's), held to the limits of :mod:`uavtrack.core.budget` (memory
+  ``UAVTRACK_MAX_NLP_GB``, build time ``UAVTRACK_MAX_BUILD_S``).
 """
 from __future__ import annotations
 
-import math
-import os
 import re
 
 MAX_STEPS = 1_000_000
@@ -40,18 +38,6 @@ MAX_LAG_RATIO = 1.0
 
 NAME_MAX_LENGTH = 100
 _NAME_FORBIDDEN = re.compile(r"[/\\\x00-\x1f\x7f-\x9f]")
-
-DEFAULT_NLP_MEMORY_GB = 4.0
-NLP_MEMORY_ENV = "UAVTRACK_MAX_NLP_GB"
-
-# Fit of the NLP build (CasADi, exact Hessian) to 19 measured sizes, 1-10 UAVs, horizon 9-144,
-# stage_span 1-32: expression nodes of the Hessian of the Lagrangian
-#   nodes = S (a + b n) span / (span + c),   S = horizon * stage_span,
-# peak memory 100 MB + 130 B per node, build time 0.1 s per sample plus 8 us per node.
-_NODES_A, _NODES_B, _NODES_C = 11829.0, 10297.0, 3.43
-_BYTES_PER_NODE = 130.0
-_BASE_MEMORY_GB = 0.1
-_SECONDS_PER_SAMPLE, _SECONDS_PER_NODE = 0.1, 8e-6
 
 
 def name_problem(name: str) -> str | None:
@@ -73,43 +59,6 @@ def lag_ratio_problem(field: str, tau: float, Ts: float) -> str | None:
         return None
     return (f"{field} = {tau!r}: Ts / {field} = {Ts:g} / {tau:g} = {Ts / tau:.3g} > 1; the Euler step of eq. (3) "
             f"overshoots for Ts / tau > 1 and diverges beyond 2, so {field} must be >= Ts = {Ts:g} s")
-
-
-def nlp_build_estimate(n_uavs: int, horizon: int, stage_span: int) -> tuple[float, float]:
-    """(memory in GB, time in s) to build the NMPC's CasADi NLP with its exact Hessian (a fit, +-30 %)."""
-    samples = horizon * stage_span
-    nodes = samples * (_NODES_A + _NODES_B * n_uavs) * stage_span / (stage_span + _NODES_C)
-    memory = _BASE_MEMORY_GB + nodes * _BYTES_PER_NODE / 2**30
-    seconds = samples * _SECONDS_PER_SAMPLE + nodes * _SECONDS_PER_NODE
-    return memory, seconds
-
-
-def nlp_memory_limit_gb() -> float:
-    """The largest estimated NLP build memory accepted (GB): $UAVTRACK_MAX_NLP_GB, default 4."""
-    text = os.environ.get(NLP_MEMORY_ENV, "").strip()
-    if not text:
-        return DEFAULT_NLP_MEMORY_GB
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not (math.isfinite(value) and value > 0):
-        return DEFAULT_NLP_MEMORY_GB
-    return value
-
-
-def nlp_size_problem(n_uavs: int, horizon: int, stage_span: int) -> str | None:
-    """Why an NMPC of this size cannot be built here (one line naming the limit), or None."""
-    memory, seconds = nlp_build_estimate(n_uavs, horizon, stage_span)
-    limit = nlp_memory_limit_gb()
-    if memory <= limit:
-        return None
-    took = f"{seconds / 3600:.1f} h" if seconds >= 3600 else f"{seconds / 60:.0f} min" if seconds >= 120 \
-        else f"{seconds:.0f} s"
-    return (f"[nmpc] horizon = {horizon}, stage_span = {stage_span}: with {n_uavs} UAV(s) building the NLP would "
-            f"take about {memory:.1f} GB of memory and {took} (estimated from horizon x stage_span x n); the limit "
-            f"is {limit:g} GB: shorten the look-ahead, or raise the limit with the environment variable "
-            f"{NLP_MEMORY_ENV}=<GB>")
 
 
 def steps_problem(duration: float, Ts: float) -> str | None:
@@ -155,16 +104,11 @@ def limits_problems(run, fleet, uav_tables, source: str = "") -> list[str]:
 
 
 def planner_size_problems(controller: str, planner_tables, n_uavs: int) -> list[str]:
-    """The NLP size rule (:func:`nlp_size_problem`) for a controller that builds a CasADi NLP."""
-    from ...ocp.backends import available_backends, backend_class
-    from ...ocp.backends.casadi.solvers import CasadiNLPBackend
-    from ...ocp.problem import NMPCSettings
+    """One line per build of ``controller`` whose estimate exceeds a limit (the planner or backend that
+    allocates gives the estimate: its factory's ``size_estimate(tables, n_uavs)``)."""
     from ..planners.registry import controller_entry
 
-    entry = controller_entry(controller)
-    if entry.section != "nmpc" or controller not in available_backends() \
-            or not issubclass(backend_class(controller), CasadiNLPBackend) or n_uavs < 1:
+    estimate = getattr(controller_entry(controller).factory, "size_estimate", None)
+    if estimate is None or n_uavs < 1:
         return []
-    settings = planner_tables.get("nmpc") or NMPCSettings()
-    problem = nlp_size_problem(n_uavs, settings.horizon, settings.stage_span)
-    return [problem] if problem else []
+    return [line for work in estimate(planner_tables, n_uavs) if (line := work.problem()) is not None]

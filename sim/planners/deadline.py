@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 from pydantic import Field, model_validator
 
+from ...core.budget import Work
 from ...core.errors import ConfigError
 from ...core.settings import Settings
 from ...estimation.geometry import wrap_angle
@@ -206,6 +207,20 @@ def make_deadline(context: PlannerContext) -> DeadlineController:
     return DeadlineController(context)
 
 
+def deadline_work(tables, n_uavs: int) -> list[Work]:
+    """The long-range NLP and the close-range backend, each with its estimate."""
+    from .nmpc import nmpc_work
+
+    s = tables.get(SECTION) or DeadlineSettings()
+    long_range = Work(where=f"[deadline] legs = {s.legs}, parts = {s.parts}, fusions = {s.fusions}, "
+                            f"max_iter = {s.max_iter}",
+                      what=f"with {n_uavs} UAV(s) the long-range plan",
+                      estimate=LongRangePlanner.size_estimate(n_uavs, s.parts, s.legs, s.fusions, s.max_iter),
+                      advice="use fewer legs, parts or fusions, or a smaller max_iter")
+    return [long_range, nmpc_work(s.backend, tables.get("nmpc"), n_uavs)]
+
+
+make_deadline.size_estimate = deadline_work
 register_section(SECTION, DeadlineSettings, _check)
 register_controller(SECTION, make_deadline,
                     "plan for the accuracy at a deadline T_f, or the earliest time an accuracy is reached",

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 
+from ...core.budget import Work
 from ...core.errors import ConfigError
 from ...ocp.backends import available_backends, backend_class, backends_supporting, make_backend
 from ...ocp.nmpc_controller import NMPCController
@@ -32,6 +33,15 @@ def _check_options(settings: NMPCSettings, context: PlannerContext):
             yield f"[nmpc.options.{name}] unknown backend {name!r}; known backends: {', '.join(known)}"
 
 
+def nmpc_work(backend: str, settings: NMPCSettings | None, n_uavs: int) -> Work:
+    """The build of ``backend`` for the ``[nmpc]`` problem of ``n_uavs`` UAVs, with its estimate."""
+    s = settings if settings is not None else NMPCSettings()
+    return Work(where=f"[nmpc] horizon = {s.horizon}, stage_span = {s.stage_span}",
+                what=f"with {n_uavs} UAV(s) building the {backend} problem",
+                estimate=backend_class(backend).size_estimate(n_uavs, s, s.backend_options(backend)),
+                advice="shorten the look-ahead")
+
+
 def _factory(backend: str):
     def build(context: PlannerContext) -> NMPCController:
         problem = build_problem(context)
@@ -48,6 +58,11 @@ def _factory(backend: str):
                         "on two of four seeds, nmpc.stage_span = 2 held 90 degrees (docs/reproduction.md)",
                         problem.settings.min_standoff)
         return NMPCController(problem, make_backend(backend, problem, problem.settings.backend_options(backend)))
+
+    def work(tables, n_uavs: int) -> list[Work]:
+        return [nmpc_work(backend, tables.get(SECTION), n_uavs)]
+
+    build.size_estimate = work
     return build
 
 

@@ -58,6 +58,7 @@ from pydantic import Field
 
 from .. import register_backend
 from ..base import Backend, BackendSolution, PlanningInstance, WarmStart
+from ....core.budget import SizeEstimate
 from .codegen import BufferedCall, cached_functions, codegen_default, problem_structure
 from .condensed import CondensedModel
 from .solvers import _first_line, _silenced
@@ -122,6 +123,20 @@ class RTIBackend(Backend):
     supported_constraints = frozenset()
     options_model = RTIOptions
     hard_bounds = True
+
+    # Measured builds of the condensed functions (uncompiled, 2 and 4 UAVs, horizon x stage_span
+    # S = 9 .. 400 samples): time 6.5 s x (S / 100)^2, peak memory 90 MB + 28 MB x (S / 100)^1.8,
+    # both nearly independent of the team size (docs/reliability.md).
+    _SECONDS_AT_100, _TIME_EXPONENT = 6.5, 2.0
+    _BASE_MEMORY_GB, _MEMORY_AT_100_GB, _MEMORY_EXPONENT = 0.09, 0.028, 1.8
+
+    @classmethod
+    def size_estimate(cls, n_uavs: int, settings, options: Mapping[str, Any] | None = None) -> SizeEstimate:
+        """The condensed model's graphs grow with the square of the look-ahead ``horizon x stage_span``."""
+        scale = settings.horizon * settings.stage_span / 100.0
+        return SizeEstimate(memory_gb=cls._BASE_MEMORY_GB + cls._MEMORY_AT_100_GB * scale ** cls._MEMORY_EXPONENT,
+                            seconds=cls._SECONDS_AT_100 * scale ** cls._TIME_EXPONENT,
+                            basis="horizon x stage_span")
 
     def __init__(self, problem: TrackingProblem, options: Mapping[str, Any] | None = None):
         super().__init__(problem, options)

@@ -51,6 +51,7 @@ from .codegen import (BufferedCall, cached_library, codegen_default, generate_c,
                       structure_key)
 from .option_types import check_fatrop_types, check_option_types
 from .transcription import LiftedTranscription
+from ....core.budget import SizeEstimate
 from ....core.errors import ConfigError
 from ....core.interrupts import raise_if_interrupted
 
@@ -70,6 +71,26 @@ class CasadiNLPBackend(Backend):
     option_names = None           # validated against the solver itself
     supported_constraints = _ALL_CONSTRAINTS
     hard_bounds = True
+
+
+    # Fit of the NLP build (CasADi, exact Hessian) to 19 measured sizes, 1-10 UAVs, horizon 9-144,
+    # stage_span 1-32: expression nodes of the Hessian of the Lagrangian
+    #   nodes = S (a + b n) span / (span + c),   S = horizon * stage_span,
+    # peak memory 100 MB + 130 B per node, build time 0.1 s per sample plus 8 us per node (+-30 %).
+    _NODES_A, _NODES_B, _NODES_C = 11829.0, 10297.0, 3.43
+    _BYTES_PER_NODE = 130.0
+    _BASE_MEMORY_GB = 0.1
+    _SECONDS_PER_SAMPLE, _SECONDS_PER_NODE = 0.1, 8e-6
+
+    @classmethod
+    def size_estimate(cls, n_uavs: int, settings, options: Mapping[str, Any] | None = None) -> SizeEstimate:
+        """The lifted NLP with its exact Hessian grows with ``horizon x stage_span x n`` (the fit above)."""
+        span = settings.stage_span
+        samples = settings.horizon * span
+        nodes = samples * (cls._NODES_A + cls._NODES_B * n_uavs) * span / (span + cls._NODES_C)
+        return SizeEstimate(memory_gb=cls._BASE_MEMORY_GB + nodes * cls._BYTES_PER_NODE / 2**30,
+                            seconds=samples * cls._SECONDS_PER_SAMPLE + nodes * cls._SECONDS_PER_NODE,
+                            basis="horizon x stage_span x n")
 
     def __init__(self, problem: TrackingProblem, options: Mapping[str, Any] | None = None):
         super().__init__(problem, options)
