@@ -33,6 +33,7 @@ from ..results.run_result import RunResult
 from ..results.schema import allocate
 from ..results.summary import run_summary
 from ..config.scenario import Scenario, load_scenario
+from ..planners.contained import ControllerGaveUp
 from ..planners.registry import known_controllers, make_controller
 
 
@@ -160,7 +161,11 @@ def run_closed_loop(scenario: Scenario, controller: Controller, *, seed: int | N
         for k in range(K):
             t0 = time.perf_counter()
             x_now = plant.full_state if plans_altitude else plant.uav_state.copy()
-            u_cmd, stats = controller.compute(k * Ts, x_now, est.mean, est.Y.copy())
+            try:
+                u_cmd, stats = controller.compute(k * Ts, x_now, est.mean, est.Y.copy())
+            except ControllerGaveUp as err:   # a contained plug-in that fails every step
+                aborted = (k, f"at t = {k * Ts:g} s (step {k}): {err}")
+                break
             wall = time.perf_counter() - t0
             raise_if_interrupted()   # a solver that turned Ctrl-C into a failed solve: stop, record nothing
             u_cmd = np.asarray(u_cmd, dtype=float)

@@ -24,6 +24,7 @@ its docstring). NMPC backends plug in through ``"uavtrack.backends"`` (see
 from __future__ import annotations
 
 import importlib
+import logging
 from dataclasses import dataclass
 from importlib.metadata import entry_points
 from typing import Any, Callable, Iterable
@@ -38,6 +39,7 @@ from ...ocp.protocol import Controller
 from ...ocp.uav_model import UAVParams, fleet_bounds
 
 ENTRY_POINT_GROUP = "uavtrack.controllers"
+log = logging.getLogger("uavtrack.plugins")
 
 
 @dataclass(frozen=True)
@@ -92,6 +94,7 @@ class ControllerEntry:
     factory: ControllerFactory
     description: str
     section: str | None
+    trusted: bool = False     # comes with the toolkit: built without containment (contained.py)
 
 
 @dataclass(frozen=True)
@@ -135,10 +138,18 @@ def register_controller(name: str, factory: ControllerFactory, description: str 
         raise ValueError(f"controller name {name!r}: must be an identifier (letters, digits, _)")
     if not callable(factory):
         raise TypeError(f"controller {name!r}: factory {factory!r} is not callable")
+    if name in _CONTROLLERS and _CONTROLLERS[name].factory is not factory:
+        raise ValueError(f"controller name {name!r} is taken (by {_origin(_CONTROLLERS[name].factory)}); "
+                         "choose another name, or unregister_controller it first")
     if settings is not None:
         section = section or name
         register_section(section, settings)
-    _CONTROLLERS[name] = ControllerEntry(name, factory, description or _first_doc_line(factory), section)
+    trusted = (getattr(factory, "__module__", "") or "").startswith(__package__ + ".")
+    _CONTROLLERS[name] = ControllerEntry(name, factory, description or _first_doc_line(factory), section, trusted)
+
+
+def _origin(factory: Any) -> str:
+    return f"{getattr(factory, '__module__', '?')}.{getattr(factory, '__qualname__', repr(factory))}"
 
 
 def unregister_controller(name: str) -> None:
@@ -172,15 +183,14 @@ def load_plugins() -> None:
     for ep in entry_points(group=ENTRY_POINT_GROUP):
         try:
             factory = ep.load()
-        except Exception as err:   # a broken plug-in must not break the toolkit
-            import warnings
-            warnings.warn(f"uavtrack: controller plug-in {ep.name!r} ({ep.value}) failed to load: "
-                          f"{type(err).__name__}: {err}", RuntimeWarning, stacklevel=2)
-            continue
-        if ep.name in _CONTROLLERS:
-            continue
-        register_controller(ep.name, factory, getattr(factory, "description", ""),
-                            settings=getattr(factory, "settings", None))
+            if ep.name in _CONTROLLERS:
+                raise ValueError(f"the name is taken by {_origin(_CONTROLLERS[ep.name].factory)}")
+            register_controller(ep.name, factory, getattr(factory, "description", ""),
+                                settings=getattr(factory, "settings", None))
+        except Exception as err:   # a broken plug-in must not break the toolkit: one line, once per process
+            text = (str(err).strip().splitlines() or [""])[0]
+            log.warning(f"uavtrack: controller plug-in {ep.name!r} ({ep.value}) was not loaded: "
+                        f"{type(err).__name__}{': ' + text if text else ''}")
     for provider in _PROVIDERS:
         provider()
 
@@ -210,5 +220,30 @@ def known_sections() -> dict[str, SectionEntry]:
 
 
 def make_controller(name: str, context: PlannerContext) -> Controller:
-    """Build controller ``name`` for ``context`` (its ``settings`` must be the family's table)."""
-    return controller_entry(name).factory(context)
+    """Build controller ``name`` for ``context`` (its ``settings`` must be the family's table).
+
+    The size and time estimate of its build is checked first (ConfigError, one line, beyond a
+    limit of :mod:`uavtrack.core.budget`). A controller that does not come with the toolkit is
+    contained (:class:`~uavtrack.sim.planners.contained.ContainedController`), and a factory of
+    one that raises gives a ConfigError of one line.
+    """
+    entry = controller_entry(name)
+    estimate = getattr(entry.factory, "size_estimate", None)
+    if estimate is not None:
+        tables = {entry.section: context.settings} if entry.section and context.settings is not None else {}
+        for work in estimate(tables, context.n_uavs):
+            problem = work.problem()
+            if problem:
+                raise ConfigError(problem)
+    if entry.trusted:
+        return entry.factory(context)
+    from .contained import ContainedController
+    try:
+        controller = entry.factory(context)
+    except (ConfigError, KeyboardInterrupt):
+        raise
+    except Exception as err:
+        text = (str(err).strip().splitlines() or [""])[0]
+        raise ConfigError(f"controller {name!r}: its factory failed: {type(err).__name__}"
+                          f"{': ' + text if text else ''}") from None
+    return ContainedController(controller, context.control_lower, context.control_upper, context.cruise_controls)

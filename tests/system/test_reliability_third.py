@@ -1,0 +1,256 @@
+"""Issue 26's defects (the third battery), one test or more per row of its table.
+
+Each goes through what a user touches (the command line, ``Scenario``, ``simulate``,
+``plan_campaign``, ``register_controller``) and checks what the issue asks for. The damaged
+compiled-code cache is in tests/system/test_compile_cache.py.
+"""
+from __future__ import annotations
+
+import errno
+import json
+import logging
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings, strategies as st
+
+from uavtrack.core.errors import ConfigError
+from uavtrack.ocp.protocol import ControlStats
+from uavtrack.sim.cli.main import main as cli_main
+from uavtrack.sim.config.scenario import Scenario, load_scenario
+from uavtrack.sim.planners import registry
+from tests.scenario_data import close_range_raw, write_toml
+
+ROOT = Path(__file__).resolve().parents[2]
+TWO_UAVS = ROOT / "examples" / "two_uavs.toml"
+
+
+def cli(capsys, *argv: str) -> tuple[int, list[str], str]:
+    code = cli_main(list(argv))
+    captured = capsys.readouterr()
+    assert "Traceback" not in captured.err, captured.err
+    return code, captured.err.splitlines(), captured.out
+
+
+def _tree(directory: Path) -> dict[str, bytes | None]:
+    return {str(p.relative_to(directory)): (None if p.is_dir() else p.read_bytes())
+            for p in sorted(directory.rglob("*"))}
+
+
+@pytest.fixture
+def limits_env(monkeypatch):
+    for env in ("UAVTRACK_MAX_NLP_GB", "UAVTRACK_MAX_BUILD_S", "UAVTRACK_MAX_CAMPAIGN_GB"):
+        monkeypatch.delenv(env, raising=False)
+
+
+# ================================================ rows 1 and 9: sizes and times
+def test_row1_a_campaign_of_a_billion_runs_is_refused_in_one_line_before_anything_is_allocated(limits_env, capsys,
+                                                                                               tmp_path):
+    from uavtrack.sim.campaign.plan import plan_campaign
+
+    s = load_scenario(TWO_UAVS)
+    with pytest.raises(ConfigError) as err:
+        plan_campaign(s, runs=10**9)
+    line = str(err.value)
+    assert "\n" not in line and "runs = 1000000000" in line and "GB" in line and "the limit is" in line
+    code, lines, _ = cli(capsys, "mc", str(TWO_UAVS), "--runs", "1000000000", "--out", str(tmp_path / "c"))
+    assert code == 2 and len(lines) == 1 and "runs = 1000000000" in lines[0], lines
+    assert not (tmp_path / "c").exists()
+
+
+@pytest.mark.parametrize("controller, tables, words", [
+    ("rti", {"nmpc": {"horizon": 200, "stage_span": 100}}, "building the rti problem"),
+    ("deadline", {"deadline": {"legs": 40, "parts": 400, "fusions": 100, "max_iter": 10000}}, "long-range plan"),
+    ("ipopt", {"nmpc": {"horizon": 200, "stage_span": 100}}, "building the ipopt problem"),
+])
+def test_row9_every_planner_that_allocates_is_held_to_its_estimate_at_load_and_in_the_api(limits_env, controller,
+                                                                                          tables, words):
+    from uavtrack.sim.closed_loop.runner import build_controller
+
+    raw = close_range_raw(2)
+    raw.update(tables)
+    raw["controller"] = {"name": controller}
+    with pytest.raises(ConfigError) as err:
+        Scenario.from_dict(raw)
+    line = str(err.value)
+    assert "\n" not in line and words in line and "the limit is" in line, line
+    raw["controller"] = {"name": "cruise"}       # accepted while cruise flies it ...
+    s = Scenario.from_dict(raw)
+    with pytest.raises(ConfigError, match="the limit is"):
+        build_controller(s, controller)           # ... refused when the API builds the planner
+
+
+def test_row9_the_build_time_limit_refuses_a_long_rti_build_and_can_be_raised(limits_env, monkeypatch):
+    raw = close_range_raw(2)
+    raw["nmpc"] = {"horizon": 120, "stage_span": 11}     # ~3 GB: under the memory limit, 19 min to build
+    raw["controller"] = {"name": "rti"}
+    with pytest.raises(ConfigError, match="to build.*UAVTRACK_MAX_BUILD_S"):
+        Scenario.from_dict(raw)
+    monkeypatch.setenv("UAVTRACK_MAX_BUILD_S", "1e9")
+    monkeypatch.setenv("UAVTRACK_MAX_NLP_GB", "1e9")
+    assert Scenario.from_dict(raw).sections["nmpc"].horizon == 120
+
+
+def test_no_limit_constant_or_backend_class_is_known_to_the_loader():
+    text = (ROOT / "sim" / "config" / "limits.py").read_text()
+    assert "CasadiNLPBackend" not in text and "issubclass" not in text and "_NODES_A" not in text
+
+
+@settings(max_examples=40, deadline=None, derandomize=True, database=None)
+@given(horizon=st.integers(1, 200), span=st.integers(1, 100), n=st.integers(1, 6),
+       backend=st.sampled_from(["ipopt", "sqpmethod", "fatrop", "rti"]))
+def test_property_near_the_limit_the_refusal_follows_the_estimate_exactly(horizon, span, n, backend):
+    """For random sizes on both sides of the limit, a scenario loads exactly when its estimate is
+    within the limits, and a refusal is one line quoting the limit."""
+    from uavtrack.core import budget
+    from uavtrack.ocp.backends import backend_class
+    from uavtrack.ocp.problem import NMPCSettings
+
+    est = backend_class(backend).size_estimate(n, NMPCSettings(horizon=horizon, stage_span=span))
+    raw = close_range_raw(1)
+    raw["uav"] = [dict(raw["uav"][0], initial_state=[float(1000 * i), 0.0, 0.0, 100.0, 0.0]) for i in range(n)]
+    raw["nmpc"] = {"horizon": horizon, "stage_span": span}
+    raw["controller"] = {"name": backend}
+    within = est.memory_gb <= budget.memory_limit_gb() and est.seconds <= budget.time_limit_s()
+    try:
+        Scenario.from_dict(raw)
+        assert within, est
+    except ConfigError as err:
+        line = str(err)
+        assert not within and "\n" not in line and "the limit is" in line, (est, line)
+
+
+@settings(max_examples=30, deadline=None, derandomize=True, database=None)
+@given(runs=st.integers(1, 10**10), steps=st.integers(1, 10**6), n=st.integers(1, 20), controllers=st.integers(1, 5))
+def test_property_campaign_estimates_near_the_limit(runs, steps, n, controllers):
+    from uavtrack.core import budget
+    from uavtrack.sim.campaign.plan import CampaignPlan
+
+    est = CampaignPlan.size_estimate(runs, controllers, steps, n)
+    work = budget.Work("runs = 1", "x", est, "ask for less")
+    refused = work.problem()
+    over = est.memory_gb > budget.memory_limit_gb() or est.disk_gb > budget.disk_limit_gb()
+    assert (refused is not None) == over
+    assert refused is None or ("\n" not in refused and "the limit is" in refused)
+
+
+# ==================================================== rows 6, 13, 16: plug-ins
+class _Plugin:
+    name = "hostile"
+
+    def __init__(self, context, behaviour):
+        self.n, self.behaviour, self.cruise = context.n_uavs, behaviour, context.cruise_controls
+
+    def reset(self):
+        pass
+
+    def describe(self):
+        return {"name": self.name}
+
+    def compute(self, t, uav_state, target_mean, target_information):
+        k = int(round(t / 0.5))
+        return self.behaviour(k, self)
+
+
+@pytest.fixture
+def plugin():
+    names = []
+
+    def register(behaviour, name="hostile"):
+        registry.register_controller(name, lambda context: _Plugin(context, behaviour))
+        names.append(name)
+        return name
+
+    yield register
+    for name in names:
+        registry.unregister_controller(name)
+
+
+def _fly(name, duration=10.0):
+    from uavtrack.sim.closed_loop.runner import simulate
+
+    return simulate(Scenario.from_dict(close_range_raw(2)), name, duration=duration)
+
+
+def _ok(k, p):
+    return p.cruise.copy(), ControlStats()
+
+
+BEHAVIOURS = {
+    "raises": lambda k, p: (_ for _ in ()).throw(RuntimeError("plug-in bug")) if k == 3 else _ok(k, p),
+    "none_stats": lambda k, p: (p.cruise.copy(), None) if k == 3 else _ok(k, p),
+    "string": lambda k, p: ("fly north", ControlStats()) if k == 3 else _ok(k, p),
+    "complex": lambda k, p: (p.cruise.astype(complex) + 1j, ControlStats()) if k == 3 else _ok(k, p),
+    "not_a_tuple": lambda k, p: None if k == 3 else _ok(k, p),
+}
+
+
+@pytest.mark.parametrize("kind", sorted(BEHAVIOURS))
+def test_row6_a_plugin_that_misbehaves_once_flies_cruise_that_step_recorded_as_invalid_command(plugin, kind):
+    result = _fly(plugin(BEHAVIOURS[kind]))
+    status = result.arrays["solver_status"]
+    assert status[3].startswith("invalid_command"), status[3]
+    assert not result.arrays["solver_success"][3] and result.arrays["fallback"][3]
+    assert all(s == "ok" for i, s in enumerate(status) if i != 3)
+    np.testing.assert_array_equal(result.arrays["control_cmd"][3], result.arrays["control_cmd"][2])   # cruise
+
+
+def test_row6_a_plugin_failing_every_step_ends_the_run_aborted_with_the_steps_flown_saved(plugin, capsys, tmp_path):
+    raw = close_range_raw(2)
+    raw["controller"] = {"name": plugin(lambda k, p: (_ for _ in ()).throw(ValueError("always")))}
+    scenario = write_toml(tmp_path / "s.toml", raw)
+    code, lines, _ = cli(capsys, "run", str(scenario), "--out", str(tmp_path / "o"), "--quiet")
+    assert code == 1 and len(lines) == 1 and "failed 20 steps in a row" in lines[0], lines
+    meta = json.loads((tmp_path / "o" / "meta.json").read_text())
+    assert "failed 20 steps in a row" in meta["aborted"] and meta["steps"] == 19
+
+
+def test_row6_a_factory_that_raises_is_one_line(capsys, tmp_path):
+    def factory(context):
+        raise KeyError("missing")
+    registry.register_controller("broken_factory", factory)
+    try:
+        code, lines, _ = cli(capsys, "run", str(TWO_UAVS), "--controller", "broken_factory", "--out",
+                             str(tmp_path / "o"), "--quiet")
+    finally:
+        registry.unregister_controller("broken_factory")
+    assert code == 2 and len(lines) == 1 and "its factory failed: KeyError" in lines[0], lines
+    assert not (tmp_path / "o").exists()
+
+
+def test_row13_out_of_bound_commands_are_recorded_as_bound_violation_and_clipped(plugin):
+    def wild(k, p):
+        u = p.cruise.copy()
+        if k == 2:
+            u[0] = [1e6, -50.0]
+        return u, ControlStats()
+    result = _fly(plugin(wild))
+    a = result.arrays
+    assert a["solver_status"][2].startswith("bound_violation") and a["fallback"][2] and not a["solver_success"][2]
+    assert a["control_cmd"][2][0].tolist() == [110.0, -0.35] or np.all(np.abs(a["control_cmd"][2]) < 1e6)
+    assert a["solver_status"][1] == "ok"
+
+
+def test_row16_registering_a_name_that_exists_is_refused():
+    with pytest.raises(ValueError, match="'rti' is taken"):
+        registry.register_controller("rti", lambda context: None)
+    assert registry.controller_entry("rti").trusted
+
+
+def test_row14_a_broken_entry_point_is_one_line_once(monkeypatch, caplog):
+    class EP:
+        name, value, group = "broken", "nowhere:make", "uavtrack.controllers"
+
+        def load(self):
+            raise ImportError("No module named 'nowhere'")
+
+    monkeypatch.setattr(registry, "_loaded", False)
+    monkeypatch.setattr(registry, "entry_points", lambda group: [EP()])
+    with caplog.at_level(logging.WARNING, logger="uavtrack.plugins"):
+        registry.known_controllers()
+        registry.known_controllers()
+    lines = [r.getMessage() for r in caplog.records if r.name == "uavtrack.plugins"]
+    assert len(lines) == 1 and "'broken'" in lines[0] and "\n" not in lines[0], lines
