@@ -38,6 +38,7 @@ from .manifest import (RunSummary, _check_usable, _directory_lock, create_direct
                                             load_verified_run, planned_manifest, remove_created, write_manifest)
 from .plan import CAMPAIGN_FILE, CampaignError, CampaignPlan, RunTask, _as_count
 from ..config.scenario import Scenario
+from ..results.io import WriteError
 from ..results.run_result import ResultsError, RunResult
 
 # Times the scheduler of a local cluster reschedules a task whose worker died
@@ -337,9 +338,9 @@ def run_campaign(plan: CampaignPlan, directory: str | Path, *, workers: int | No
 
 
 def _undo_manifest(path: Path, before: bytes | None) -> None:
-    from ..results.io import atomic_write_bytes
+    from ..results.io import StorageError, atomic_write_bytes
 
-    with contextlib.suppress(OSError):
+    with contextlib.suppress(OSError, StorageError):
         if before is None:
             path.unlink(missing_ok=True)
         elif not path.exists() or path.read_bytes() != before:
@@ -384,6 +385,8 @@ def _execute(plan: CampaignPlan, out: Path, todo: list[RunTask], client: Any,
                     with deferred_interrupts():   # saved and counted, or neither: the manifest stays if it is
                         result.save(out / task.relative_dir, force=True)
                         outcome.saved += 1
+                except WriteError:            # the disk is full or read-only: no later run can be saved
+                    raise
                 except ResultsError as err:   # e.g. a foreign file in that run's directory
                     outcome.failed.append((task, str(err)))
                 else:

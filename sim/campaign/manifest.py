@@ -23,7 +23,7 @@ from typing import Any, Iterator
 
 from .plan import (CAMPAIGN_FILE, CAMPAIGN_KIND, CAMPAIGN_SCHEMA_VERSION, RUNS_DIR, CampaignError,
                                         CampaignPlan, RunTask, _hashed_scenario, config_hash_of_dict)
-from ..results.io import FILE_MODE, atomic_write_json, make_dirs, remove_empty_dirs
+from ..results.io import FILE_MODE, atomic_write_json, make_dirs, remove_empty_dirs, write_error
 from ..results.run_result import ResultsError, RunResult
 
 LOCK_FILE = ".campaign.lock"
@@ -177,7 +177,7 @@ def _directory_lock(directory: Path) -> Iterator[None]:
             with contextlib.suppress(OSError):
                 os.chmod(fd, FILE_MODE)   # the toolkit's one file mode, whatever the umask
         except OSError as err:
-            raise CampaignError(f"{directory}: cannot create its lock file ({err.strerror or err})") from None
+            raise write_error(err, directory / LOCK_FILE, "the campaign's lock file") from None
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
@@ -208,7 +208,7 @@ def create_directory(directory: Path) -> list[Path]:
     try:
         created = make_dirs(directory)
     except OSError as err:
-        raise CampaignError(f"{directory}: cannot create the campaign directory ({err.strerror or err})") from None
+        raise write_error(err, directory, "the campaign directory") from None
     return created if created and created[-1] == directory else []
 
 

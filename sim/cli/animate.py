@@ -9,12 +9,14 @@ def _cmd_animate(args: argparse.Namespace) -> int:
     from ..report.animation import ANIMATION_DPI, animate_run, check_animation_format
     from ..report.style import check_dpi
 
-    check_animation_format(args.format)
+    if args.format is not None:
+        check_animation_format(args.format)
     dpi = check_dpi(ANIMATION_DPI if args.dpi is None else args.dpi)
     for option, value, lo, hi in (("--fps", args.fps, 1, 60), ("--max-frames", args.max_frames, 2, 100000)):
         if not isinstance(value, int) or not lo <= value <= hi:
             raise ConfigError(f"{option} {value!r}: must be a whole number from {lo} to {hi}")
-    path = animate_run(args.run_dir, args.out, args.format, fps=args.fps, dpi=dpi, max_frames=args.max_frames)
+    path = animate_run(args.run_dir, args.out, args.format, fps=args.fps, dpi=dpi, max_frames=args.max_frames,
+                       force=args.force)
     print(f"animation {path}")
     return 0
 
@@ -33,7 +35,8 @@ def add_parser(subparsers) -> None:
     p.add_argument("run_dir", metavar="DIR", help="results directory written by 'uavtrack run'")
     p.add_argument("--out", metavar="PATH",
                    help="file to write, or a directory for animation.<format> (default: DIR/animation.<format>)")
-    p.add_argument("--format", default="gif", metavar="FORMAT", help="gif or mp4 (default: gif)")
+    p.add_argument("--format", metavar="FORMAT", help="gif or mp4 (default: the suffix of --out, else gif)")
+    p.add_argument("--force", action="store_true", help="replace an existing animation file")
     p.add_argument("--fps", type=_number, default=DEFAULT_FPS, help=f"frames per second (default: {DEFAULT_FPS})")
     p.add_argument("--max-frames", type=_number, default=DEFAULT_MAX_FRAMES, metavar="N",
                    help=f"at most N frames, evenly spaced over the run (default: {DEFAULT_MAX_FRAMES})")

@@ -42,7 +42,7 @@ import numpy as np
 
 from ...core.errors import ConfigError
 from ..config.examples import examples_dir
-from ..results.io import atomic_write_json
+from ..results.io import atomic_write_json, probe_writable
 
 _SCENARIOS = {2: "two_uavs.toml", 3: "three_uavs.toml", 4: "four_uavs.toml", 5: "five_uavs.toml",
               10: "ten_uavs.toml", 20: "twenty_uavs.toml"}
@@ -463,6 +463,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             why = f"{home} is not a writable directory"
         if why:
             raise UserError(f"--out {out}: cannot be written, {why}; choose another file")
+        probe_writable(home, "the benchmark results")   # a file can really be made there (not /proc)
     examples = Path(args.examples)
     if not examples.is_dir():
         raise UserError(f"--examples {examples}: not a directory")

@@ -18,7 +18,7 @@ from pathlib import Path
 from ...core.errors import ConfigError
 from ...core.interrupts import Interrupted, deferred_interrupts, handle_interrupts
 from ...core.progress import plural
-from ..results.io import StorageError
+from ..results.io import ENVIRONMENT_ERRNOS, StorageError, WriteError, probe_writable, write_error
 from ..results.run_result import check_replaceable
 from ..results.summary import summary_lines
 
@@ -121,8 +121,7 @@ def _check_output(out: Path, force: bool) -> None:
         probe = probe.parent
     if not probe.is_dir():
         raise UserError(f"{out}: cannot be created, {probe} is not a directory")
-    if not os.access(probe, os.W_OK):
-        raise UserError(f"{out}: cannot write to {probe}")
+    probe_writable(probe, "the run")   # a full or read-only disk, or no permission: exit 1 before any work
 
 
 def _cmd_controllers(args: argparse.Namespace) -> int:
@@ -230,9 +229,17 @@ def main(argv: list[str] | None = None) -> int:
                     argcomplete.autocomplete(parser)
             args = parser.parse_args(argv)
             return int(args.func(args) or 0)
+        except WriteError as err:        # the disk, a quota or permissions: the environment's, exit 1
+            print(f"uavtrack: error: {err}", file=sys.stderr)
+            return 1
         except (ConfigError, StorageError, UserError) as err:
             print(f"uavtrack: error: {err}", file=sys.stderr)
             return 2
+        except OSError as err:
+            if err.errno not in ENVIRONMENT_ERRNOS:
+                raise
+            print(f"uavtrack: error: {write_error(err, err.filename or '?')}", file=sys.stderr)
+            return 1
         except RunFailed as err:
             print(f"uavtrack: error: {err}", file=sys.stderr)
             return 1

@@ -32,7 +32,7 @@ from ...estimation.geometry import los_angles_to_first
 from ...estimation.target_model import POSITION_INDEX
 from .figures import _map_scale, uav_labels
 from .style import (ESTIMATE_COLOR, STYLE, TARGET_COLOR, check_dpi, colors, new_figure)
-from ..results.io import FILE_MODE, make_dirs
+from ..results.io import FILE_MODE, make_dirs, probe_writable, remove_empty_dirs, write_error
 
 from .animation_defaults import ANIMATION_DPI, ANIMATION_FORMATS, DEFAULT_FPS, DEFAULT_MAX_FRAMES  # noqa: E402
 
@@ -234,17 +234,18 @@ def _write_gif(drawing: "_Frames", frames: np.ndarray, path: str, fps: int) -> N
                    duration=int(round(1000 / fps)), optimize=True)
 
 
-def animate_run(run, out: str | Path | None = None, fmt: str = "gif", *, fps: int = DEFAULT_FPS,
+def animate_run(run, out: str | Path | None = None, fmt: str | None = None, *, fps: int = DEFAULT_FPS,
                 dpi: int = ANIMATION_DPI, max_frames: int = DEFAULT_MAX_FRAMES,
-                labels: Sequence[str] | None = None) -> Path:
+                labels: Sequence[str] | None = None, force: bool = False) -> Path:
     """Render a run as an animation; returns the written file.
 
     Parameters
     ----------
     run : a results directory, or a :class:`~uavtrack.sim.results.run_result.RunResult`.
-    out : the file to write (its suffix is set to ``fmt``), or a directory (the file is
+    out : the file to write (its suffix, if any, must be ``.<fmt>``), or a directory (the file is
         ``animation.<fmt>`` in it); default: the run directory (required for a run in memory).
-    fmt : ``"gif"`` (pillow) or ``"mp4"`` (ffmpeg on the PATH, or from ``uavtrack[video]``).
+    fmt : ``"gif"`` (pillow) or ``"mp4"`` (ffmpeg on the PATH, or from ``uavtrack[video]``);
+        default: the suffix of ``out``, else gif.
     fps : frames per second of the file.
     dpi : resolution of the frames (the frame is 11 x 5.5 in; 30 to 1200).
     max_frames : at most this many frames, evenly spaced over the run (first and last
@@ -254,14 +255,22 @@ def animate_run(run, out: str | Path | None = None, fmt: str = "gif", *, fps: in
     ------
     ConfigError : an unknown format, a bad ``dpi``, ``fps`` or ``max_frames`` (one line naming
         the allowed values); MissingDependency: ``mp4`` without ffmpeg; ResultsError: a damaged
-        run directory. Nothing is written in any of these cases.
+        run directory, or a file at the target without ``force``; WriteError: the disk or the
+        permissions refused the file. Nothing is written in any of these cases.
+    force : replace an existing file (never a directory).
     """
     from matplotlib import animation
 
     from ...core.errors import ConfigError
     from ..results.run_result import ResultsError, RunResult
 
+    suffix = Path(out).suffix.lower() if out is not None and not Path(out).is_dir() else ""
+    if fmt is None:
+        fmt = suffix[1:] if suffix else "gif"
     fmt = check_animation_format(fmt, "format")
+    if suffix and suffix != f".{fmt}":
+        raise ConfigError(f"out {out}: its suffix {suffix} does not match the format {fmt}; name the file "
+                          f"{Path(out).stem}.{fmt}, or ask for format {suffix[1:]}")
     dpi = check_dpi(dpi, "dpi")
     if isinstance(fps, bool) or not isinstance(fps, int) or not 1 <= fps <= 60:
         raise ConfigError(f"fps {fps!r}: must be a whole number of frames per second from 1 to 60")
@@ -286,6 +295,11 @@ def animate_run(run, out: str | Path | None = None, fmt: str = "gif", *, fps: in
         target = target.with_suffix(f".{fmt}")
     if target.parent.exists() and not target.parent.is_dir():
         raise ResultsError(f"{target.parent}: exists and is not a directory")
+    if target.is_symlink() or (target.exists() and not target.is_file()):
+        raise ResultsError(f"{target}: exists and is not a regular file; refusing to replace it")
+    if target.exists() and not force:
+        raise ResultsError(f"{target}: already exists; use --force (force=True) to replace it, or choose another --out")
+    probe_writable(target.parent, "the animation")
 
     frames = frame_indices(result.arrays["t"].shape[0], max_frames)
     rc = dict(STYLE)
@@ -295,10 +309,14 @@ def animate_run(run, out: str | Path | None = None, fmt: str = "gif", *, fps: in
         drawing = _Frames(result, labels, title)
         drawing.fig.set_dpi(dpi)
         try:
-            make_dirs(target.parent)
+            created = make_dirs(target.parent)
         except OSError as err:
-            raise ResultsError(f"{target.parent}: cannot create it ({err.strerror or err})") from None
-        fd, tmp = tempfile.mkstemp(prefix=f".{target.stem}.tmp-", suffix=target.suffix, dir=target.parent)
+            raise write_error(err, target, "the animation") from None
+        try:
+            fd, tmp = tempfile.mkstemp(prefix=f".{target.stem}.tmp-", suffix=target.suffix, dir=target.parent)
+        except OSError as err:
+            remove_empty_dirs(created)
+            raise write_error(err, target, "the animation") from None
         os.close(fd)
         try:
             # Lay the panels out once, on the last frame's labels, then keep them fixed: a layout
@@ -316,8 +334,11 @@ def animate_run(run, out: str | Path | None = None, fmt: str = "gif", *, fps: in
                         writer.grab_frame()
             os.chmod(tmp, FILE_MODE)
             os.replace(tmp, target)
-        except BaseException:
+        except BaseException as err:
             with contextlib.suppress(OSError):
                 os.unlink(tmp)
+            remove_empty_dirs(created)
+            if isinstance(err, OSError):
+                raise write_error(err, target, "the animation") from None
             raise
     return target

@@ -63,7 +63,7 @@ from ..campaign.manifest import load_verified_run, manifest_tasks, read_manifest
 from .figures import band_figure
 from .time_to_accuracy import accuracy_statistics, run_row
 from .style import DEFAULT_DPI, check_dpi, figure_bytes, parse_formats
-from ..results.io import atomic_write_bytes, make_dirs, strict_json
+from ..results.io import strict_json, write_files
 from ..results.run_result import ResultsError
 from ..results.summary import time_stats_ms
 from ...estimation.geometry import pairwise_los_angles
@@ -552,15 +552,7 @@ def _write_files(dest: Path, summary: dict[str, Any], csv_text: str,
     except (ValueError, ArithmeticError) as err:
         text = str(err).splitlines()[0] if str(err) else type(err).__name__
         raise ResultsError(f"{dest}: the campaign's statistics cannot be drawn ({type(err).__name__}: {text})") from None
-    try:
-        make_dirs(dest)
-    except OSError as err:
-        raise ResultsError(f"{dest}: cannot write the report here ({err.strerror or err})") from None
-    written = []
-    for fname, data in files.items():
-        atomic_write_bytes(dest / fname, data)
-        written.append(dest / fname)
-    return written
+    return write_files(dest, files, "the report")
 
 
 def write_report(directory: str | Path, out: str | Path | None = None, *,

@@ -585,7 +585,7 @@ def plot_run(run, out_dir: str | Path | None = None, formats: Sequence[str] | st
     ResultsError : the run is missing, incomplete or its stored scenario cannot be read (one line).
     Nothing is written in either case.
     """
-    from ..results.io import atomic_write_bytes, make_dirs
+    from ..results.io import write_files
     from ..results.run_result import ResultsError, RunResult
 
     formats = parse_formats(formats, "formats" if not isinstance(formats, str) else "--format")
@@ -609,15 +609,5 @@ def plot_run(run, out_dir: str | Path | None = None, formats: Sequence[str] | st
     except (ValueError, TypeError, IndexError, ArithmeticError, np.linalg.LinAlgError) as err:
         text = str(err).splitlines()[0] if str(err) else type(err).__name__
         raise ResultsError(f"{where}: its arrays cannot be drawn ({type(err).__name__}: {text})") from None
-    try:
-        make_dirs(out)
-    except OSError as err:
-        raise ResultsError(f"{out}: cannot create the figure directory: {err.strerror or err}") from None
-    paths = []
-    try:
-        for name in figures:
-            for fmt in formats:
-                paths.append(atomic_write_bytes(out / f"{name}.{fmt}", images[(name, fmt)]))
-    except OSError as err:
-        raise ResultsError(f"{out}: cannot write figures: {err.strerror or err}") from None
-    return paths
+    return write_files(out, {f"{name}.{fmt}": images[(name, fmt)] for name in figures for fmt in formats},
+                       "the figures")

@@ -27,7 +27,7 @@ import numpy as np
 from ...core.optional import require
 from ...estimation.metrics import position_error
 from ...estimation.target_model import POSITION_INDEX
-from .io import atomic_write_bytes, make_dirs, strict_json
+from .io import strict_json, write_files
 from .schema import LABELS, spec_of
 
 EXPORT_FORMATS = ("csv", "netcdf")
@@ -338,8 +338,4 @@ def export_run(directory: str | Path, fmt: str, out: str | Path | None = None) -
                  UAV_CSV: columns_csv(uav_columns(result)).encode()}
     else:
         files = {NETCDF_FILE: _netcdf_bytes(result, dest / NETCDF_FILE)}
-    try:
-        make_dirs(dest)
-        return [atomic_write_bytes(dest / name, data) for name, data in files.items()]
-    except OSError as err:
-        raise ResultsError(f"{dest}: cannot write the export here ({err.strerror or err})") from None
+    return write_files(dest, files, "the export")

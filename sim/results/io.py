@@ -8,6 +8,7 @@ and directories made here 0755, whatever the process umask would give a temporar
 from __future__ import annotations
 
 import contextlib
+import errno
 import io
 import json
 import math
@@ -27,6 +28,76 @@ MAX_HEADER_BYTES = 1 << 16
 
 class StorageError(ValueError):
     """A file cannot be written or read. ``str(err)`` is one line."""
+
+
+class WriteError(StorageError):
+    """The environment refused a write (a full disk or quota, a read-only file system, no permission):
+    not the user's mistake in the request (the command line exits 1). ``str(err)`` is one line."""
+
+
+ENVIRONMENT_ERRNOS = frozenset({errno.ENOSPC, errno.EROFS, errno.EACCES, errno.EPERM, errno.EDQUOT, errno.EIO,
+                                errno.EFBIG})
+"""Errors the environment causes (disk, quota, permissions); the command line reports any that
+escapes a writer in one line with exit status 1."""
+
+
+def write_error(err: OSError, path: Path | str, what: str = "") -> WriteError:
+    """One line for an OSError met while writing ``what`` to ``path``: ``PATH: cannot write the report:
+    No space left on device (ENOSPC); nothing was written``."""
+    name = errno.errorcode.get(err.errno or 0)
+    reason = err.strerror or str(err) or type(err).__name__
+    return WriteError(f"{path}: cannot write{' ' + what if what else ''}: {reason}{f' ({name})' if name else ''}; "
+                      "nothing was written")
+
+
+def probe_writable(directory: Path | str, what: str = "") -> None:
+    """WriteError unless a file can be created in ``directory`` or, if it does not exist yet, in the
+    nearest directory above it that does (the file is removed again)."""
+    d = Path(directory).absolute()
+    while not d.exists() and d.parent != d:
+        d = d.parent
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=".uavtrack-probe-", dir=d)
+    except OSError as err:
+        raise write_error(err, d, what) from None
+    os.close(fd)
+    with contextlib.suppress(OSError):
+        os.unlink(tmp)
+
+
+def write_files(dest: Path | str, files: dict[str, bytes], what: str = "") -> list[Path]:
+    """Write every file of ``files`` (name -> bytes) into ``dest``, all or nothing.
+
+    ``dest`` and missing parents are created (mode 0755). Every file is first written beside its
+    final name, then all are renamed into place. When a write fails (WriteError, one line),
+    the temporary files and the directories this call created are removed again; files that
+    were there before stay as they were.
+    """
+    dest = Path(dest)
+    try:
+        created = make_dirs(dest)
+    except OSError as err:
+        raise write_error(err, dest, what) from None
+    temps: list[tuple[str, Path]] = []
+    try:
+        try:
+            for name, data in files.items():
+                fd, tmp = tempfile.mkstemp(prefix=f".{name}.tmp-", dir=dest)
+                temps.append((name, Path(tmp)))
+                with os.fdopen(fd, "wb") as fh:
+                    fh.write(data)
+                os.chmod(tmp, FILE_MODE)
+            for name, tmp in temps:
+                os.replace(tmp, dest / name)
+        except OSError as err:
+            raise write_error(err, dest, what) from None
+    except BaseException:
+        for _, tmp in temps:
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
+        remove_empty_dirs(created)
+        raise
+    return [dest / name for name in files]
 
 
 def make_dirs(path: Path) -> list[Path]:
@@ -69,17 +140,23 @@ def remove_empty_dirs(created: list[Path]) -> None:
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> Path:
-    """Write ``data`` to ``path`` atomically (temporary file + rename), mode 0644."""
+    """Write ``data`` to ``path`` atomically (temporary file + rename), mode 0644; WriteError (one line)
+    if the environment refuses, with nothing left behind."""
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.tmp-", dir=path.parent)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.tmp-", dir=path.parent)
+    except OSError as err:
+        raise write_error(err, path) from None
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
         os.chmod(tmp, FILE_MODE)
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as err:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
+        if isinstance(err, OSError):
+            raise write_error(err, path) from None
         raise
     return path
 

@@ -46,7 +46,8 @@ from typing import Any
 
 import numpy as np
 
-from .io import DIR_MODE, FILE_MODE, StorageError, make_dirs, npz_bytes, read_npz, strict_json
+from .io import (DIR_MODE, FILE_MODE, StorageError, make_dirs, npz_bytes, read_npz, remove_empty_dirs, strict_json,
+                 write_error)
 from .schema import (REQUIRED, RESULTS_FILE, TIMING_FILE, TIMING_KEYS, SchemaError,
                                          check_arrays)
 from .summary import run_summary
@@ -130,11 +131,15 @@ class RunResult:
         if "aborted" in self.meta and not isinstance(self.meta["aborted"], str):
             raise ResultsError(f"{out}: meta['aborted'] must be a one-line reason (str)")
         try:
-            make_dirs(parent)
+            created = make_dirs(parent)
+        except OSError as err:
+            raise write_error(err, out, "the run") from None
+        try:
             tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}{_TMP_MARK}", dir=parent))
             tmp.chmod(DIR_MODE)   # mkdtemp makes it private (0700); a run directory is for sharing
         except OSError as err:
-            raise ResultsError(f"{out}: cannot write here: {err.strerror or err}") from None
+            remove_empty_dirs(created)
+            raise write_error(err, out, "the run") from None
         lock = _lock_directory(tmp)
         try:
             det = {k: v for k, v in self.arrays.items() if k not in TIMING_KEYS}
@@ -146,13 +151,17 @@ class RunResult:
                          (META_FILE, (strict_json(meta, indent=2, sort_keys=True) + "\n").encode()))
             except (StorageError, TypeError) as err:
                 raise ResultsError(f"{out}: {err}") from None
-            for name, data in files:
-                (tmp / name).write_bytes(data)
-                (tmp / name).chmod(FILE_MODE)
+            try:
+                for name, data in files:
+                    (tmp / name).write_bytes(data)
+                    (tmp / name).chmod(FILE_MODE)
+            except OSError as err:
+                raise write_error(err, out, "the run") from None
             with deferred_interrupts():
                 _swap_in(tmp, out)
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
+            remove_empty_dirs(created)
             raise
         finally:
             _unlock(lock)
