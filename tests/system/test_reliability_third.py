@@ -254,3 +254,113 @@ def test_row14_a_broken_entry_point_is_one_line_once(monkeypatch, caplog):
         registry.known_controllers()
     lines = [r.getMessage() for r in caplog.records if r.name == "uavtrack.plugins"]
     assert len(lines) == 1 and "'broken'" in lines[0] and "\n" not in lines[0], lines
+
+
+# ======================================== rows 3, 7, 10: full and read-only disks
+DISK_ERRORS = [errno.ENOSPC, errno.EROFS, errno.EACCES, errno.EDQUOT]
+
+
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("small") / "run"
+    assert cli_main(["run", str(TWO_UAVS), "--controller", "cruise", "--duration", "5", "--out", str(out),
+                     "--quiet"]) == 0
+    return out
+
+
+@pytest.fixture(scope="module")
+def small_campaign(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("camp") / "c"
+    assert cli_main(["mc", str(TWO_UAVS), "--controller", "cruise", "--runs", "1", "--duration", "5",
+                     "--workers", "1", "--out", str(out), "--quiet"]) == 0
+    return out
+
+
+def _refuse_writes_below(monkeypatch, root: Path, code: int) -> None:
+    """Every file write below ``root`` fails with ``code`` (as on a full or read-only disk)."""
+    import pathlib
+
+    import uavtrack.sim.results.io as io_mod
+
+    real_write_bytes, real_fdopen = pathlib.Path.write_bytes, os.fdopen
+
+    def write_bytes(self, data):
+        if str(self).startswith(str(root)):
+            raise OSError(code, os.strerror(code), str(self))
+        return real_write_bytes(self, data)
+
+    class Failing:
+        def __init__(self, fh):
+            self.fh = fh
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            self.fh.close()
+
+        def write(self, data):
+            raise OSError(code, os.strerror(code))
+
+    class OsProxy:
+        def __getattr__(self, name):
+            return getattr(os, name)
+
+        @staticmethod
+        def fdopen(fd, *args, **kwargs):
+            return Failing(real_fdopen(fd, *args, **kwargs))
+
+    monkeypatch.setattr(pathlib.Path, "write_bytes", write_bytes)
+    monkeypatch.setattr(io_mod, "os", OsProxy())
+
+
+@pytest.mark.parametrize("code", DISK_ERRORS)
+@pytest.mark.parametrize("command", ["run", "mc", "report", "export", "plot", "animate"])
+def test_row3_every_writer_meets_a_failing_disk_with_one_line_exit_1_and_nothing_partial(
+        command, code, tmp_path, capsys, monkeypatch, small_run, small_campaign):
+    import uavtrack.sim.report.animation as animation
+
+    target = tmp_path / "deep" / "out"
+    argv = {"run": ["run", str(TWO_UAVS), "--controller", "cruise", "--duration", "5", "--out", str(target),
+                    "--quiet"],
+            "mc": ["mc", str(TWO_UAVS), "--controller", "cruise", "--runs", "1", "--duration", "5", "--workers",
+                   "1", "--out", str(target), "--quiet"],
+            "report": ["report", str(small_campaign), "--out", str(target)],
+            "export": ["export", str(small_run), "--format", "csv", "--out", str(target)],
+            "plot": ["plot", str(small_run), "--out", str(target)],
+            "animate": ["animate", str(small_run), "--out", str(target / "a.gif"), "--max-frames", "3"]}[command]
+    _refuse_writes_below(monkeypatch, tmp_path, code)
+
+    def failing_gif(drawing, frames, path, fps):
+        raise OSError(code, os.strerror(code), path)
+    monkeypatch.setattr(animation, "_write_gif", failing_gif)
+    before = _tree(tmp_path)
+    code_, lines, _ = cli(capsys, *argv)
+    assert code_ == 1, lines
+    assert len(lines) == 1 and errno.errorcode[code] in lines[0] and "nothing was written" in lines[0], lines
+    assert _tree(tmp_path) == before
+
+
+def test_row7_bench_and_animate_refuse_an_unwritable_target_before_any_work(capsys, tmp_path, small_run,
+                                                                            monkeypatch):
+    import uavtrack.sim.cli.bench as bench
+
+    monkeypatch.setattr(bench, "run_bench", lambda *a, **k: pytest.fail("the benchmark ran"))
+    code, lines, _ = cli(capsys, "bench", "--out", "/proc/x.json", "--steps", "1", "--backends", "cruise",
+                         "--uavs", "2")
+    assert code == 1 and len(lines) == 1 and "/proc" in lines[0], lines
+    code, lines, _ = cli(capsys, "animate", str(small_run), "--out", "/proc/x.gif")
+    assert code == 1 and len(lines) == 1 and "/proc" in lines[0], lines
+
+
+def test_row10_animate_keeps_an_existing_file_without_force_and_refuses_a_contradicting_suffix(capsys, tmp_path,
+                                                                                              small_run):
+    mine = tmp_path / "existing.gif"
+    mine.write_bytes(b"the user's own file")
+    code, lines, _ = cli(capsys, "animate", str(small_run), "--out", str(mine), "--max-frames", "3")
+    assert code == 2 and len(lines) == 1 and "--force" in lines[0] and mine.read_bytes() == b"the user's own file"
+    code, lines, _ = cli(capsys, "animate", str(small_run), "--out", str(tmp_path / "a.mp4"), "--format", "gif")
+    assert code == 2 and len(lines) == 1 and ".mp4" in lines[0] and "gif" in lines[0], lines
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["existing.gif"]
+    assert cli(capsys, "animate", str(small_run), "--out", str(mine), "--max-frames", "3", "--force")[0] == 0
+    assert mine.read_bytes()[:3] == b"GIF"
