@@ -219,3 +219,61 @@ def campaign_consistency(runs: Sequence[Mapping[str, np.ndarray] | object],
     position = anees_summary(nees_over_campaign(T, E, P, indices=POSITION_INDEX), 2, **kw)
     gate = gate_summary(stack("measurement_status"), gate_probability, probability=probability)
     return CampaignConsistency(state=state, position=position, gate=gate)
+
+
+# ------------------------------------------------- losing the target, during a run
+LOST_WINDOW = 20
+"""Steps of the window over which the gated share is taken (10 s at the paper's Ts = 0.5 s)."""
+LOST_MIN_TESTS = 10
+"""Gate tests (used plus gated measurements) a window needs before it can flag the run."""
+LOST_GATED_FRACTION = 0.5
+"""A window in which more than this share of the gate tests failed flags the run. The gate is a
+test of the normalized innovation ``nu^T S^-1 nu`` against ``chi2.ppf(p, d)``; for a consistent
+filter a test fails with probability ``1 - p`` (1e-4 by default), so half of ten or more failing
+has a probability below 1e-17: only a filter whose estimate has lost the target gets there."""
+
+
+def lost_target_step(status: np.ndarray, window: int = LOST_WINDOW) -> tuple[int | None, float]:
+    """The first step at which the gate says the estimate lost the target, and the largest gated share.
+
+    status : (K+1, n) :class:`MeasurementStatus` codes of a run. A step k is flagged when the
+    ``window`` steps ending at k hold at least :data:`LOST_MIN_TESTS` gate tests and more than
+    :data:`LOST_GATED_FRACTION` of them failed. Returns ``(k or None, worst share)``; the share is
+    taken over windows with enough tests (0 if none has).
+    """
+    status = np.asarray(status)
+    gated = np.sum(status == MeasurementStatus.GATED, axis=1)
+    tests = gated + np.sum(status == MeasurementStatus.USED, axis=1)
+    cg, ct = np.concatenate([[0], np.cumsum(gated)]), np.concatenate([[0], np.cumsum(tests)])
+    k = np.arange(status.shape[0])
+    start = np.maximum(0, k - window + 1)
+    g, t = cg[k + 1] - cg[start], ct[k + 1] - ct[start]
+    enough = t >= LOST_MIN_TESTS
+    share = np.where(enough, g / np.maximum(t, 1), 0.0)
+    flagged = np.nonzero(enough & (share > LOST_GATED_FRACTION))[0]
+    return (int(flagged[0]) if flagged.size else None), float(np.max(share, initial=0.0))
+
+
+class LostTargetWatch:
+    """:func:`lost_target_step` step by step, for a run that may stop when it fires."""
+
+    def __init__(self, window: int = LOST_WINDOW):
+        self.window = window
+        self._rows: list[tuple[int, int]] = []
+        self.lost_at: int | None = None
+
+    def observe(self, k: int, status: np.ndarray) -> bool:
+        """Add step ``k``'s statuses; True the first time the window says the target is lost."""
+        status = np.asarray(status)
+        gated = int(np.sum(status == MeasurementStatus.GATED))
+        self._rows.append((gated, gated + int(np.sum(status == MeasurementStatus.USED))))
+        if len(self._rows) > self.window:
+            self._rows.pop(0)
+        if self.lost_at is not None:
+            return False
+        g = sum(r[0] for r in self._rows)
+        t = sum(r[1] for r in self._rows)
+        if t >= LOST_MIN_TESTS and g > LOST_GATED_FRACTION * t:
+            self.lost_at = k
+            return True
+        return False

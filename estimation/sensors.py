@@ -43,6 +43,13 @@ def _geometry(tx, ty, ux, uy):
     return ns, dx, dy, r2, ns.sqrt(r2)
 
 
+MIN_SIGMA_RANGE, MAX_SIGMA_RANGE = 1e-6, 1e9
+"""m: the range noise accepted. The filter's numerics hold from 1e-150 to 1e100 m (measured; below,
+sigma^2 underflows and the information 1/sigma^2 overflows); the limits leave a wide margin."""
+MIN_SIGMA_BEARING_DEG = 1e-9
+"""deg: the smallest bearing noise accepted (the numerics hold down to 1e-100 deg, measured)."""
+
+
 class SensorModel(Settings):
     """One UAV's sensor (the scenario's ``[sensor]`` table; paper Table 2).
 
@@ -53,8 +60,10 @@ class SensorModel(Settings):
 
     kind: Literal["range_bearing", "range", "bearing"] = Field(
         "range_bearing", description="what the sensor measures")
-    sigma_range: float = Field(20.0, gt=0, description="m, standard deviation of the range noise")
-    sigma_bearing_deg: float = Field(0.3, gt=0, lt=180, description="deg, standard deviation of the bearing noise")
+    sigma_range: float = Field(20.0, ge=MIN_SIGMA_RANGE, le=MAX_SIGMA_RANGE,
+                               description="m, standard deviation of the range noise")
+    sigma_bearing_deg: float = Field(0.3, ge=MIN_SIGMA_BEARING_DEG, lt=180,
+                                     description="deg, standard deviation of the bearing noise")
     min_range: float = Field(1.0, ge=0, description="m, no measurement closer than this")
 
     @property

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from ...core.interrupts import interruptible, raise_if_interrupted
+from ...estimation.consistency import LostTargetWatch
 from ...estimation.eif import ExtendedInformationFilter, InformationEstimate
 from ...estimation.innovations import MeasurementStatus
 from ...estimation.metrics import gaussian_entropy_from_information
@@ -152,6 +153,8 @@ def run_closed_loop(scenario: Scenario, controller: Controller, *, seed: int | N
     z = plant.measure()
     est, status = eif.update(est, z, plant.uav_positions)
     record_estimate(0, z, status)
+    lost = LostTargetWatch()
+    lost.observe(0, status)
     controller.reset()
 
     bar = _progress_bar(K, progress, f"{scenario.name}/{getattr(controller, 'name', '?')}")
@@ -218,6 +221,10 @@ def run_closed_loop(scenario: Scenario, controller: Controller, *, seed: int | N
                 aborted = (k, watch.filter_problem(k + 1, arr["target_estimate"][k + 1],
                                                    arr["target_covariance"][k + 1], arr["entropy"][k + 1]))
                 break
+            if lost.observe(k + 1, status) and scenario.filter.on_divergence == "abort":
+                aborted = (k + 1, f"at t = {(k + 1) * Ts:g} s (step {k + 1}): the estimate lost the target (the gate "
+                                  "rejected most measurements for 10 s); [filter] on_divergence = \"abort\"")
+                break
             if bar is not None:
                 bar.update(1)
     finally:
@@ -254,6 +261,8 @@ def run_closed_loop(scenario: Scenario, controller: Controller, *, seed: int | N
         "measurement_counts": {s.name.lower(): int(np.sum(st == s.value)) for s in MeasurementStatus},
         "solver_failures": int(np.sum(~arr["solver_success"])),
         "fallbacks": int(np.sum(arr["fallback"])),
+        "consistency": {"lost_at_s": None if lost.lost_at is None else lost.lost_at * Ts,
+                        "on_divergence": scenario.filter.on_divergence},
         "loop_step": {"compiled": fast is not None, "numpy_filter_steps": fast.numpy_steps if fast is not None else 0},
         "summary": run_summary(arr, timing=False),
         "environment": environment_info(),

@@ -13,8 +13,10 @@ positions, by the runner's watch of the plant.
 * :data:`MAX_PROCESS_NOISE_Q`: (m/s^2)^2, largest target process-noise intensity (a standard
   deviation of 1000 m/s^2 per axis).
 * :data:`MAX_PRIOR_VARIANCE`, :data:`MIN_PRIOR_VARIANCE`: (m, m/s)^2, range of the prior
-  covariance's entries and diagonal (standard deviations from 1e-6 to 1e6 m or m/s), so that
-  the information matrix ``P0^-1`` and its determinant stay representable.
+  covariance's entries and diagonal (standard deviations from 1e-6 to 1e4 m or m/s). Below, the
+  information matrix ``P0^-1`` and its determinant stop being representable; above, a prior mean
+  drawn 100 km or more from the target makes the filter's linearization lose it (measured on the
+  paper's geometry: 1e8 tracks, 1e10 and 1e12 end 2e6 and 1e8 m off; docs/reliability.md).
 * :func:`lag_ratio_problem`: the Euler step of a first-order lag, ``x+ = x + Ts / tau (u - x)``,
   multiplies the error ``x - u`` by ``1 - Ts / tau``: ``Ts = tau`` (the paper's 0.5 s) is
   deadbeat, beyond it the step overshoots, beyond ``2`` it diverges. A lag with
@@ -32,7 +34,7 @@ MAX_STEPS = 1_000_000
 MAX_POSITION = 1e7
 WATCH_POSITION = 1e8
 MAX_PROCESS_NOISE_Q = 1e6
-MAX_PRIOR_VARIANCE = 1e12
+MAX_PRIOR_VARIANCE = 1e8
 MIN_PRIOR_VARIANCE = 1e-12
 MAX_LAG_RATIO = 1.0
 

@@ -88,6 +88,9 @@ class FilterTable(Settings):
         "sampled", description="prior mean: a draw from N(truth, P0) with the run's seed, or the truth")
     gating: bool = Field(True, description="reject measurements by a chi-square innovation gate")
     gate_probability: float = Field(0.9999, gt=0, lt=1, description="probability mass inside the gate")
+    on_divergence: Literal["warn", "abort"] = Field(
+        "warn", description="when the gate rejects most measurements for 10 s (the estimate lost the target): "
+                            "flag the run in meta.json and its summary (warn), or also stop it there (abort)")
 
     @model_validator(mode="after")
     def _prior_is_a_covariance(self):
@@ -98,7 +101,7 @@ class FilterTable(Settings):
         P = self.covariance
         lo, hi = limits.MIN_PRIOR_VARIANCE, limits.MAX_PRIOR_VARIANCE
         bounds = (f"variances must be within [{lo:g}, {hi:g}] and every entry within +-{hi:g} "
-                  "(standard deviations 1e-6 to 1e6 m or m/s)")
+                  "(standard deviations 1e-6 to 1e4 m or m/s)")
         if np.max(np.abs(P)) > hi:
             raise invalid(name, value, bounds)
         if not is_spd(P):

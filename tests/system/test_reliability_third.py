@@ -364,3 +364,64 @@ def test_row10_animate_keeps_an_existing_file_without_force_and_refuses_a_contra
     assert sorted(p.name for p in tmp_path.iterdir()) == ["existing.gif"]
     assert cli(capsys, "animate", str(small_run), "--out", str(mine), "--max-frames", "3", "--force")[0] == 0
     assert mine.read_bytes()[:3] == b"GIF"
+
+
+# ============================================= rows 4, 5: sigma, P0, a lost estimate
+def _raw_with(**tables):
+    raw = close_range_raw(2)
+    for table, values in tables.items():
+        raw.setdefault(table, {}).update(values)
+    return raw
+
+
+@pytest.mark.parametrize("table, key, value", [("sensor", "sigma_range", 1e-300), ("sensor", "sigma_range", 1e12),
+                                               ("sensor", "sigma_bearing_deg", 1e-300),
+                                               ("filter", "P0_diag", [1e12] * 4), ("filter", "P0_diag", [1e10] * 4)])
+def test_row4_row5_noise_and_prior_outside_the_range_where_the_filter_holds_are_refused_at_load(table, key, value):
+    with pytest.raises(ConfigError) as err:
+        Scenario.from_dict(_raw_with(**{table: {key: value}}))
+    line = str(err.value)
+    assert "\n" not in line and f"[{table}] {key}" in line, line
+
+
+@settings(max_examples=15, deadline=None, derandomize=True, database=None)
+@given(log_sigma=st.floats(-7.0, 10.0), log_bearing=st.floats(-10.0, 2.0), log_p0=st.floats(-13.0, 9.0))
+def test_property_every_accepted_noise_and_prior_near_the_limits_flies_without_a_numerical_error(
+        log_sigma, log_bearing, log_p0):
+    from uavtrack.sim.closed_loop.runner import simulate
+
+    raw = _raw_with(sensor={"sigma_range": 10.0 ** log_sigma, "sigma_bearing_deg": 10.0 ** log_bearing},
+                    filter={"P0_diag": [10.0 ** log_p0] * 4})
+    try:
+        scenario = Scenario.from_dict(raw)
+    except ConfigError as err:
+        assert log_sigma < -6 or log_sigma > 9 or log_bearing < -9 or log_p0 < -12 or log_p0 > 8, str(err)
+        return
+    result = simulate(scenario, "cruise", duration=5.0)
+    assert np.all(np.isfinite(result.arrays["target_estimate"]))
+
+
+def test_row5_a_filter_that_loses_the_target_is_flagged_in_meta_and_summary_and_can_abort(tmp_path, capsys):
+    raw = _raw_with(filter={"P0_diag": [1e8] * 4}, sensor={"sigma_range": 0.01})     # loses the target at once
+    scenario = write_toml(tmp_path / "s.toml", raw)
+    code, lines, out = cli(capsys, "run", str(scenario), "--controller", "cruise", "--duration", "20",
+                           "--out", str(tmp_path / "warn"), "--quiet")
+    meta = json.loads((tmp_path / "warn" / "meta.json").read_text())
+    assert code == 0 and meta["consistency"]["lost_at_s"] is not None
+    assert meta["summary"]["consistency"]["lost_at_s"] is not None and "ESTIMATE LOST" in out
+    raw["filter"]["on_divergence"] = "abort"
+    write_toml(tmp_path / "s.toml", raw)
+    code, lines, _ = cli(capsys, "run", str(scenario), "--controller", "cruise", "--duration", "20",
+                         "--out", str(tmp_path / "abort"), "--quiet")
+    assert code == 1 and len(lines) == 1 and "lost the target" in lines[0], lines
+    meta = json.loads((tmp_path / "abort" / "meta.json").read_text())
+    assert "lost the target" in meta["aborted"] and meta["steps"] < 40
+
+
+def test_row5_a_consistent_run_is_never_flagged():
+    from uavtrack.sim.closed_loop.runner import simulate
+
+    for seed in range(3):
+        result = simulate(Scenario.from_dict(close_range_raw(2)), "cruise", seed=seed, duration=60.0)
+        assert result.meta["consistency"]["lost_at_s"] is None
+        assert result.meta["summary"]["consistency"]["worst_gated_share"] < 0.2
