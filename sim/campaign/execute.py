@@ -39,6 +39,7 @@ from .manifest import (RunSummary, _check_usable, _directory_lock, create_direct
 from .plan import CAMPAIGN_FILE, CampaignError, CampaignPlan, RunTask, _as_count
 from ..config.scenario import Scenario
 from ..results.io import WriteError
+from ..results.summary import futile_run_problem
 from ..results.run_result import ResultsError, RunResult
 
 # Times the scheduler of a local cluster reschedules a task whose worker died
@@ -390,8 +391,11 @@ def _execute(plan: CampaignPlan, out: Path, todo: list[RunTask], client: Any,
                 except ResultsError as err:   # e.g. a foreign file in that run's directory
                     outcome.failed.append((task, str(err)))
                 else:
+                    futile = futile_run_problem(result.meta.get("summary") or {"steps": 0})
                     if result.aborted:
                         outcome.failed.append((task, f"aborted {result.aborted}"))
+                    elif futile:                  # saved, but no planned command was flown
+                        outcome.failed.append((task, futile))
                     else:
                         outcome.executed.append(RunSummary.of(task.controller, task.seed, result))
                 del arrays, meta, result

@@ -20,7 +20,7 @@ from ...core.interrupts import Interrupted, deferred_interrupts, handle_interrup
 from ...core.progress import plural
 from ..results.io import ENVIRONMENT_ERRNOS, StorageError, WriteError, probe_writable, write_error
 from ..results.run_result import check_replaceable
-from ..results.summary import summary_lines
+from ..results.summary import futile_run_problem, summary_lines
 
 # Modules providing further sub-commands via ``add_parser(subparsers)``.
 _COMMAND_MODULES: tuple[str, ...] = ("uavtrack.sim.cli.plot", "uavtrack.sim.cli.animate", "uavtrack.sim.cli.export",
@@ -71,19 +71,22 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if args.plot:
         from ..report.figures import plot_run
         figures = plot_run(saved, formats=formats, dpi=dpi)
+    futile = futile_run_problem(result.meta["summary"])
     if args.json:
         from ..results.io import strict_json
         print(strict_json({"scenario_name": scenario.name, "controller": scenario.controller,
                            "seed": result.meta["seed"], "results_dir": str(saved),
                            "figures": [str(p) for p in figures], **result.summary()}, sort_keys=True))
-        return 0
-    print(f"{scenario.name}: controller {scenario.controller}, seed {result.meta['seed']}, "
-          f"{plural(scenario.n_uavs, 'UAV')}")
-    for line in summary_lines(result.summary()):
-        print("  " + line)
-    print(f"results written to {saved}")
-    for p in figures:
-        print(f"figure {p}")
+    else:
+        print(f"{scenario.name}: controller {scenario.controller}, seed {result.meta['seed']}, "
+              f"{plural(scenario.n_uavs, 'UAV')}")
+        for line in summary_lines(result.summary()):
+            print("  " + line)
+        print(f"results written to {saved}")
+        for p in figures:
+            print(f"figure {p}")
+    if futile:
+        raise RunFailed(f"the run flew no planned command: {futile}; its results are saved in {saved}")
     return 0
 
 
@@ -112,6 +115,9 @@ def _check_output(out: Path, force: bool) -> None:
     from ..results.run_result import recover_interrupted_replace
 
     recover_interrupted_replace(out)   # an old run an interrupted replace moved aside comes back first
+    if out.exists() and not out.is_dir():
+        raise UserError(f"{out}: exists and is not a directory (--force replaces only a results directory); "
+                        "choose another --out")
     if (out.exists() or out.is_symlink()) and not force:
         raise UserError(f"{out}: already exists; use --force to overwrite it, or choose another --out")
     check_replaceable(out)

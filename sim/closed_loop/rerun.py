@@ -52,6 +52,9 @@ def recorded_scenario(run: RunResult, where: str = "run") -> Scenario:
         raise ResultsError(f"{where}: the recorded scenario is not valid here: {err.problems[0]}") from None
     flown = (run.meta.get("controller") or {}).get("name")
     if flown is not None and flown != scenario.controller:
+        if flown in known_controllers():
+            raise ResultsError(f"{where}: meta.json names controller {flown!r} but its scenario names "
+                               f"{scenario.controller!r}; the record was changed, so the run cannot be flown again")
         raise ResultsError(f"{where}: was flown by controller {flown!r}, which was not registered by name "
                            f"(known: {', '.join(known_controllers())}); it cannot be flown again from meta.json")
     return scenario

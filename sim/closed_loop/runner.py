@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from ...core.errors import ConfigError
 from ...core.interrupts import interruptible, raise_if_interrupted
 from ...estimation.consistency import LostTargetWatch
 from ...estimation.eif import ExtendedInformationFilter, InformationEstimate
@@ -33,6 +34,7 @@ from ..results.provenance import environment_info, invocation_info
 from ..results.run_result import RunResult
 from ..results.schema import allocate
 from ..results.summary import run_summary
+from ..config.limits import seed_problem
 from ..config.scenario import Scenario, load_scenario
 from ..planners.contained import ControllerGaveUp
 from ..planners.registry import known_controllers, make_controller
@@ -62,6 +64,8 @@ def simulate(scenario: Scenario | str | Path, controller: str | Controller | Non
     progress : show progress on stderr: a bar on a terminal, a line every few seconds
         otherwise (None: a bar on a terminal, for long runs).
     """
+    if seed is not None and seed_problem(seed):    # before anything is built
+        raise ConfigError(seed_problem(seed))
     if not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario)
     if controller is None or isinstance(controller, str):
@@ -99,6 +103,8 @@ def run_closed_loop(scenario: Scenario, controller: Controller, *, seed: int | N
     filter state raises :class:`~uavtrack.sim.closed_loop.watch.RunAborted` holding the steps
     flown before it (``err.result``, marked ``meta["aborted"]``).
     """
+    if seed is not None and seed_problem(seed):
+        raise ConfigError(seed_problem(seed))
     seed = scenario.seed if seed is None else int(seed)
     duration = scenario.duration if duration is None else float(duration)
     if not math.isfinite(duration):

@@ -63,6 +63,20 @@ def lag_ratio_problem(field: str, tau: float, Ts: float) -> str | None:
             f"overshoots for Ts / tau > 1 and diverges beyond 2, so {field} must be >= Ts = {Ts:g} s")
 
 
+MAX_SEED = 2**63 - 1
+
+
+def seed_problem(seed) -> str | None:
+    """Why ``seed`` cannot seed a run (not an integer, or outside 0 .. 2**63 - 1), or None."""
+    import numpy as np
+
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+        return f"seed = {seed!r}: must be an integer from 0 to {MAX_SEED} (got a {type(seed).__name__})"
+    if not 0 <= int(seed) <= MAX_SEED:
+        return f"seed = {seed!r}: must be an integer from 0 to {MAX_SEED}"
+    return None
+
+
 def steps_problem(duration: float, Ts: float) -> str | None:
     """Why ``duration / Ts`` sample times are too many (the text after ``duration = ...:``), or None."""
     steps = duration / Ts

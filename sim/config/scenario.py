@@ -229,7 +229,7 @@ class Scenario:
         for key, value in keywords.items():
             items["controller.name" if key == "controller" else key] = value
         for key, value in items.items():
-            _set_path(doc, key, value)
+            _set_path(doc, key, _python_value(value))
         return Scenario.from_dict(doc, source=self.source)
 
     # ---------------------------------------------------------- loading
@@ -411,6 +411,20 @@ def _parse(raw: dict, source: str) -> Scenario:
             bad.lines.extend(check(settings, context))
     bad.raise_if_any()
     return scenario
+
+
+def _python_value(value: Any) -> Any:
+    """A numpy scalar or array as the Python number or list it holds (``np.int64(9)`` is the integer 9);
+    anything else unchanged. A TOML file cannot hold numpy types, but Python callers pass them."""
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, (list, tuple)):
+        return [_python_value(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _python_value(v) for k, v in value.items()}
+    return value
 
 
 def fleet_keys_sorted() -> list[str]:

@@ -138,13 +138,15 @@ def register_controller(name: str, factory: ControllerFactory, description: str 
         raise ValueError(f"controller name {name!r}: must be an identifier (letters, digits, _)")
     if not callable(factory):
         raise TypeError(f"controller {name!r}: factory {factory!r} is not callable")
+    trusted = (getattr(factory, "__module__", "") or "").startswith(__package__ + ".")
+    if not trusted:
+        load_plugins()       # the built-in names are taken before any plug-in registers
     if name in _CONTROLLERS and _CONTROLLERS[name].factory is not factory:
         raise ValueError(f"controller name {name!r} is taken (by {_origin(_CONTROLLERS[name].factory)}); "
                          "choose another name, or unregister_controller it first")
     if settings is not None:
         section = section or name
         register_section(section, settings)
-    trusted = (getattr(factory, "__module__", "") or "").startswith(__package__ + ".")
     _CONTROLLERS[name] = ControllerEntry(name, factory, description or _first_doc_line(factory), section, trusted)
 
 

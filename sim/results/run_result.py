@@ -88,6 +88,14 @@ class RunResult:
         """Why the run was stopped before its end (one line), or None for a complete run."""
         return self.meta.get("aborted")
 
+    def comparable_meta(self) -> dict[str, Any]:
+        """``meta`` without what differs between two flights of the same seed (``invocation``: when and
+        by which command line the run was started; a campaign's wall time and worker), see
+        :func:`~uavtrack.sim.results.provenance.deterministic_meta`. Its strict JSON text is
+        byte-identical for two runs of one scenario, controller and seed."""
+        from .provenance import deterministic_meta
+        return deterministic_meta(self.meta)
+
     def summary(self) -> dict[str, Any]:
         """The run's summary numbers (:func:`~uavtrack.sim.results.summary.run_summary`)."""
         return run_summary(self.arrays)

@@ -94,6 +94,18 @@ def _consistency(t: np.ndarray, status: np.ndarray) -> dict[str, Any]:
             "window_steps": LOST_WINDOW}
 
 
+def futile_run_problem(summary: Mapping[str, Any]) -> str | None:
+    """Why a run's commands were none of them planned, or None: every solve failed, or every command
+    was a fallback (the exit status of ``uavtrack run`` and a campaign's failed runs say so)."""
+    steps, s = summary["steps"], summary["solver"]
+    if steps < 1 or (s["failures"] < steps and s["fallbacks"] < steps):
+        return None
+    counts = s.get("status_counts") or {}
+    common = max(counts, key=counts.get) if counts else "?"
+    what = f"all {steps} solves failed" if s["failures"] >= steps else f"all {steps} commands were fallbacks"
+    return f"{what} (most common status: {common!r})"
+
+
 def summary_lines(summary: Mapping[str, Any]) -> list[str]:
     """The summary as the lines ``uavtrack run`` prints."""
     e, h, s = summary["position_error_m"], summary["entropy_nats"], summary["solver"]

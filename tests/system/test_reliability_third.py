@@ -425,3 +425,85 @@ def test_row5_a_consistent_run_is_never_flagged():
         result = simulate(Scenario.from_dict(close_range_raw(2)), "cruise", seed=seed, duration=60.0)
         assert result.meta["consistency"]["lost_at_s"] is None
         assert result.meta["summary"]["consistency"]["worst_gated_share"] < 0.2
+
+
+# ========================================================= rows 11, 12, 14, 15, 16
+def test_row12_qp_options_the_solver_would_fail_with_are_refused_when_the_run_is_set_up(capsys, tmp_path):
+    raw = close_range_raw(2)
+    raw["nmpc"] = {"options": {"rti": {"qpsol_options": {"max_iter": -1}, "codegen": False}}}
+    raw["controller"] = {"name": "rti"}
+    scenario = write_toml(tmp_path / "s.toml", raw)
+    code, lines, _ = cli(capsys, "run", str(scenario), "--out", str(tmp_path / "o"), "--quiet")
+    assert code == 2 and len(lines) == 1 and "max_iter" in lines[0] and "fails a trivial QP" in lines[0], lines
+    assert not (tmp_path / "o").exists()
+
+
+def test_row12_a_run_whose_every_solve_failed_exits_1_with_one_line_and_keeps_its_results(plugin, capsys,
+                                                                                       tmp_path):
+    raw = close_range_raw(2)
+    raw["controller"] = {"name": plugin(lambda k, p: (p.cruise.copy(), ControlStats(
+        status="Infeasible_Problem_Detected", success=False, fallback=True)), name="never_solves")}
+    scenario = write_toml(tmp_path / "s.toml", raw)
+    code, lines, out = cli(capsys, "run", str(scenario), "--duration", "5", "--out", str(tmp_path / "o"),
+                           "--quiet")
+    assert code == 1 and len(lines) == 1 and "all 10 solves failed" in lines[0], lines
+    assert "Infeasible_Problem_Detected" in lines[0] and (tmp_path / "o" / "meta.json").is_file()
+
+
+def test_row14_run_out_naming_a_file_does_not_advise_force(capsys, tmp_path):
+    target = tmp_path / "a_file"
+    target.write_text("mine")
+    for extra in ([], ["--force"]):
+        code, lines, _ = cli(capsys, "run", str(TWO_UAVS), "--out", str(target), *extra)
+        assert code == 2 and len(lines) == 1 and "not a directory" in lines[0], lines
+        assert "use --force" not in lines[0]
+    assert target.read_text() == "mine"
+
+
+def test_row14_replace_accepts_numpy_integers_and_floats():
+    s = load_scenario(TWO_UAVS).replace({"nmpc.horizon": np.int64(9), "sensor.sigma_range": np.float64(15.0)})
+    assert s.sections["nmpc"].horizon == 9 and type(s.sections["nmpc"].horizon) is int
+    assert s.sensor.sigma_range == 15.0
+
+
+def test_row14_a_rerun_of_a_tampered_record_names_the_disagreement(capsys, tmp_path, small_run):
+    import shutil
+
+    run = tmp_path / "run"
+    shutil.copytree(small_run, run)
+    meta = json.loads((run / "meta.json").read_text())
+    meta["scenario"]["controller"]["name"] = "lvfg"          # meta's controller says cruise
+    (run / "meta.json").write_text(json.dumps(meta))
+    code, lines, _ = cli(capsys, "rerun", str(run), "--quiet")
+    assert code == 2 and len(lines) == 1 and "record was changed" in lines[0], lines
+    assert "was not registered" not in lines[0]
+
+
+def test_row15_two_flights_of_one_seed_have_identical_results_and_comparable_meta():
+    from uavtrack.sim.closed_loop.runner import simulate
+    from uavtrack.sim.results.io import npz_bytes, strict_json
+    from uavtrack.sim.results.run_result import TIMING_KEYS
+
+    s = Scenario.from_dict(close_range_raw(2))
+    a, b = (simulate(s, "cruise", seed=3, duration=5.0) for _ in range(2))
+    det = [npz_bytes({k: v for k, v in r.arrays.items() if k not in TIMING_KEYS}) for r in (a, b)]
+    assert det[0] == det[1]
+    assert strict_json(a.comparable_meta(), sort_keys=True) == strict_json(b.comparable_meta(), sort_keys=True)
+    text = (ROOT / "docs" / "reliability.md").read_text()
+    assert "`results.npz` and `meta.json` are byte-identical" not in text
+
+
+@pytest.mark.parametrize("seed", [1.5, "x", True, -1, 2**63, None.__class__])
+def test_row16_a_seed_that_is_not_an_integer_of_the_allowed_range_is_refused_in_the_api(seed):
+    from uavtrack.sim.closed_loop.runner import simulate
+
+    with pytest.raises(ConfigError) as err:
+        simulate(Scenario.from_dict(close_range_raw(2)), "cruise", seed=seed, duration=1.0)
+    assert "\n" not in str(err.value) and "seed = " in str(err.value) and "integer" in str(err.value)
+
+
+def test_row16_numpy_integer_seeds_are_accepted():
+    from uavtrack.sim.closed_loop.runner import simulate
+
+    r = simulate(Scenario.from_dict(close_range_raw(2)), "cruise", seed=np.int64(4), duration=1.0)
+    assert r.meta["seed"] == 4 and type(r.meta["seed"]) is int

@@ -143,3 +143,15 @@ def check_fatrop_types(options: Mapping[str, Any], where: str) -> None:
         kind = FATROP_TYPES.get(name)
         if kind is not None and not _is_kind(value, kind):
             raise _refuse(where, f"fatrop.{name}", value, kind)
+
+
+def check_qp_option_types(plugin: str, options: Mapping[str, Any], where: str) -> None:
+    """Refuse (ConfigError) a QP solver option whose value is not of the type ``casadi.conic_option_type``
+    documents. Unknown names are left to the solver's own refusal."""
+    for name, value in options.items():
+        try:
+            kind = _CASADI_KINDS.get(ca.conic_option_type(plugin, name))
+        except RuntimeError:
+            continue
+        if kind is not None and not _is_kind(value, kind):
+            raise _refuse(where, name, value, kind)

@@ -61,6 +61,7 @@ from ..base import Backend, BackendSolution, PlanningInstance, WarmStart
 from ....core.budget import SizeEstimate
 from .codegen import BufferedCall, cached_functions, codegen_default, problem_structure
 from .condensed import CondensedModel
+from .option_types import check_qp_option_types
 from .solvers import _first_line, _silenced
 from .stage_model import NP_, SYM_INDEX
 from ....core.errors import ConfigError
@@ -112,6 +113,19 @@ class RTIOptions(Settings):
     codegen: bool = Field(True, description="compile the QP data functions to C (cached per problem structure; "
                           "unset: true unless UAVTRACK_CODEGEN=0)")
     verbose: bool = Field(False, description="print the QP solver's output")
+
+
+def _dry_run_qp(qp: ca.Function, plugin: str, nq: int, user: dict, verbose: bool) -> None:
+    """Solve a trivial QP of the real one's structure (H = I, g = +-1, the unit box) with the user's
+    options: options the solver accepts but then fails every QP with (``max_iter = -1``) are refused."""
+    g = np.where(np.arange(nq) % 2 == 0, 1.0, -1.0)
+    try:
+        with _silenced(not verbose):
+            qp(h=ca.DM(qp.sparsity_in("h")) + ca.DM.eye(nq), g=g, lbx=-np.ones(nq), ubx=np.ones(nq))
+    except RuntimeError as err:
+        raise ConfigError(f"[nmpc.options.rti] qpsol_options = {user!r}: the QP solver {plugin!r} fails a trivial "
+                          f"QP with them ({_first_line(err)}); check their values against the solver's "
+                          "documentation") from None
 
 
 @register_backend
@@ -217,6 +231,7 @@ class RTIBackend(Backend):
         plugin = o.qpsol
         joint = plugin in _JOINT_QP
         nq = n * m if joint else m
+        check_qp_option_types(plugin, o.qpsol_options, "[nmpc.options.rti] qpsol_options")
         opts = _qp_defaults(plugin, o.verbose, n if joint else 1, m)
         opts.update(dict(o.qpsol_options))
         opts["error_on_fail"] = True
@@ -227,6 +242,8 @@ class RTIBackend(Backend):
         except RuntimeError as err:
             raise ConfigError(f"[nmpc.options.rti] the QP solver {plugin!r} refused the options "
                               f"{sorted(o.qpsol_options)}: {_first_line(err)}") from None
+        if o.qpsol_options:
+            _dry_run_qp(qp, plugin, nq, dict(o.qpsol_options), o.verbose)
         self.du = np.zeros(n * m)
         self.lam = np.zeros(n * m)
         self.lam0 = np.zeros(n * m)
