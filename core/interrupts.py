@@ -138,3 +138,35 @@ def interruptible(func: F) -> F:
         with handle_interrupts():
             return func(*args, **kwargs)
     return wrapper  # type: ignore[return-value]
+
+
+# ---------------------------------------------------- files to remove if the command is killed
+CLEANUP_FD_ENV = "UAVTRACK_CLEANUP_FD"
+"""Set by the ``uavtrack`` supervisor (sim/cli/entry.py) in the command's process: ``FD:PID``, a pipe to
+the supervisor that only the process ``PID`` writes to."""
+
+
+def _tell_supervisor(line: str) -> None:
+    import os
+
+    fd, _, pid = os.environ.get(CLEANUP_FD_ENV, "").partition(":")
+    if not (fd.isdigit() and pid == str(os.getpid())):   # only the command itself, never a worker it started
+        return
+    try:
+        os.write(int(fd), (line + "\n").encode("utf-8", "surrogateescape"))
+    except OSError:
+        pass
+
+
+def remove_if_killed(path) -> None:
+    """Ask the supervisor to remove the file ``path`` (which this process made) should it have to kill the
+    command (a command that does not stop within its grace time); a no-op without a supervisor."""
+    import os
+    _tell_supervisor("+" + os.path.abspath(os.fspath(path)))
+
+
+def removed(path) -> None:
+    """``path`` was removed by this process: the supervisor has nothing to do for it any more."""
+    import os
+    _tell_supervisor("-" + os.path.abspath(os.fspath(path)))
+

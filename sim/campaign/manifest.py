@@ -23,6 +23,7 @@ from typing import Any, Iterator
 
 from .plan import (CAMPAIGN_FILE, CAMPAIGN_KIND, CAMPAIGN_SCHEMA_VERSION, RUNS_DIR, CampaignError,
                                         CampaignPlan, RunTask, _hashed_scenario, config_hash_of_dict)
+from ...core.interrupts import remove_if_killed, removed
 from ..results.io import FILE_MODE, atomic_write_json, make_dirs, remove_empty_dirs, write_error
 from ..results.run_result import ResultsError, RunResult
 
@@ -190,11 +191,13 @@ def _directory_lock(directory: Path) -> Iterator[None]:
         if same:
             break
         os.close(fd)
+    remove_if_killed(path)        # the supervisor removes it if it has to kill the campaign
     try:
         yield
     finally:
         with contextlib.suppress(OSError):
             os.unlink(path)
+        removed(path)
         os.close(fd)
 
 

@@ -61,11 +61,19 @@ def run(argv: list[str] | None = None) -> int:
         return main(argv)
     sys.stdout.flush()
     sys.stderr.flush()
+    cleanup_r, cleanup_w = os.pipe()     # the command names files to remove should it be killed
     pid = os.fork()
     if pid == 0:
+        os.close(cleanup_r)
+        os.environ["UAVTRACK_CLEANUP_FD"] = f"{cleanup_w}:{os.getpid()}"
         _become_child()
         os._exit(_child_main(argv))
-    return _supervise(pid)
+    os.close(cleanup_w)
+    try:
+        return _supervise(pid, cleanup_r)
+    finally:
+        with contextlib.suppress(OSError):
+            os.close(cleanup_r)
 
 
 def _child_main(argv: list[str] | None) -> int:
@@ -114,7 +122,7 @@ def _become_child() -> None:
         pass
 
 
-def _supervise(pid: int) -> int:
+def _supervise(pid: int, cleanup_fd: int | None = None) -> int:
     with contextlib.suppress(OSError):
         os.setpgid(pid, pid)        # also here: whichever of the two runs first
     received: list[int] = []
@@ -141,7 +149,7 @@ def _supervise(pid: int) -> int:
                 if done:
                     return _exit_status(status)
                 if time.monotonic() >= deadline[0]:
-                    return _kill(pid, received[0])
+                    return _kill(pid, received[0], cleanup_fd)
                 time.sleep(0.02)
             except _Wake:
                 continue
@@ -152,7 +160,7 @@ def _supervise(pid: int) -> int:
             signal.signal(sig, old)
 
 
-def _kill(pid: int, signum: int) -> int:
+def _kill(pid: int, signum: int, cleanup_fd: int | None = None) -> int:
     for sig in _SIGNALS:
         signal.signal(sig, signal.SIG_IGN)
     for target in (lambda: os.killpg(pid, signal.SIGKILL), lambda: os.kill(pid, signal.SIGKILL)):
@@ -160,10 +168,31 @@ def _kill(pid: int, signum: int) -> int:
             target()
     with contextlib.suppress(ChildProcessError):
         os.waitpid(pid, 0)
+    if cleanup_fd is not None:
+        _remove_named(cleanup_fd)
     name = signal.Signals(signum).name
     print(f"uavtrack: interrupted by {name}; the command did not stop within {GRACE:g} s and was killed; "
           "unfinished runs were not saved", file=sys.stderr, flush=True)
     return 128 + signum
+
+
+def _remove_named(fd: int) -> None:
+    """Remove the files the killed command named (``+path``) and had not removed itself (``-path``)."""
+    os.set_blocking(fd, False)
+    data = b""
+    with contextlib.suppress(OSError):
+        while chunk := os.read(fd, 65536):
+            data += chunk
+    pending: dict[str, None] = {}
+    for line in data.decode("utf-8", "surrogateescape").splitlines():
+        if line[:1] == "+":
+            pending[line[1:]] = None
+        elif line[:1] == "-":
+            pending.pop(line[1:], None)
+    for path in pending:
+        if os.path.isfile(path) and not os.path.islink(path):
+            with contextlib.suppress(OSError):
+                os.unlink(path)
 
 
 def _exit_status(status: int) -> int:

@@ -507,3 +507,35 @@ def test_row16_numpy_integer_seeds_are_accepted():
 
     r = simulate(Scenario.from_dict(close_range_raw(2)), "cruise", seed=np.int64(4), duration=1.0)
     assert r.meta["seed"] == 4 and type(r.meta["seed"]) is int
+
+
+def test_row11_a_command_killed_by_the_supervisor_leaves_no_lock_file_behind(tmp_path):
+    """The command names its lock file to the supervisor; when the command ignores the signal and is
+    killed after the grace time, the supervisor removes the file (and nothing the command did not name)."""
+    import signal
+    import subprocess
+    import sys
+
+    lock, other = tmp_path / ".campaign.lock", tmp_path / "keep.txt"
+    other.write_text("not named")
+    script = (
+        "import signal, sys, time\n"
+        "import uavtrack.sim.cli.main as m\n"
+        "from uavtrack.core.interrupts import remove_if_killed\n"
+        "def stuck(argv):\n"
+        f"    open({str(lock)!r}, 'w').close(); remove_if_killed({str(lock)!r})\n"
+        "    signal.signal(signal.SIGINT, signal.SIG_IGN); print('ready', flush=True)\n"
+        "    while True: time.sleep(1)\n"
+        "m.main = stuck\n"
+        "from uavtrack.sim.cli.entry import run\n"
+        "sys.exit(run([]))\n")
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    env.pop("UAVTRACK_NO_SUPERVISOR", None)
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, env=env)
+    assert proc.stdout.readline().strip() == "ready"
+    assert lock.exists()
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130 and "was killed" in err
+    assert not lock.exists() and other.read_text() == "not named"
