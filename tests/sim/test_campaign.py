@@ -238,32 +238,15 @@ def test_changed_scenario_or_duration_in_existing_directory_is_refused(reference
     assert grown["seeds"] == [0, 1, 2, 3, 5, 6]
 
 
-class _ExplodingController:
-    """Raises at its third step (a solver that blows up), to test failure handling."""
-
-    name = "exploding"
-
-    def reset(self):
-        self._k = 0
-
-    def compute(self, t, uav_state, target_mean, target_information):
-        self._k += 1
-        if self._k == 3:
-            raise RuntimeError("solver blew up")
-        from uavtrack.ocp.protocol import ControlStats
-        return np.array([[100.0, 0.0]] * len(uav_state)), ControlStats()
-
-    def describe(self):
-        return {"name": self.name}
-
-
-@pytest.mark.filterwarnings(r"ignore:Port \d+ is already in use")
 def test_a_run_that_raises_is_reported_and_the_others_are_saved(scenario, tmp_path):
     from distributed import Client, LocalCluster
 
     from uavtrack.sim.planners import registry as controllers
 
-    controllers.register_controller("exploding", lambda s: _ExplodingController())
+    def exploding(context):   # a plug-in's step that raises is contained (it flies cruise): its factory raises
+        raise RuntimeError("solver blew up")
+
+    controllers.register_controller("exploding", exploding)
     try:
         plan = plan_campaign(scenario, 3, ["exploding", "cruise"], 5.0)
         # Threads, not processes: the workers must see the controller registered here.
@@ -271,7 +254,8 @@ def test_a_run_that_raises_is_reported_and_the_others_are_saved(scenario, tmp_pa
                 Client(cluster, set_as_default=False) as client:
             first = run_campaign(plan, tmp_path / "c", client=client, progress=False)
             assert sorted((t.controller, t.seed) for t, _ in first.failed) == [("exploding", s) for s in range(3)]
-            assert all(msg == "RuntimeError: solver blew up" for _, msg in first.failed)
+            assert all(msg == "ConfigError: controller 'exploding': its factory failed: RuntimeError: solver blew up"
+                       for _, msg in first.failed)
             assert sorted((r.controller, r.seed) for r in first.executed) == [("cruise", s) for s in range(3)]
             assert [p.parent.name for p in _complete_run_dirs(tmp_path / "c")] == ["cruise"] * 3
             again = run_campaign(plan, tmp_path / "c", client=client, progress=False)

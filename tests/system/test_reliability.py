@@ -264,13 +264,17 @@ def test_an_nlp_too_large_for_memory_is_refused_at_load_naming_the_limit_and_how
     raw["controller"] = {"name": "ipopt"}
     raw["nmpc"] = {"horizon": 200, "stage_span": 100}
     monkeypatch.delenv("UAVTRACK_MAX_NLP_GB", raising=False)
+    monkeypatch.delenv("UAVTRACK_MAX_BUILD_S", raising=False)
     with pytest.raises(ConfigError) as err:
         Scenario.from_dict(raw)
     line = str(err.value)
     assert "\n" not in line and "horizon = 200, stage_span = 100" in line and "GB" in line, line
     assert "UAVTRACK_MAX_NLP_GB" in line
     monkeypatch.setenv("UAVTRACK_MAX_NLP_GB", "1000")
-    assert Scenario.from_dict(raw).sections["nmpc"].horizon == 200     # the user raised the limit
+    with pytest.raises(ConfigError, match="UAVTRACK_MAX_BUILD_S"):     # 1.9 h to build: the time limit
+        Scenario.from_dict(raw)
+    monkeypatch.setenv("UAVTRACK_MAX_BUILD_S", "1e5")
+    assert Scenario.from_dict(raw).sections["nmpc"].horizon == 200     # the user raised the limits
 
 
 def test_choosing_an_nmpc_controller_on_the_command_line_checks_the_size_too(tmp_path, capsys, no_work, monkeypatch):
