@@ -238,6 +238,7 @@ def test_changed_scenario_or_duration_in_existing_directory_is_refused(reference
     assert grown["seeds"] == [0, 1, 2, 3, 5, 6]
 
 
+@pytest.mark.filterwarnings(r"ignore:Port \d+ is already in use")
 def test_a_run_that_raises_is_reported_and_the_others_are_saved(scenario, tmp_path):
     from distributed import Client, LocalCluster
 
