@@ -210,8 +210,9 @@ def cached_library(tag: str, key: str, generate: Callable[[Path], Path], what: s
             if problem == "not a regular file":
                 raise CacheUnusable(f"{lib} is not a regular file")
             if problem != "missing":
-                log.warning(f"uavtrack: the cached library {lib.name} {problem}; rebuilding it")
-            log.warning(f"uavtrack: compiling {what or tag} (once per machine and problem structure) ...")
+                log.warning(f"uavtrack: the cached library {lib.name} {problem}; compiling {what or tag} again ...")
+            else:
+                log.warning(f"uavtrack: compiling {what or tag} (once per machine and problem structure) ...")
             with tempfile.TemporaryDirectory() as tmp:
                 source = generate(Path(tmp))
                 compile_source(source, lib, compiler, key)

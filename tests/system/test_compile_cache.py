@@ -117,7 +117,7 @@ def test_a_damaged_or_foreign_cached_library_is_rebuilt_or_bypassed_with_one_lin
         assert not compiled and len(lines) == 1 and "not a regular file" in lines[0]
         assert lib.is_symlink() or (lib / "keep.txt").read_text() == "mine"
     else:
-        assert compiled and "rebuilding" in lines[0]
+        assert compiled and len(lines) == 1 and "again" in lines[0]
         assert compile_cache.library_problem(lib, lib.stem.split("_", 1)[1]) is None
 
 
