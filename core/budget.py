@@ -11,7 +11,7 @@ Limits (each raised by its environment variable):
 * :data:`MEMORY_ENV` (``UAVTRACK_MAX_NLP_GB``, default 4): GB of memory one build (or a campaign's
   task graph) may take;
 * :data:`TIME_ENV` (``UAVTRACK_MAX_BUILD_S``, default 900): s one build may take before the
-  first step;
+  first step (and a benchmark in all);
 * :data:`DISK_ENV` (``UAVTRACK_MAX_CAMPAIGN_GB``, default 100): GB of results a campaign may write.
 """
 from __future__ import annotations
@@ -42,6 +42,7 @@ class SizeEstimate:
     seconds: float
     basis: str
     disk_gb: float = 0.0
+    time_words: str = "to build"
 
 
 @dataclass(frozen=True)
@@ -112,6 +113,6 @@ def refusal(where: str, what: str, estimate: SizeEstimate | None, advice: str) -
     if estimate.disk_gb > disk:
         return f"{head}; the limit is {disk:g} GB written: {advice}, or raise the limit with the environment variable {DISK_ENV}=<GB>"
     if estimate.seconds > seconds and not estimate.disk_gb:
-        return (f"{head}; the limit is {duration_text(seconds)} to build: {advice}, or raise the limit with the "
-                f"environment variable {TIME_ENV}=<s>")
+        return (f"{head}; the limit is {duration_text(seconds)} {estimate.time_words}: {advice}, or raise the "
+                f"limit with the environment variable {TIME_ENV}=<s>")
     return None

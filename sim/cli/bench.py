@@ -42,6 +42,7 @@ import numpy as np
 
 from ...core.errors import ConfigError
 from ..config.examples import examples_dir
+from ...core.budget import SizeEstimate, Work
 from ..results.io import atomic_write_json, probe_writable
 
 _SCENARIOS = {2: "two_uavs.toml", 3: "three_uavs.toml", 4: "four_uavs.toml", 5: "five_uavs.toml",
@@ -267,6 +268,37 @@ def quality(scenario, settings: list[str], seeds: int, duration: float, echo=pri
 
 
 # ------------------------------------------------------------------ the whole bench
+# A benchmark's closed-loop step costs at least about 1 ms with an NMPC backend (cruise: 0.01 ms; the
+# tables of docs/nmpc.md), a timing record about 2 kB, a run's arrays 500 + 90 n bytes per step.
+_SECONDS_PER_STEP, _RECORD_BYTES, _BYTES_PER_STEP, _BYTES_PER_STEP_PER_UAV = 1e-3, 2e3, 500.0, 90.0
+
+
+def bench_size_estimate(settings: int, uavs: list[int], steps: int, repeat: int, quality_seeds: int = 0,
+                        quality_uavs: list[int] | None = None, quality_duration: float = 1500.0,
+                        Ts: float = 0.5) -> SizeEstimate:
+    """Memory and (a lower bound of the) wall time of a benchmark of ``settings`` settings."""
+    timed = float(steps) * repeat * settings * len(uavs)
+    quality = float(quality_seeds) * settings * len(quality_uavs or []) * (quality_duration / Ts)
+    biggest = max([*uavs, *(quality_uavs or [])] or [1])
+    longest = max(steps, quality_duration / Ts if quality_seeds else 0)
+    memory = 0.2 + (repeat * settings * len(uavs) * _RECORD_BYTES
+                    + longest * (_BYTES_PER_STEP + _BYTES_PER_STEP_PER_UAV * biggest)) / 2**30
+    return SizeEstimate(memory_gb=memory, seconds=(timed + quality) * _SECONDS_PER_STEP,
+                        basis="steps x repeat x settings x team sizes, and the quality runs, at 1 ms per step",
+                        time_words="for a benchmark")
+
+
+def check_bench_size(settings: int, uavs: list[int], steps: int, repeat: int, quality_seeds: int = 0,
+                     quality_uavs: list[int] | None = None, quality_duration: float = 1500.0) -> None:
+    """ConfigError (one line) if the benchmark's estimate exceeds a limit of :mod:`uavtrack.core.budget`."""
+    problem = Work(where=f"--steps {steps} --repeat {repeat}", what=f"{settings} setting(s) x {len(uavs)} team size(s)",
+                   estimate=bench_size_estimate(settings, uavs, steps, repeat, quality_seeds, quality_uavs,
+                                                quality_duration),
+                   advice="ask for fewer steps, repeats, settings or team sizes").problem()
+    if problem:
+        raise ConfigError(problem)
+
+
 def run_bench(backends: list[str], uavs: list[int], steps: int, repeat: int, examples: Path,
               seed: int = 0, codegen: bool = False, echo=print, optimality_dir: Path | None = None,
               quality_uavs: list[int] | None = None, quality_seeds: int = 0, quality_duration: float = 1500.0,
@@ -277,6 +309,7 @@ def run_bench(backends: list[str], uavs: list[int], steps: int, repeat: int, exa
     if codegen:
         backends = [_with_option(b, "codegen", True) for b in backends]
     _check_settings(backends, uavs + list(quality_uavs or []))
+    check_bench_size(len(backends), uavs, steps, repeat, quality_seeds, quality_uavs, quality_duration)
     scenarios = {n: load_scenario(examples / _SCENARIOS[n]) for n in sorted(set(uavs) | set(quality_uavs or []))}
     raw: dict[str, list[dict]] = {}
     for r in range(repeat):
@@ -467,6 +500,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     examples = Path(args.examples)
     if not examples.is_dir():
         raise UserError(f"--examples {examples}: not a directory")
+    check_bench_size(len(backends), uavs, args.steps, args.repeat, args.quality_seeds, quality_uavs,
+                     args.quality_duration)
     print(f"uavtrack bench: {args.steps} steps, {args.repeat} repeat(s), settings {', '.join(backends)}, "
           f"UAVs {', '.join(map(str, uavs))}")
     result = run_bench(backends, uavs, args.steps, args.repeat, examples, seed=args.seed, codegen=args.codegen,

@@ -539,3 +539,33 @@ def test_row11_a_command_killed_by_the_supervisor_leaves_no_lock_file_behind(tmp
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130 and "was killed" in err
     assert not lock.exists() and other.read_text() == "not named"
+
+
+def test_row1_a_benchmark_beyond_the_limits_is_refused_before_it_starts(limits_env, capsys, monkeypatch):
+    import uavtrack.sim.cli.bench as bench
+
+    monkeypatch.setattr(bench, "time_setting", lambda *a, **k: pytest.fail("the benchmark ran"))
+    code, lines, out = cli(capsys, "bench", "--steps", "100", "--repeat", "1000000000", "--backends", "cruise",
+                           "--uavs", "2")
+    assert code == 2 and len(lines) == 1 and "--repeat 1000000000" in lines[0] and "the limit is" in lines[0]
+    assert out == ""
+    with pytest.raises(ConfigError, match="the limit is"):
+        bench.run_bench(["cruise"], [2], 10**7, 1, ROOT / "examples")
+
+
+@settings(max_examples=30, deadline=None, derandomize=True, database=None)
+@given(legs=st.integers(1, 40), parts=st.integers(1, 400), fusions=st.integers(1, 100), max_iter=st.integers(1, 10000),
+       n=st.integers(1, 5))
+def test_property_deadline_sizes_near_the_limit_follow_the_estimate(limits_env, legs, parts, fusions, max_iter, n):
+    from uavtrack.core import budget
+    from uavtrack.ocp.deadline import LongRangePlanner
+    from uavtrack.sim.planners.deadline import deadline_work
+    from uavtrack.sim.planners.deadline import DeadlineSettings
+
+    parts = max(parts, legs)
+    est = LongRangePlanner.size_estimate(n, parts, legs, fusions, max_iter)
+    over = est.memory_gb > budget.memory_limit_gb() or est.seconds > budget.time_limit_s()
+    tables = {"deadline": DeadlineSettings(legs=legs, parts=parts, fusions=fusions, max_iter=max_iter)}
+    line = deadline_work(tables, n)[0].problem()
+    assert (line is not None) == over
+    assert line is None or ("\n" not in line and line.startswith("[deadline] legs = "))
