@@ -124,6 +124,32 @@ def test_property_near_the_limit_the_refusal_follows_the_estimate_exactly(horizo
 
 
 @settings(max_examples=30, deadline=None, derandomize=True, database=None)
+@given(horizon=st.integers(1, 200), n=st.integers(1, 6), delta=st.integers(-2, 2),
+       backend=st.sampled_from(["ipopt", "fatrop", "rti"]))
+def test_property_stage_spans_just_below_and_above_the_limit_are_accepted_and_refused(horizon, n, delta, backend):
+    """The largest accepted stage_span for a random horizon and team, then a span up to 2 below or above it."""
+    from uavtrack.core import budget
+    from uavtrack.ocp.backends import backend_class
+    from uavtrack.ocp.problem import NMPCSettings
+
+    def within(span):
+        est = backend_class(backend).size_estimate(n, NMPCSettings(horizon=horizon, stage_span=span))
+        return est.memory_gb <= budget.memory_limit_gb() and est.seconds <= budget.time_limit_s()
+
+    edge = max([s for s in range(1, 101) if within(s)], default=1)
+    span = min(100, max(1, edge + delta))
+    raw = close_range_raw(1)
+    raw["uav"] = [dict(raw["uav"][0], initial_state=[float(1000 * i), 0.0, 0.0, 100.0, 0.0]) for i in range(n)]
+    raw["nmpc"] = {"horizon": horizon, "stage_span": span}
+    raw["controller"] = {"name": backend}
+    try:
+        Scenario.from_dict(raw)
+        assert within(span)
+    except ConfigError as err:
+        assert not within(span) and "the limit is" in str(err) and "\n" not in str(err)
+
+
+@settings(max_examples=30, deadline=None, derandomize=True, database=None)
 @given(runs=st.integers(1, 10**10), steps=st.integers(1, 10**6), n=st.integers(1, 20), controllers=st.integers(1, 5))
 def test_property_campaign_estimates_near_the_limit(runs, steps, n, controllers):
     from uavtrack.core import budget
@@ -553,7 +579,8 @@ def test_row1_a_benchmark_beyond_the_limits_is_refused_before_it_starts(limits_e
         bench.run_bench(["cruise"], [2], 10**7, 1, ROOT / "examples")
 
 
-@settings(max_examples=30, deadline=None, derandomize=True, database=None)
+@settings(max_examples=30, deadline=None, derandomize=True, database=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(legs=st.integers(1, 40), parts=st.integers(1, 400), fusions=st.integers(1, 100), max_iter=st.integers(1, 10000),
        n=st.integers(1, 5))
 def test_property_deadline_sizes_near_the_limit_follow_the_estimate(limits_env, legs, parts, fusions, max_iter, n):
