@@ -12,6 +12,7 @@ of gated measurements is about ``Binomial(N, 1 - gate_probability)``.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Mapping, Sequence
 
@@ -223,23 +224,41 @@ def campaign_consistency(runs: Sequence[Mapping[str, np.ndarray] | object],
 
 # ------------------------------------------------- losing the target, during a run
 LOST_WINDOW = 20
-"""Steps of the window over which the gated share is taken (10 s at the paper's Ts = 0.5 s)."""
+"""Steps of the window over which the gated share and the NEES are taken (10 s at Ts = 0.5 s)."""
 LOST_MIN_TESTS = 10
-"""Gate tests (used plus gated measurements) a window needs before it can flag the run."""
+"""Gate tests (used plus gated measurements) a window needs before its gated share can flag the run."""
 LOST_GATED_FRACTION = 0.5
 """A window in which more than this share of the gate tests failed flags the run. The gate is a
 test of the normalized innovation ``nu^T S^-1 nu`` against ``chi2.ppf(p, d)``; for a consistent
 filter a test fails with probability ``1 - p`` (1e-4 by default), so half of ten or more failing
 has a probability below 1e-17: only a filter whose estimate has lost the target gets there."""
+LOST_NEES = 1000.0
+"""A window whose mean position NEES ``e^T P^-1 e`` (2 degrees of freedom, mean 2 for a consistent
+filter) exceeds this flags the run: the error has stayed beyond about 30 of the filter's own
+standard deviations for the whole window. This needs the true target (a simulation has it) and
+also catches a filter that has lost the target with its gate switched off."""
 
 
-def lost_target_step(status: np.ndarray, window: int = LOST_WINDOW) -> tuple[int | None, float]:
-    """The first step at which the gate says the estimate lost the target, and the largest gated share.
+def position_nees(true_state: np.ndarray, estimate: np.ndarray, covariance: np.ndarray) -> np.ndarray:
+    """``e^T P^-1 e`` of the position (2 dof); (..., 4), (..., 4), (..., 4, 4) -> (...); inf where P is singular."""
+    e0 = np.asarray(true_state)[..., 0] - np.asarray(estimate)[..., 0]
+    e1 = np.asarray(true_state)[..., 2] - np.asarray(estimate)[..., 2]
+    P = np.asarray(covariance)
+    a, b, c = P[..., 0, 0], 0.5 * (P[..., 0, 2] + P[..., 2, 0]), P[..., 2, 2]
+    det = a * c - b * b
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = (c * e0 * e0 - 2.0 * b * e0 * e1 + a * e1 * e1) / det
+    return np.where(det > 0, out, np.inf)
 
-    status : (K+1, n) :class:`MeasurementStatus` codes of a run. A step k is flagged when the
-    ``window`` steps ending at k hold at least :data:`LOST_MIN_TESTS` gate tests and more than
-    :data:`LOST_GATED_FRACTION` of them failed. Returns ``(k or None, worst share)``; the share is
-    taken over windows with enough tests (0 if none has).
+
+def lost_target_step(status: np.ndarray, nees_values: np.ndarray | None = None,
+                     window: int = LOST_WINDOW) -> tuple[int | None, float, float]:
+    """The first step at which the estimate has lost the target, the largest gated share, the largest mean NEES.
+
+    status : (K+1, n) :class:`MeasurementStatus` codes of a run; nees_values : (K+1,) position NEES
+    (:func:`position_nees`) or None. A step k is flagged when, over the ``window`` steps ending at k,
+    at least :data:`LOST_MIN_TESTS` gate tests were made and more than :data:`LOST_GATED_FRACTION`
+    of them failed, or (a full window) the mean NEES exceeds :data:`LOST_NEES`.
     """
     status = np.asarray(status)
     gated = np.sum(status == MeasurementStatus.GATED, axis=1)
@@ -250,30 +269,64 @@ def lost_target_step(status: np.ndarray, window: int = LOST_WINDOW) -> tuple[int
     g, t = cg[k + 1] - cg[start], ct[k + 1] - ct[start]
     enough = t >= LOST_MIN_TESTS
     share = np.where(enough, g / np.maximum(t, 1), 0.0)
-    flagged = np.nonzero(enough & (share > LOST_GATED_FRACTION))[0]
-    return (int(flagged[0]) if flagged.size else None), float(np.max(share, initial=0.0))
+    flag = enough & (share > LOST_GATED_FRACTION)
+    worst_nees = 0.0
+    if nees_values is not None and len(nees_values) >= window:
+        x = np.minimum(np.nan_to_num(np.asarray(nees_values, dtype=float), nan=np.inf, posinf=1e300), 1e300)
+        mean = np.convolve(x, np.ones(window) / window, mode="valid")        # windows ending at window-1 ..
+        full = np.zeros(status.shape[0], dtype=bool)
+        full[window - 1:] = mean > LOST_NEES
+        flag |= full
+        worst_nees = float(np.max(mean))
+    flagged = np.nonzero(flag)[0]
+    return (int(flagged[0]) if flagged.size else None), float(np.max(share, initial=0.0)), worst_nees
+
+
+def position_nees_scalar(true_state, estimate, covariance) -> float:
+    """:func:`position_nees` of one state, in Python floats (a few hundred ns; the runner calls it every step)."""
+    e0 = float(true_state[0]) - float(estimate[0])
+    e1 = float(true_state[2]) - float(estimate[2])
+    a, c = float(covariance[0, 0]), float(covariance[2, 2])
+    b = 0.5 * (float(covariance[0, 2]) + float(covariance[2, 0]))
+    det = a * c - b * b
+    if not det > 0:
+        return math.inf
+    return (c * e0 * e0 - 2.0 * b * e0 * e1 + a * e1 * e1) / det
 
 
 class LostTargetWatch:
-    """:func:`lost_target_step` step by step, for a run that may stop when it fires."""
+    """:func:`lost_target_step` step by step, for a run that may stop when it fires (running sums over
+    the window: about 6 us a step, 2 % of a cruise step; docs/reliability.md)."""
+
+    _GATED, _USED = int(MeasurementStatus.GATED), int(MeasurementStatus.USED)
 
     def __init__(self, window: int = LOST_WINDOW):
+        from collections import deque
+
         self.window = window
-        self._rows: list[tuple[int, int]] = []
+        self._rows: deque = deque()
+        self._gated = self._tests = 0
+        self._nees = 0.0
         self.lost_at: int | None = None
 
-    def observe(self, k: int, status: np.ndarray) -> bool:
-        """Add step ``k``'s statuses; True the first time the window says the target is lost."""
-        status = np.asarray(status)
-        gated = int(np.sum(status == MeasurementStatus.GATED))
-        self._rows.append((gated, gated + int(np.sum(status == MeasurementStatus.USED))))
+    def observe(self, k: int, status, nees_value: float | None = None) -> bool:
+        """Add step ``k``'s statuses and position NEES; True the first time the target counts as lost."""
+        codes = status.tolist() if isinstance(status, np.ndarray) else list(status)
+        gated = codes.count(self._GATED)
+        tests = gated + codes.count(self._USED)
+        value = math.inf if nees_value is None or not nees_value == nees_value else min(float(nees_value), 1e300)
+        self._rows.append((gated, tests, value))
+        self._gated += gated
+        self._tests += tests
         if len(self._rows) > self.window:
-            self._rows.pop(0)
+            g, t, _ = self._rows.popleft()
+            self._gated -= g
+            self._tests -= t
         if self.lost_at is not None:
             return False
-        g = sum(r[0] for r in self._rows)
-        t = sum(r[1] for r in self._rows)
-        if t >= LOST_MIN_TESTS and g > LOST_GATED_FRACTION * t:
+        lost = self._tests >= LOST_MIN_TESTS and self._gated > LOST_GATED_FRACTION * self._tests
+        if not lost and len(self._rows) == self.window:
+            lost = sum(r[2] for r in self._rows) / self.window > LOST_NEES   # exact, no running float sum
+        if lost:
             self.lost_at = k
-            return True
-        return False
+        return lost

@@ -20,7 +20,7 @@ import numpy as np
 
 from ...core.errors import ConfigError
 from ...core.interrupts import interruptible, raise_if_interrupted
-from ...estimation.consistency import LostTargetWatch
+from ...estimation.consistency import LostTargetWatch, position_nees_scalar
 from ...estimation.eif import ExtendedInformationFilter, InformationEstimate
 from ...estimation.innovations import MeasurementStatus
 from ...estimation.metrics import gaussian_entropy_from_information
@@ -160,7 +160,8 @@ def run_closed_loop(scenario: Scenario, controller: Controller, *, seed: int | N
     est, status = eif.update(est, z, plant.uav_positions)
     record_estimate(0, z, status)
     lost = LostTargetWatch()
-    lost.observe(0, status)
+    lost.observe(0, status, position_nees_scalar(arr["target_state"][0], arr["target_estimate"][0],
+                                                 arr["target_covariance"][0]))
     controller.reset()
 
     bar = _progress_bar(K, progress, f"{scenario.name}/{getattr(controller, 'name', '?')}")
@@ -227,9 +228,12 @@ def run_closed_loop(scenario: Scenario, controller: Controller, *, seed: int | N
                 aborted = (k, watch.filter_problem(k + 1, arr["target_estimate"][k + 1],
                                                    arr["target_covariance"][k + 1], arr["entropy"][k + 1]))
                 break
-            if lost.observe(k + 1, status) and scenario.filter.on_divergence == "abort":
-                aborted = (k + 1, f"at t = {(k + 1) * Ts:g} s (step {k + 1}): the estimate lost the target (the gate "
-                                  "rejected most measurements for 10 s); [filter] on_divergence = \"abort\"")
+            if lost.observe(k + 1, status, position_nees_scalar(arr["target_state"][k + 1], arr["target_estimate"][k + 1],
+                                                                arr["target_covariance"][k + 1])) \
+                    and scenario.filter.on_divergence == "abort":
+                aborted = (k + 1, f"at t = {(k + 1) * Ts:g} s (step {k + 1}): the estimate lost the target (most "
+                                  "measurements gated, or its error far beyond its covariance, for 10 s); "
+                                  "[filter] on_divergence = \"abort\"")
                 break
             if bar is not None:
                 bar.update(1)

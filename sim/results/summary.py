@@ -76,22 +76,23 @@ def run_summary(arrays: Mapping[str, np.ndarray], timing: bool = True) -> dict[s
                    "iterations_mean": float(np.mean(iterations)), "iterations_max": int(np.max(iterations)),
                    "status_counts": {str(k): int(v) for k, v in zip(statuses, counts)}},
         "measurements": {s.name.lower(): int(np.sum(status == s.value)) for s in MeasurementStatus},
-        "consistency": _consistency(t, status),
+        "consistency": _consistency(arrays, t, status),
     }
     if timing:
         out["controller_time_ms"] = time_stats_ms(arrays.get("solve_time"))
     return out
 
 
-def _consistency(t: np.ndarray, status: np.ndarray) -> dict[str, Any]:
-    """``lost_at_s``: when the gate first says the estimate lost the target (None: never; see
-    :func:`~uavtrack.estimation.consistency.lost_target_step`); ``worst_gated_share``: the largest
-    share of gated measurements in a window."""
-    from ...estimation.consistency import LOST_WINDOW, lost_target_step
+def _consistency(arrays: Mapping[str, np.ndarray], t: np.ndarray, status: np.ndarray) -> dict[str, Any]:
+    """``lost_at_s``: when the estimate first counts as having lost the target (None: never; see
+    :func:`~uavtrack.estimation.consistency.lost_target_step`); ``worst_gated_share`` and
+    ``worst_window_nees``: the largest share of gated measurements and mean position NEES in a window."""
+    from ...estimation.consistency import LOST_WINDOW, lost_target_step, position_nees
 
-    k, share = lost_target_step(status)
+    values = position_nees(arrays["target_state"], arrays["target_estimate"], arrays["target_covariance"])
+    k, share, worst = lost_target_step(status, values)
     return {"lost_at_s": None if k is None else float(t[k]), "worst_gated_share": share,
-            "window_steps": LOST_WINDOW}
+            "worst_window_nees": worst, "window_steps": LOST_WINDOW}
 
 
 def futile_run_problem(summary: Mapping[str, Any]) -> str | None:
@@ -127,8 +128,9 @@ def summary_lines(summary: Mapping[str, Any]) -> list[str]:
     lines.append(f"solver failures      {s['failures']}, fallbacks {s['fallbacks']}")
     lost = (summary.get("consistency") or {}).get("lost_at_s")
     if lost is not None:
-        lines.append(f"ESTIMATE LOST        at t = {lost:g} s the gate rejected most measurements "
-                     f"(worst share {summary['consistency']['worst_gated_share']:.0%}); do not trust this run's estimate")
+        c = summary["consistency"]
+        lines.append(f"ESTIMATE LOST        at t = {lost:g} s (worst 10 s window: {c['worst_gated_share']:.0%} of "
+                     f"the measurements gated, mean NEES {c['worst_window_nees']:.3g}); do not trust this estimate")
     skipped = {k: v for k, v in summary["measurements"].items() if k != "used" and v}
     if skipped:
         lines.append("measurements skipped " + ", ".join(f"{k} {v}" for k, v in skipped.items()))

@@ -596,3 +596,29 @@ def test_property_deadline_sizes_near_the_limit_follow_the_estimate(limits_env, 
     line = deadline_work(tables, n)[0].problem()
     assert (line is not None) == over
     assert line is None or ("\n" not in line and line.startswith("[deadline] legs = "))
+
+
+def test_row5_with_the_gate_off_the_nees_window_flags_a_lost_estimate():
+    from uavtrack.sim.closed_loop.runner import simulate
+
+    raw = _raw_with(filter={"P0_diag": [1e8] * 4, "gating": False}, sensor={"sigma_range": 0.01})
+    result = simulate(Scenario.from_dict(raw), "cruise", duration=30.0)
+    c = result.meta["summary"]["consistency"]
+    assert result.meta["consistency"]["lost_at_s"] is not None and c["lost_at_s"] == result.meta["consistency"]["lost_at_s"]
+    assert c["worst_gated_share"] == 0.0 and c["worst_window_nees"] > 1000
+
+
+@settings(max_examples=60, deadline=None, derandomize=True, database=None)
+@given(steps=st.integers(1, 80), n=st.integers(1, 3), data=st.data())
+def test_property_the_step_by_step_watch_flags_the_step_the_arrays_flag(steps, n, data):
+    from uavtrack.estimation.consistency import LostTargetWatch, lost_target_step
+
+    codes = st.sampled_from([0, 0, 1, 3, 3, 4])
+    status = np.array(data.draw(st.lists(st.lists(codes, min_size=n, max_size=n), min_size=steps, max_size=steps)),
+                      dtype=np.int8)
+    values = np.array(data.draw(st.lists(st.sampled_from([0.5, 2.0, 50.0, 3000.0, math.inf]), min_size=steps,
+                                         max_size=steps)))
+    watch = LostTargetWatch()
+    fired = [k for k in range(steps) if watch.observe(k, status[k], values[k])]
+    k, _, _ = lost_target_step(status, values)
+    assert fired == ([] if k is None else [k])
