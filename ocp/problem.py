@@ -57,6 +57,11 @@ from .uav_model import FIRST_STEERED_SAMPLE, UAVParams, fleet_bounds
 from ..core.errors import ConfigError
 from ..core.settings import Settings
 
+MIN_OBJECTIVE_SCALE = 1e-8
+"""The smallest ``objective_scale`` accepted: below it the normalized objective is too steep for the
+solvers (measured on examples/two_uavs.toml: every ipopt solve fails from 1e-30 down, most rti QPs
+from 1e-12 down; 1e-8 solves everywhere; docs/reliability.md)."""
+
 SOLVE_TIME_ONLY = {"solve_time_only": True}
 """Marks an ``[nmpc]`` field that acts only when solving (a time limit, options): it does not shape
 the NLP, so it stays out of the compiled-code cache key. Every other field is in the key."""
@@ -74,7 +79,8 @@ class NMPCSettings(Settings):
     stage_span: int = Field(1, ge=1, le=100, description="sample times per stage (1: the paper)")
     objective: Literal["logdet", "det", "trace"] = Field(
         "logdet", description="stage cost: -log det Y (entropy, eq. 17), -det Y (eq. 18-19) or trace Y^-1")
-    objective_scale: float = Field(1e-2, gt=0, description="sigma / spread of the per-solve normalization of Phi")
+    objective_scale: float = Field(1e-2, ge=MIN_OBJECTIVE_SCALE,
+                                   description="sigma / spread of the per-solve normalization of Phi")
     smoothing: float = Field(1e-4, ge=0, description="weight rho of the control-change penalty, normalized units")
     min_standoff: float | None = Field(
         None, ge=0, description="m, every predicted UAV keeps this distance from the predicted target mean (hard "

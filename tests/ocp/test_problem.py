@@ -36,7 +36,7 @@ def test_the_settings_defaults_are_the_papers_problem():
 @pytest.mark.parametrize("key, allowed, refused", [
     ("horizon", (1, 200), (0, 201)),
     ("stage_span", (1, 100), (0, 101)),
-    ("objective_scale", (1e-300, 5.0), (0.0, -1e-3)),
+    ("objective_scale", (1e-8, 5.0), (0.0, -1e-3, 1e-300, 1e-9)),
     ("smoothing", (0.0, 1.0), (-1e-12, -0.5)),
     ("min_standoff", (0.0, 1e4), (-1e-9, -0.5)),
     ("min_separation", (0.0, 1e4), (-1e-9, -0.5)),
