@@ -17,8 +17,12 @@ Built-in families are imported on first use. Installed packages add more through
     mine = "my_package.planner:make_controller"     # name = controller name, value = its factory
 
 A factory may carry the attributes ``settings`` (its table's model; the table is named after the
-controller) and ``description`` (one line for ``uavtrack controllers``; default: the first line of
-its docstring). NMPC backends plug in through ``"uavtrack.backends"`` (see
+controller), ``description`` (one line for ``uavtrack controllers``; default: the first line of
+its docstring) and ``size_estimate(tables, n_uavs)`` (a list of :class:`~uavtrack.core.budget.Work`,
+the builds it will make with their estimates, held to the limits at load and in
+:func:`make_controller`). A controller that does not come with the toolkit is contained
+(:mod:`~uavtrack.sim.planners.contained`): its failures are recorded per step and never reach
+the plant. A name that is taken is refused. NMPC backends plug in through ``"uavtrack.backends"`` (see
 :mod:`uavtrack.ocp.backends`); each becomes a controller of the same name.
 """
 from __future__ import annotations
