@@ -212,7 +212,7 @@ class ModelNMPC:
 
     def describe(self) -> dict[str, Any]:
         return {"name": self.name, "backend": f"model_nmpc ({METHODS[self.name][0]})",
-                "nmpc": self.settings.model_dump(exclude={"options"}), "options": self.settings.backend_options(self.name),
+                "nmpc": self.settings.described(), "options": self.settings.backend_options(self.name),
                 "vehicles": [v.describe() for v in self.vehicles], "sensors": [s.describe() for s in self.sensors],
                 "target": self.target.describe()}
 

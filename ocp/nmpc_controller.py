@@ -219,4 +219,4 @@ class NMPCController:
     def describe(self) -> dict[str, Any]:
         s = self.problem.settings
         return {"name": self.name, "backend": self.backend.describe(),
-                "nmpc": s.model_dump(exclude={"options"})}   # every declared setting (the backend shows its options)
+                "nmpc": s.described()}

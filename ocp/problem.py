@@ -57,6 +57,16 @@ from .uav_model import FIRST_STEERED_SAMPLE, UAVParams, fleet_bounds
 from ..core.errors import ConfigError
 from ..core.settings import Settings
 
+MIN_OBJECTIVE_SCALE = 1e-8
+"""The smallest ``objective_scale`` accepted: below it the normalized objective is too steep for the
+solvers (measured on examples/two_uavs.toml: every ipopt solve fails from 1e-30 down, most rti QPs
+from 1e-12 down; 1e-8 solves everywhere; docs/reliability.md)."""
+
+SOLVE_TIME_ONLY = {"solve_time_only": True}
+"""Marks an ``[nmpc]`` field that acts only when solving (a time limit, options): it does not shape
+the NLP, so it stays out of the compiled-code cache key. Every other field is in the key."""
+
+
 class NMPCSettings(Settings):
     """The NMPC problem of eq. (19)-(20), shared by every backend (every key optional).
 
@@ -69,7 +79,8 @@ class NMPCSettings(Settings):
     stage_span: int = Field(1, ge=1, le=100, description="sample times per stage (1: the paper)")
     objective: Literal["logdet", "det", "trace"] = Field(
         "logdet", description="stage cost: -log det Y (entropy, eq. 17), -det Y (eq. 18-19) or trace Y^-1")
-    objective_scale: float = Field(1e-2, gt=0, description="sigma / spread of the per-solve normalization of Phi")
+    objective_scale: float = Field(1e-2, ge=MIN_OBJECTIVE_SCALE,
+                                   description="sigma / spread of the per-solve normalization of Phi")
     smoothing: float = Field(1e-4, ge=0, description="weight rho of the control-change penalty, normalized units")
     min_standoff: float | None = Field(
         None, ge=0, description="m, every predicted UAV keeps this distance from the predicted target mean (hard "
@@ -80,13 +91,24 @@ class NMPCSettings(Settings):
     min_separation: float = Field(0.0, ge=0, description="m, every pair of UAVs keeps this distance from the third "
                                                          "predicted sample on (0 = off)")
     state_bounds: bool = Field(False, description="the predicted speed and yaw-rate states also obey eq. (2)")
-    time_limit: float = Field(0.0, ge=0, description="s of wall time per solve (0 = none); over it the step falls back")
-    options: dict[str, dict[str, Any]] = Field(default_factory=dict,
+    time_limit: float = Field(0.0, ge=0, description="s of wall time per solve (0 = none); over it the step falls back",
+                              json_schema_extra=SOLVE_TIME_ONLY)
+    options: dict[str, dict[str, Any]] = Field(default_factory=dict, json_schema_extra=SOLVE_TIME_ONLY,
                                                description="per-backend option tables [nmpc.options.<backend>]")
 
     def backend_options(self, backend: str) -> dict[str, Any]:
         """The option table for ``backend`` (a copy; {} if none)."""
         return dict(self.options.get(backend, {}))
+
+    def problem_fields(self) -> dict[str, Any]:
+        """Every declared setting that shapes the NLP (all but those marked :data:`SOLVE_TIME_ONLY`):
+        the part of a compiled-code cache key that comes from ``[nmpc]``."""
+        return {k: getattr(self, k) for k, f in type(self).model_fields.items()
+                if not (f.json_schema_extra or {}).get("solve_time_only")}
+
+    def described(self) -> dict[str, Any]:
+        """Every declared setting but the backend option tables (each backend describes its own)."""
+        return {k: getattr(self, k) for k in type(self).model_fields if k != "options"}
 
 
 OBJECTIVES: tuple[str, ...] = get_args(NMPCSettings.model_fields["objective"].annotation)

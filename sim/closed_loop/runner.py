@@ -18,7 +18,9 @@ from typing import Any
 
 import numpy as np
 
+from ...core.errors import ConfigError
 from ...core.interrupts import interruptible, raise_if_interrupted
+from ...estimation.consistency import LostTargetWatch, position_nees_scalar
 from ...estimation.eif import ExtendedInformationFilter, InformationEstimate
 from ...estimation.innovations import MeasurementStatus
 from ...estimation.metrics import gaussian_entropy_from_information
@@ -32,8 +34,10 @@ from ..results.provenance import environment_info, invocation_info
 from ..results.run_result import RunResult
 from ..results.schema import allocate
 from ..results.summary import run_summary
+from ..config.limits import seed_problem
 from ..config.model_scenario import ModelScenario
 from ..config.scenario import Scenario, load_any_scenario
+from ..planners.contained import ControllerGaveUp
 from ..planners.registry import known_controllers, make_controller
 
 
@@ -63,6 +67,8 @@ def simulate(scenario: Scenario | str | Path, controller: str | Controller | Non
     progress : show progress on stderr: a bar on a terminal, a line every few seconds
         otherwise (None: a bar on a terminal, for long runs).
     """
+    if seed is not None and seed_problem(seed):    # before anything is built
+        raise ConfigError(seed_problem(seed))
     if not isinstance(scenario, (Scenario, ModelScenario)):
         scenario = load_any_scenario(scenario)
     if isinstance(scenario, ModelScenario):     # a scenario of the user's own models
@@ -107,6 +113,8 @@ def run_closed_loop(scenario: Scenario, controller: Controller, *, seed: int | N
     filter state raises :class:`~uavtrack.sim.closed_loop.watch.RunAborted` holding the steps
     flown before it (``err.result``, marked ``meta["aborted"]``).
     """
+    if seed is not None and seed_problem(seed):
+        raise ConfigError(seed_problem(seed))
     seed = scenario.seed if seed is None else int(seed)
     duration = scenario.duration if duration is None else float(duration)
     if not math.isfinite(duration):
@@ -161,6 +169,9 @@ def run_closed_loop(scenario: Scenario, controller: Controller, *, seed: int | N
     z = plant.measure()
     est, status = eif.update(est, z, plant.uav_positions)
     record_estimate(0, z, status)
+    lost = LostTargetWatch()
+    lost.observe(0, status, position_nees_scalar(arr["target_state"][0], arr["target_estimate"][0],
+                                                 arr["target_covariance"][0]))
     controller.reset()
 
     bar = _progress_bar(K, progress, f"{scenario.name}/{getattr(controller, 'name', '?')}")
@@ -170,7 +181,11 @@ def run_closed_loop(scenario: Scenario, controller: Controller, *, seed: int | N
         for k in range(K):
             t0 = time.perf_counter()
             x_now = plant.full_state if plans_altitude else plant.uav_state.copy()
-            u_cmd, stats = controller.compute(k * Ts, x_now, est.mean, est.Y.copy())
+            try:
+                u_cmd, stats = controller.compute(k * Ts, x_now, est.mean, est.Y.copy())
+            except ControllerGaveUp as err:   # a contained plug-in that fails every step
+                aborted = (k, f"at t = {k * Ts:g} s (step {k}): {err}")
+                break
             wall = time.perf_counter() - t0
             raise_if_interrupted()   # a solver that turned Ctrl-C into a failed solve: stop, record nothing
             u_cmd = np.asarray(u_cmd, dtype=float)
@@ -223,6 +238,13 @@ def run_closed_loop(scenario: Scenario, controller: Controller, *, seed: int | N
                 aborted = (k, watch.filter_problem(k + 1, arr["target_estimate"][k + 1],
                                                    arr["target_covariance"][k + 1], arr["entropy"][k + 1]))
                 break
+            if lost.observe(k + 1, status, position_nees_scalar(arr["target_state"][k + 1], arr["target_estimate"][k + 1],
+                                                                arr["target_covariance"][k + 1])) \
+                    and scenario.filter.on_divergence == "abort":
+                aborted = (k + 1, f"at t = {(k + 1) * Ts:g} s (step {k + 1}): the estimate lost the target (most "
+                                  "measurements gated, or its error far beyond its covariance, for 10 s); "
+                                  "[filter] on_divergence = \"abort\"")
+                break
             if bar is not None:
                 bar.update(1)
     finally:
@@ -259,6 +281,8 @@ def run_closed_loop(scenario: Scenario, controller: Controller, *, seed: int | N
         "measurement_counts": {s.name.lower(): int(np.sum(st == s.value)) for s in MeasurementStatus},
         "solver_failures": int(np.sum(~arr["solver_success"])),
         "fallbacks": int(np.sum(arr["fallback"])),
+        "consistency": {"lost_at_s": None if lost.lost_at is None else lost.lost_at * Ts,
+                        "on_divergence": scenario.filter.on_divergence},
         "loop_step": {"compiled": fast is not None, "numpy_filter_steps": fast.numpy_steps if fast is not None else 0},
         "summary": run_summary(arr, timing=False),
         "environment": environment_info(),

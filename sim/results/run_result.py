@@ -46,7 +46,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from .io import DIR_MODE, FILE_MODE, StorageError, make_dirs, npz_bytes, read_npz, strict_json
+from .io import (DIR_MODE, FILE_MODE, StorageError, make_dirs, npz_bytes, read_npz, remove_empty_dirs, strict_json,
+                 write_error)
 from .schema import (REQUIRED, RESULTS_FILE, TIMING_FILE, TIMING_KEYS, SchemaError,
                                          check_arrays)
 from .summary import run_summary
@@ -92,6 +93,14 @@ class RunResult:
         """Why the run was stopped before its end (one line), or None for a complete run."""
         return self.meta.get("aborted")
 
+    def comparable_meta(self) -> dict[str, Any]:
+        """``meta`` without what differs between two flights of the same seed (``invocation``: when and
+        by which command line the run was started; a campaign's wall time and worker), see
+        :func:`~uavtrack.sim.results.provenance.deterministic_meta`. Its strict JSON text is
+        byte-identical for two runs of one scenario, controller and seed."""
+        from .provenance import deterministic_meta
+        return deterministic_meta(self.meta)
+
     def summary(self) -> dict[str, Any]:
         """The run's summary numbers (:func:`~uavtrack.sim.results.summary.run_summary`)."""
         return run_summary(self.arrays)
@@ -132,11 +141,15 @@ class RunResult:
         if "aborted" in self.meta and not isinstance(self.meta["aborted"], str):
             raise ResultsError(f"{out}: meta['aborted'] must be a one-line reason (str)")
         try:
-            make_dirs(parent)
+            created = make_dirs(parent)
+        except OSError as err:
+            raise write_error(err, out, "the run") from None
+        try:
             tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}{_TMP_MARK}", dir=parent))
             tmp.chmod(DIR_MODE)   # mkdtemp makes it private (0700); a run directory is for sharing
         except OSError as err:
-            raise ResultsError(f"{out}: cannot write here: {err.strerror or err}") from None
+            remove_empty_dirs(created)
+            raise write_error(err, out, "the run") from None
         lock = _lock_directory(tmp)
         try:
             det = {k: v for k, v in self.arrays.items() if k not in TIMING_KEYS}
@@ -148,13 +161,17 @@ class RunResult:
                          (META_FILE, (strict_json(meta, indent=2, sort_keys=True) + "\n").encode()))
             except (StorageError, TypeError) as err:
                 raise ResultsError(f"{out}: {err}") from None
-            for name, data in files:
-                (tmp / name).write_bytes(data)
-                (tmp / name).chmod(FILE_MODE)
+            try:
+                for name, data in files:
+                    (tmp / name).write_bytes(data)
+                    (tmp / name).chmod(FILE_MODE)
+            except OSError as err:
+                raise write_error(err, out, "the run") from None
             with deferred_interrupts():
                 _swap_in(tmp, out)
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
+            remove_empty_dirs(created)
             raise
         finally:
             _unlock(lock)

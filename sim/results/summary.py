@@ -76,10 +76,35 @@ def run_summary(arrays: Mapping[str, np.ndarray], timing: bool = True) -> dict[s
                    "iterations_mean": float(np.mean(iterations)), "iterations_max": int(np.max(iterations)),
                    "status_counts": {str(k): int(v) for k, v in zip(statuses, counts)}},
         "measurements": {s.name.lower(): int(np.sum(status == s.value)) for s in MeasurementStatus},
+        "consistency": _consistency(arrays, t, status),
     }
     if timing:
         out["controller_time_ms"] = time_stats_ms(arrays.get("solve_time"))
     return out
+
+
+def _consistency(arrays: Mapping[str, np.ndarray], t: np.ndarray, status: np.ndarray) -> dict[str, Any]:
+    """``lost_at_s``: when the estimate first counts as having lost the target (None: never; see
+    :func:`~uavtrack.estimation.consistency.lost_target_step`); ``worst_gated_share`` and
+    ``worst_window_nees``: the largest share of gated measurements and mean position NEES in a window."""
+    from ...estimation.consistency import LOST_WINDOW, lost_target_step, position_nees
+
+    values = position_nees(arrays["target_state"], arrays["target_estimate"], arrays["target_covariance"])
+    k, share, worst = lost_target_step(status, values)
+    return {"lost_at_s": None if k is None else float(t[k]), "worst_gated_share": share,
+            "worst_window_nees": worst, "window_steps": LOST_WINDOW}
+
+
+def futile_run_problem(summary: Mapping[str, Any]) -> str | None:
+    """Why a run's commands were none of them planned, or None: every solve failed, or every command
+    was a fallback (the exit status of ``uavtrack run`` and a campaign's failed runs say so)."""
+    steps, s = summary["steps"], summary["solver"]
+    if steps < 1 or (s["failures"] < steps and s["fallbacks"] < steps):
+        return None
+    counts = s.get("status_counts") or {}
+    common = max(counts, key=counts.get) if counts else "?"
+    what = f"all {steps} solves failed" if s["failures"] >= steps else f"all {steps} commands were fallbacks"
+    return f"{what} (most common status: {common!r})"
 
 
 def summary_lines(summary: Mapping[str, Any]) -> list[str]:
@@ -101,6 +126,11 @@ def summary_lines(summary: Mapping[str, Any]) -> list[str]:
         lines.append("final LOS angles     " + ", ".join(f"{p}-{q} {v:.1f} deg" for (p, q), v in
                                                       zip(a["pairs"], a["angles"])))
     lines.append(f"solver failures      {s['failures']}, fallbacks {s['fallbacks']}")
+    lost = (summary.get("consistency") or {}).get("lost_at_s")
+    if lost is not None:
+        c = summary["consistency"]
+        lines.append(f"ESTIMATE LOST        at t = {lost:g} s (worst 10 s window: {c['worst_gated_share']:.0%} of "
+                     f"the measurements gated, mean NEES {c['worst_window_nees']:.3g}); do not trust this estimate")
     skipped = {k: v for k, v in summary["measurements"].items() if k != "used" and v}
     if skipped:
         lines.append("measurements skipped " + ", ".join(f"{k} {v}" for k, v in skipped.items()))

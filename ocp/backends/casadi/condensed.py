@@ -73,11 +73,11 @@ def _cholesky_inverse(Y: list) -> list:
 
 def uav_groups(problem: TrackingProblem) -> list[list[int]]:
     """UAV indices grouped by identical performance and sensor parameters (one kernel per group)."""
-    from .codegen import _plain
+    from .codegen import plain_settings
 
     groups: dict[str, list[int]] = {}
     for i, (u, s) in enumerate(zip(problem.uavs, problem.sensors)):
-        key = json.dumps([_plain(u), _plain(s)], sort_keys=True, default=repr)
+        key = json.dumps([plain_settings(u), plain_settings(s)], sort_keys=True, default=repr)
         groups.setdefault(key, []).append(i)
     return list(groups.values())
 

@@ -58,9 +58,11 @@ from pydantic import Field
 
 from .. import register_backend
 from ..base import Backend, BackendSolution, PlanningInstance, WarmStart
+from ....core.budget import SizeEstimate
 from .codegen import BufferedCall, cached_functions, codegen_default, problem_structure
 from .condensed import CondensedModel
 from .c_stdio import first_line as _first_line, silenced as _silenced
+from .option_types import check_qp_option_types
 from .stage_model import NP_, SYM_INDEX
 from ....core.errors import ConfigError
 from ....core.settings import Settings
@@ -113,6 +115,19 @@ class RTIOptions(Settings):
     verbose: bool = Field(False, description="print the QP solver's output")
 
 
+def _dry_run_qp(qp: ca.Function, plugin: str, nq: int, user: dict, verbose: bool) -> None:
+    """Solve a trivial QP of the real one's structure (H = I, g = +-1, the unit box) with the user's
+    options: options the solver accepts but then fails every QP with (``max_iter = -1``) are refused."""
+    g = np.where(np.arange(nq) % 2 == 0, 1.0, -1.0)
+    try:
+        with _silenced(not verbose):
+            qp(h=ca.DM(qp.sparsity_in("h")) + ca.DM.eye(nq), g=g, lbx=-np.ones(nq), ubx=np.ones(nq))
+    except RuntimeError as err:
+        raise ConfigError(f"[nmpc.options.rti] qpsol_options = {user!r}: the QP solver {plugin!r} fails a trivial "
+                          f"QP with them ({_first_line(err)}); check their values against the solver's "
+                          "documentation") from None
+
+
 @register_backend
 class RTIBackend(Backend):
     """Real-time iteration: one convex QP per sample on the condensed problem (fast, linear in the team)."""
@@ -122,6 +137,20 @@ class RTIBackend(Backend):
     supported_constraints = frozenset()
     options_model = RTIOptions
     hard_bounds = True
+
+    # Measured builds of the condensed functions (uncompiled, 2 and 4 UAVs, horizon x stage_span
+    # S = 9 .. 400 samples): time 6.5 s x (S / 100)^2, peak memory 90 MB + 28 MB x (S / 100)^1.8,
+    # both nearly independent of the team size (docs/reliability.md).
+    _SECONDS_AT_100, _TIME_EXPONENT = 6.5, 2.0
+    _BASE_MEMORY_GB, _MEMORY_AT_100_GB, _MEMORY_EXPONENT = 0.09, 0.028, 1.8
+
+    @classmethod
+    def size_estimate(cls, n_uavs: int, settings, options: Mapping[str, Any] | None = None) -> SizeEstimate:
+        """The condensed model's graphs grow with the square of the look-ahead ``horizon x stage_span``."""
+        scale = settings.horizon * settings.stage_span / 100.0
+        return SizeEstimate(memory_gb=cls._BASE_MEMORY_GB + cls._MEMORY_AT_100_GB * scale ** cls._MEMORY_EXPONENT,
+                            seconds=cls._SECONDS_AT_100 * scale ** cls._TIME_EXPONENT,
+                            basis="horizon x stage_span")
 
     def __init__(self, problem: TrackingProblem, options: Mapping[str, Any] | None = None):
         super().__init__(problem, options)
@@ -202,6 +231,7 @@ class RTIBackend(Backend):
         plugin = o.qpsol
         joint = plugin in _JOINT_QP
         nq = n * m if joint else m
+        check_qp_option_types(plugin, o.qpsol_options, "[nmpc.options.rti] qpsol_options")
         opts = _qp_defaults(plugin, o.verbose, n if joint else 1, m)
         opts.update(dict(o.qpsol_options))
         opts["error_on_fail"] = True
@@ -212,6 +242,8 @@ class RTIBackend(Backend):
         except RuntimeError as err:
             raise ConfigError(f"[nmpc.options.rti] the QP solver {plugin!r} refused the options "
                               f"{sorted(o.qpsol_options)}: {_first_line(err)}") from None
+        if o.qpsol_options:
+            _dry_run_qp(qp, plugin, nq, dict(o.qpsol_options), o.verbose)
         self.du = np.zeros(n * m)
         self.lam = np.zeros(n * m)
         self.lam0 = np.zeros(n * m)
