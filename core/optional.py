@@ -4,11 +4,9 @@ from __future__ import annotations
 import importlib
 from types import ModuleType
 
-from .errors import ConfigError
+from .errors import MissingDependency
 
-
-class MissingDependency(ConfigError):
-    """A feature needs a package that is not installed; ``str(err)`` says which and how to get it."""
+__all__ = ["MissingDependency", "require"]
 
 
 def require(module: str, extra: str, feature: str) -> ModuleType:

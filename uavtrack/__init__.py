@@ -13,6 +13,9 @@ The public API, in the order a study uses it::
     uavtrack.run_campaign(plan, "campaigns/two_uavs", workers=2)
     uavtrack.write_report("campaigns/two_uavs")
 
+Every error the toolkit raises for a user's mistake is a :class:`UavtrackError` (and also the
+built-in that fits: ``ValueError``, ``FileNotFoundError``, ``ImportError``).
+
 Your own planner plugs in with :func:`register_controller` (or an entry point, see
 ``docs/controllers.md``), your own NMPC solver with :func:`register_backend`. Names are loaded
 on first use, so ``import uavtrack`` itself is quick.
@@ -30,7 +33,11 @@ from typing import TYPE_CHECKING
 _EXPORTS = {
     # scenarios
     "Scenario": "uavtrack.sim.config.scenario", "load_scenario": "uavtrack.sim.config.scenario",
-    "ConfigError": "uavtrack.core.errors",
+    # errors: every one a UavtrackError
+    "UavtrackError": "uavtrack.core.errors", "ConfigError": "uavtrack.core.errors",
+    "ScenarioNotFoundError": "uavtrack.core.errors", "MissingDependency": "uavtrack.core.errors",
+    "StorageError": "uavtrack.sim.results.io", "ResultsNotFoundError": "uavtrack.sim.results.run_result",
+    "CampaignError": "uavtrack.sim.campaign.plan", "CampaignNotFoundError": "uavtrack.sim.campaign.plan", "RunAborted": "uavtrack.sim.closed_loop.watch",
     # flying
     "simulate": "uavtrack.sim.closed_loop.runner", "run_closed_loop": "uavtrack.sim.closed_loop.runner",
     "build_controller": "uavtrack.sim.closed_loop.runner",
@@ -51,18 +58,20 @@ _EXPORTS = {
 __all__ = sorted(_EXPORTS) + ["__version__"]
 
 if TYPE_CHECKING:   # the names as type checkers and editors see them; at run time they load on first use
-    from uavtrack.core.errors import ConfigError
+    from uavtrack.core.errors import ConfigError, MissingDependency, ScenarioNotFoundError, UavtrackError
     from uavtrack.core.settings import Settings
     from uavtrack.ocp.backends import Backend, register_backend
     from uavtrack.ocp.protocol import Controller, ControlStats
     from uavtrack.sim.campaign.execute import run_campaign
-    from uavtrack.sim.campaign.plan import plan_campaign
+    from uavtrack.sim.campaign.plan import CampaignError, CampaignNotFoundError, plan_campaign
     from uavtrack.sim.closed_loop.runner import build_controller, run_closed_loop, simulate
     from uavtrack.sim.config.scenario import Scenario, load_scenario
     from uavtrack.sim.planners.registry import PlannerContext, known_controllers, register_controller
     from uavtrack.sim.report.campaign_report import aggregate_campaign, write_report
     from uavtrack.sim.report.figures import figure, plot_run
-    from uavtrack.sim.results.run_result import ResultsError, RunResult
+    from uavtrack.sim.closed_loop.watch import RunAborted
+    from uavtrack.sim.results.io import StorageError
+    from uavtrack.sim.results.run_result import ResultsError, ResultsNotFoundError, RunResult
 
     __version__: str
 

@@ -22,7 +22,7 @@ from typing import Any, Iterator
 
 
 from .plan import (CAMPAIGN_FILE, CAMPAIGN_KIND, CAMPAIGN_SCHEMA_VERSION, RUNS_DIR, CampaignError,
-                                        CampaignPlan, RunTask, _hashed_scenario, config_hash_of_dict)
+                   CampaignNotFoundError, CampaignPlan, RunTask, _hashed_scenario, config_hash_of_dict)
 from ..results.io import FILE_MODE, atomic_write_json, make_dirs, remove_empty_dirs
 from ..results.run_result import ResultsError, RunResult
 
@@ -88,7 +88,7 @@ def read_manifest(directory: str | Path) -> dict[str, Any]:
     try:
         manifest = json.loads(path.read_text())
     except FileNotFoundError:
-        raise CampaignError(f"{directory}: not a campaign directory ({CAMPAIGN_FILE} is missing)") from None
+        raise CampaignNotFoundError(f"{directory}: not a campaign directory ({CAMPAIGN_FILE} is missing)") from None
     except (OSError, json.JSONDecodeError, UnicodeDecodeError) as err:
         raise CampaignError(f"{path}: cannot be read ({err})") from None
     if not isinstance(manifest, dict) or manifest.get("kind") != CAMPAIGN_KIND:

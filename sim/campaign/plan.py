@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from ...core.errors import ConfigError
+from ...core.errors import ConfigError, UavtrackError
 from ..config.scenario import Scenario
 
 CAMPAIGN_FILE = "campaign.json"
@@ -25,8 +25,12 @@ CAMPAIGN_KIND = "uavtrack-campaign"
 RUNS_DIR = "runs"
 
 
-class CampaignError(ValueError):
+class CampaignError(UavtrackError, ValueError):
     """A campaign cannot be planned, resumed or executed. ``str(err)`` is one line."""
+
+
+class CampaignNotFoundError(CampaignError, FileNotFoundError):
+    """A campaign directory (its campaign.json) that does not exist. ``str(err)`` is one line."""
 
 
 # ------------------------------------------------------------------ hashing

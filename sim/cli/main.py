@@ -15,10 +15,9 @@ import os
 import sys
 from pathlib import Path
 
-from ...core.errors import ConfigError
+from ...core.errors import ConfigError, UavtrackError
 from ...core.interrupts import Interrupted, deferred_interrupts, handle_interrupts
 from ...core.progress import plural
-from ..results.io import StorageError
 from ..results.run_result import check_replaceable
 from ..results.summary import summary_lines
 
@@ -28,11 +27,11 @@ _COMMAND_MODULES: tuple[str, ...] = ("uavtrack.sim.cli.plot", "uavtrack.sim.cli.
                                     "uavtrack.sim.cli.bench")
 
 
-class UserError(Exception):
+class UserError(UavtrackError, ValueError):
     """A mistake in the user's request; printed as one line."""
 
 
-class RunFailed(Exception):
+class RunFailed(UavtrackError, RuntimeError):
     """A run that started but could not finish (it diverged); printed as one line, exit status 1."""
 
 
@@ -230,12 +229,9 @@ def main(argv: list[str] | None = None) -> int:
                     argcomplete.autocomplete(parser)
             args = parser.parse_args(argv)
             return int(args.func(args) or 0)
-        except (ConfigError, StorageError, UserError) as err:
+        except UavtrackError as err:   # a run that could not finish is a RuntimeError: exit 1
             print(f"uavtrack: error: {err}", file=sys.stderr)
-            return 2
-        except RunFailed as err:
-            print(f"uavtrack: error: {err}", file=sys.stderr)
-            return 1
+            return 1 if isinstance(err, RuntimeError) else 2
         except Interrupted as err:
             print(f"uavtrack: {err}; stopped, unfinished runs were not saved", file=sys.stderr)
             return err.exit_status

@@ -16,12 +16,13 @@ import math
 
 import numpy as np
 
+from ...core.errors import UavtrackError
 from ..config.limits import WATCH_POSITION
 
 _BIG = float(np.finfo(float).max)     # a finite bound that catches inf and NaN (NaN fails every comparison)
 
 
-class RunAborted(RuntimeError):
+class RunAborted(UavtrackError, RuntimeError):
     """The run stopped because its state became non-finite or absurd.
 
     ``str(err)`` is one line (when and what); ``result`` holds the steps flown before it, marked

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ...core.errors import ConfigError
+from ...core.errors import ConfigError, ScenarioNotFoundError
 
 
 def examples_dir() -> Path:
@@ -47,6 +47,6 @@ def resolve_scenario(name_or_path: str | Path) -> Path:
         stem = text[:-5] if text.endswith(".toml") else text
         if stem in examples:
             return examples[stem]
-        raise ConfigError(f"{text}: no such scenario file, and no bundled example of that name; "
+        raise ScenarioNotFoundError(f"{text}: no such scenario file, and no bundled example of that name; "
                           f"bundled examples: {', '.join(examples)}")
-    raise ConfigError(f"{p}: scenario file not found")
+    raise ScenarioNotFoundError(f"{p}: scenario file not found")

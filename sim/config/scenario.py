@@ -29,7 +29,7 @@ from typing import Any, Mapping
 import numpy as np
 from pydantic import ValidationError
 
-from ...core.errors import ConfigError
+from ...core.errors import ConfigError, ScenarioNotFoundError
 from ...core.settings import Settings, problems
 from ...estimation.sensors import SensorModel
 from ...estimation.target_model import TargetModel
@@ -251,7 +251,8 @@ def load_scenario(path: str | Path) -> Scenario:
     """Read and validate a scenario TOML file; ConfigError on any problem."""
     p = Path(path)
     if not p.is_file():
-        raise ConfigError(f"{p}: scenario file not found" if not p.exists() else f"{p}: is not a file")
+        raise (ScenarioNotFoundError(f"{p}: scenario file not found") if not p.exists()
+               else ConfigError(f"{p}: is not a file"))
     try:
         raw = tomllib.loads(p.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as err:

@@ -19,13 +19,15 @@ from typing import Any
 
 import numpy as np
 
+from ...core.errors import UavtrackError
+
 FILE_MODE = 0o644
 DIR_MODE = 0o755
 MAX_HEADER_BYTES = 1 << 16
 """npy headers longer than this are refused (a forged header must not exhaust memory)."""
 
 
-class StorageError(ValueError):
+class StorageError(UavtrackError, ValueError):
     """A file cannot be written or read. ``str(err)`` is one line."""
 
 

@@ -65,6 +65,10 @@ class ResultsError(StorageError):
     """A results directory cannot be written or read. ``str(err)`` is one line."""
 
 
+class ResultsNotFoundError(ResultsError, FileNotFoundError):
+    """A results directory that does not exist. ``str(err)`` is one line."""
+
+
 @dataclass
 class RunResult:
     """Arrays of one closed-loop run and its metadata (see README for names and shapes)."""
@@ -163,7 +167,7 @@ class RunResult:
         """Read a run directory; ResultsError with one clear line if it is incomplete or corrupt."""
         d = Path(directory)
         if not d.is_dir():
-            raise ResultsError(f"{d}: no such results directory")
+            raise ResultsNotFoundError(f"{d}: no such results directory")
         meta_path = d / META_FILE
         try:
             meta = json.loads(meta_path.read_text())

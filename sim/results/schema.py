@@ -17,6 +17,7 @@ from typing import Mapping
 
 import numpy as np
 
+from ...core.errors import UavtrackError
 from ...estimation.innovations import MeasurementStatus
 from ...estimation.target_model import TARGET_STATE_LABELS
 from ...ocp.uav_model import CONTROL_LABELS, UAV_STATE_LABELS
@@ -107,7 +108,7 @@ STAT_SPEC = ArraySpec(STAT_PREFIX + "*", ("step",), "float64", "", RESULTS_FILE,
                       "stat_sigma (NaN where a step lacks it)", required=False)
 
 
-class SchemaError(ValueError):
+class SchemaError(UavtrackError, ValueError):
     """Arrays that do not fit the schema; ``str(err)`` is one line naming the array."""
 
 
