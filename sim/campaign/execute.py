@@ -370,8 +370,10 @@ def _execute(plan: CampaignPlan, out: Path, todo: list[RunTask], client: Any,
                             task.config_hash, key=task.key, retries=0)
         by_key[fut.key] = task
         futures.append(fut)
-    # A bar on a terminal, a line every few seconds otherwise (progress=False: nothing).
-    bar = Progress(len(todo), f"{plan.scenario.name} campaign", unit="run", enabled=progress is not False)
+    # A bar on a terminal, a line every few seconds otherwise (progress=False: nothing); the
+    # campaign's duration (cluster start included) is reported once, by the caller.
+    bar = Progress(len(todo), f"{plan.scenario.name} campaign", unit="run", enabled=progress is not False,
+                   time_on_close=False)
     try:
         for fut in as_completed(futures, loop=client.loop):
             task = by_key[fut.key]

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import logging
 import os
 import sys
 from pathlib import Path
@@ -18,6 +19,7 @@ from pathlib import Path
 from ...core.errors import ConfigError, UavtrackError
 from ...core.interrupts import Interrupted, deferred_interrupts, handle_interrupts
 from ...core.progress import plural
+from .logs import add_logging_options, level_of, log_level_in, logging_to, parse_level
 from ..results.run_result import check_replaceable
 from ..results.summary import summary_lines
 
@@ -25,6 +27,9 @@ from ..results.summary import summary_lines
 _COMMAND_MODULES: tuple[str, ...] = ("uavtrack.sim.cli.plot", "uavtrack.sim.cli.animate", "uavtrack.sim.cli.export",
                                     "uavtrack.sim.cli.rerun", "uavtrack.sim.cli.mc", "uavtrack.sim.cli.report",
                                     "uavtrack.sim.cli.bench")
+
+
+log = logging.getLogger("uavtrack.cli")
 
 
 class UserError(UavtrackError, ValueError):
@@ -53,7 +58,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
     _check_output(out, args.force)
     if args.plot:
         formats, dpi = figure_options(args)
+    log.info("%s: controller %s, seed %s, %g s; results to %s", scenario.name, scenario.controller,
+             args.seed if args.seed is not None else scenario.seed,
+             args.duration if args.duration is not None else scenario.duration, out)
     controller = build_controller(scenario)
+    log.debug("controller built: %r", controller)
     try:
         result = run_closed_loop(scenario, controller, seed=args.seed, duration=args.duration,
                                  progress=not args.quiet)
@@ -201,7 +210,6 @@ def build_parser() -> argparse.ArgumentParser:
     add_dpi_option(p)
     p.add_argument("--json", action="store_true",
                    help="print the summary as one JSON object on stdout, and nothing else there")
-    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     p.set_defaults(func=_cmd_run)
 
     p = sub.add_parser("controllers", help="list the available controllers",
@@ -211,6 +219,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     for mod in _COMMAND_MODULES:
         importlib.import_module(mod).add_parser(sub)
+    add_logging_options(parser, top=True)
+    for command in sub.choices.values():
+        add_logging_options(command)
     return parser
 
 
@@ -219,6 +230,7 @@ def main(argv: list[str] | None = None) -> int:
     130 / 143 stopped by SIGINT / SIGTERM)."""
     with handle_interrupts():
         try:
+            level = parse_level(text) if (text := log_level_in(sys.argv[1:] if argv is None else argv)) else None
             parser = build_parser()
             if "_ARGCOMPLETE" in os.environ:   # shell completion asks; only then is argcomplete imported
                 try:
@@ -228,7 +240,8 @@ def main(argv: list[str] | None = None) -> int:
                 else:
                     argcomplete.autocomplete(parser)
             args = parser.parse_args(argv)
-            return int(args.func(args) or 0)
+            with logging_to(level if level is not None else level_of(args.verbose, args.quiet, None)):
+                return int(args.func(args) or 0)
         except UavtrackError as err:   # a run that could not finish is a RuntimeError: exit 1
             print(f"uavtrack: error: {err}", file=sys.stderr)
             return 1 if isinstance(err, RuntimeError) else 2

@@ -31,8 +31,6 @@ def add_parser(subparsers) -> None:
     p.add_argument("--dashboard", action="store_true",
                    help="serve the local cluster's Dask dashboard (port 8787 or a free one; needs bokeh) and print "
                         "its address")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.add_argument("--verbose", action="store_true", help="let Dask log, with the workers' tracebacks")
     p.set_defaults(func=run)
 
 
@@ -71,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         outcome = run_campaign(plan, out, workers=args.workers, scheduler=args.scheduler,
                                connect_timeout=args.connect_timeout,
-                               progress=False if args.quiet else None, verbose=args.verbose,
+                               progress=False if args.quiet else None, verbose=args.verbose > 0,
                                dashboard=args.dashboard, on_start=started)
     except CampaignError as err:
         raise UserError(str(err)) from None

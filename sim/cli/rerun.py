@@ -38,5 +38,4 @@ def add_parser(subparsers) -> None:
     p.add_argument("run_dir", metavar="DIR", help="results directory written by 'uavtrack run' or a campaign")
     p.add_argument("--out", metavar="OUTDIR", help="also save the new run there")
     p.add_argument("--force", action="store_true", help="overwrite --out if it is an existing results directory")
-    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     p.set_defaults(func=_cmd_rerun)
