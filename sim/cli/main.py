@@ -135,8 +135,10 @@ def _check_output(out: Path, force: bool) -> None:
 
 def _cmd_controllers(args: argparse.Namespace) -> int:
     from ..planners.registry import controller_descriptions
-    for name, desc in controller_descriptions().items():
-        print(f"{name:12s} {desc}")
+    descriptions = controller_descriptions()
+    width = max(map(len, descriptions), default=0)
+    for name, desc in descriptions.items():
+        print(f"{name:{width}s}  {desc}")
     return 0
 
 
@@ -238,6 +240,8 @@ def main(argv: list[str] | None = None) -> int:
                 except ImportError:
                     pass
                 else:
+                    from .completion import attach
+                    attach(parser)
                     argcomplete.autocomplete(parser)
             args = parser.parse_args(argv)
             with logging_to(level if level is not None else level_of(args.verbose, args.quiet, None)):
@@ -251,6 +255,10 @@ def main(argv: list[str] | None = None) -> int:
         except KeyboardInterrupt:
             print("uavtrack: interrupted; stopped, unfinished runs were not saved", file=sys.stderr)
             return 130
+        except BrokenPipeError:   # stdout closed early (uavtrack controllers | head): not an error
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+            return 0
 
 
 if __name__ == "__main__":
