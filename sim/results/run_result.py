@@ -2,7 +2,7 @@
 
 A run directory holds
 
-* ``results.npz`` — every deterministic array (see README "Result files");
+* ``results.npz`` — every deterministic array (see docs/records.md, "The arrays");
   identical bytes for identical seeds and code;
 * ``timing.npz`` — wall-clock arrays (``solve_time``, ``solver_time``),
   which differ between otherwise identical runs;
@@ -71,7 +71,7 @@ class ResultsNotFoundError(ResultsError, FileNotFoundError):
 
 @dataclass
 class RunResult:
-    """Arrays of one closed-loop run and its metadata (see README for names and shapes)."""
+    """Arrays of one closed-loop run and its metadata (docs/records.md lists names and shapes)."""
 
     arrays: dict[str, np.ndarray]
     meta: dict[str, Any] = field(default_factory=dict)

@@ -2,7 +2,7 @@
 
 One row per array: its name, its dimensions, its dtype, its units, the file that holds it and
 what index k means. The table drives the runner's allocation (:func:`allocate`), the loader's
-checks of names, shapes and dtypes (:func:`check_arrays`), the README's table
+checks of names, shapes and dtypes (:func:`check_arrays`), the table of docs/records.md
 (:func:`markdown_table`) and the dimension names of ``RunResult.to_xarray``.
 
 Dimensions: ``time`` (K+1 sample times t[k] = k Ts), ``step`` (K control steps), ``uav`` (n),
@@ -182,7 +182,7 @@ def check_arrays(arrays: Mapping[str, np.ndarray], where: str = "") -> tuple[int
 
 
 def markdown_table() -> str:
-    """The README's table of result arrays."""
+    """The table of result arrays in docs/records.md."""
     rows = ["| array | file | dims | units | meaning at index k |", "|---|---|---|---|---|"]
     for spec in SCHEMA + (STAT_SPEC,):
         rows.append(f"| `{spec.name}` | {spec.file} | ({', '.join(spec.dims)}) | {spec.units} | {spec.doc} |")

@@ -374,9 +374,9 @@ def test_run_directory_is_readable_by_others(saved_run, tmp_path):
     assert out.stat().st_mode & 0o777 == 0o755
 
 
-def test_the_readme_table_of_result_arrays_is_written_from_the_schema():
+def test_the_records_page_table_of_result_arrays_is_written_from_the_schema():
     from uavtrack.sim.results.schema import markdown_table
-    text = (REPO / "README.md").read_text()
+    text = (REPO / "docs" / "records.md").read_text()
     begin = text.index("<!-- result schema: written from uavtrack.sim.results.schema.markdown_table() -->\n")
     end = text.index("\n<!-- end of result schema -->")
     assert text[begin:end].split("\n", 1)[1] == markdown_table()
