@@ -60,6 +60,7 @@ from ...estimation.pcrb import measurement_information, pcrb_along_run, pcrb_rec
 from ...estimation.target_model import POSITION_INDEX
 from ..config.scenario import Scenario
 from ..campaign.manifest import load_verified_run, manifest_tasks, read_manifest
+from .content import below_bound_note, nees_axis_limits, share_below_bound
 from .figures import band_figure
 from .time_to_accuracy import accuracy_statistics, run_row
 from .style import DEFAULT_DPI, check_dpi, figure_bytes, parse_formats
@@ -519,6 +520,12 @@ def campaign_figures(reports: list[tuple[str | None, CampaignReport]], title: st
     bounds_positive = all(np.all(np.asarray(c["center"]) > 0) and np.all(np.asarray(c["dashed"]) > 0)
                           for c in bounds)
     nees_curves = _nees_curves(reports)
+    bands = [(float(c["low"][0]), float(c["high"][0])) for c in nees_curves if c.get("low") is not None]
+    nees_ylim = nees_axis_limits(max(bands, key=lambda b: b[1]) if bands else None,
+                                 [np.asarray(c["center"]) for c in nees_curves])
+    shares = [share_below_bound(c["center"], c["dashed"]) for c in bounds]
+    runs = min((r.summary["controllers"][n]["runs"] for _, r in reports for n in r.pcrb_sigma), default=1)
+    bound_note = below_bound_note(max(shares, default=0.0), runs)
     no_band = [c for c in nees_curves if c.get("low") is None]
     nees_title = f"{title}: average NEES of the full state (4 dof) over runs"
     if no_band:
@@ -529,9 +536,10 @@ def campaign_figures(reports: list[tuple[str | None, CampaignReport]], title: st
         Path(ENTROPY_FIGURE).stem: band_figure(t, _band_curves(reports, "entropy"), ylabel="entropy (nats)",
                                                title=f"{title}: entropy of the estimate, eq. (17)"),
         Path(PCRB_FIGURE).stem: band_figure(t, bounds, ylabel="position RMSE and bound (m)", log=bounds_positive,
-                                            title=f"{title}: RMSE against the posterior Cramer-Rao bound"),
-        Path(NEES_FIGURE).stem: band_figure(t, nees_curves, ylabel="average NEES", log=True, title=nees_title,
-                                            band_label="chi-square 95 % band"),
+                                            title=f"{title}: RMSE against the posterior Cramer-Rao bound",
+                                            note=bound_note),
+        Path(NEES_FIGURE).stem: band_figure(t, nees_curves, ylabel="average NEES", title=nees_title,
+                                            band_label="chi-square 95 % band", ylim=nees_ylim),
     }
 
 

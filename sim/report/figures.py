@@ -31,12 +31,15 @@ from typing import Mapping, Sequence
 
 import numpy as np
 from matplotlib.figure import Figure
+from matplotlib.ticker import FuncFormatter
 
 from ...estimation.metrics import position_error
 from ...estimation.target_model import POSITION_INDEX
 from ...estimation.geometry import line_of_sight_bearings, los_angles_to_first
+from .content import (below_bound_note, ellipse_points, end_window, optimal_separations_deg,
+                      wrap_deg)
 from .style import (DEFAULT_DPI, ESTIMATE_COLOR, TARGET_COLOR, check_dpi, colors,
-                                       figure_bytes, new_figure, parse_formats, save_figure, styled)
+                    figure_bytes, new_figure, parse_formats, save_figure, styled)
 
 __all__ = ["FIGURE_NAMES", "trajectories_figure", "los_angles_figure", "speed_yaw_rate_figure",
            "error_entropy_figure", "band_figure", "altitude_figure", "trajectories_3d_figure", "three_d_figures",
@@ -104,16 +107,22 @@ def _extent(*arrays) -> float:
     return float(np.max(np.ptp(pts, axis=0))) if len(pts) else 0.0
 
 
+# Start and end of every track: the same open black-edged markers on the map and in the legend
+# (the colour of the track they sit on says whose they are).
+_START = dict(marker="o", ms=6, mfc="white", mec="black", mew=1.0, ls="none", zorder=4)
+_END = dict(marker="s", ms=5, mfc="white", mec="black", mew=1.0, ls="none", zorder=4)
+
+
 def _draw_track(ax, xy, scale, color, label, lw, ls="-"):
     p = xy * scale
     ax.plot(p[:, 0], p[:, 1], color=color, lw=lw, ls=ls, label=label)
-    ax.plot(*p[0], "o", color=color, ms=6)
-    ax.plot(*p[-1], "s", color=color, ms=5)
+    ax.plot(*p[0], **_START)
+    ax.plot(*p[-1], **_END)
 
 
 def _finish_map(ax, unit, title, legend: bool = True, adjustable: str = "datalim"):
-    ax.plot([], [], "o", color="gray", label="start")
-    ax.plot([], [], "s", color="gray", label="end")
+    ax.plot([], [], label="start", **_START)
+    ax.plot([], [], label="end", **_END)
     ax.set_aspect("equal", adjustable=adjustable)
     ax.set_xlabel(f"x ({unit})")
     ax.set_ylabel(f"y ({unit})")
@@ -136,7 +145,8 @@ def _limits(xy: np.ndarray, pad: float = 0.08) -> tuple[tuple[float, float], tup
 def trajectories_figure(uav_xy: np.ndarray, target_xy: np.ndarray,
                         estimate_xy: np.ndarray | None = None, *,
                         labels: Sequence[str] | None = None, title: str = "Trajectories",
-                        zoom: bool | None = None) -> Figure:
+                        zoom: bool | None = None, estimate_cov: np.ndarray | None = None,
+                        probability: float = 0.95) -> Figure:
     """UAV tracks, true target track and (optionally) the estimated target track.
 
     Parameters
@@ -150,6 +160,11 @@ def trajectories_figure(uav_xy: np.ndarray, target_xy: np.ndarray,
         apart), each when that part is small (< 20 %) against the whole map,
         as in a short run far from the target. None: decide so; True: at
         least the target panel; False: the whole map only.
+    estimate_cov : (2, 2) covariance (m^2) of the final position estimate, or None. Given, the
+        target panel shows the end of the run: the final true position, the final estimate and
+        the ellipse holding ``probability`` of the estimate's distribution
+        (:func:`~uavtrack.sim.report.content.ellipse_points`), in the window of
+        :func:`~uavtrack.sim.report.content.end_window`; and the panel is always drawn.
 
     Circles mark the start of each track, squares its end; dotted lines are
     the final lines of sight. Equal aspect.
@@ -163,7 +178,7 @@ def trajectories_figure(uav_xy: np.ndarray, target_xy: np.ndarray,
     whole = _extent(uav_xy.reshape(-1, 2), target_xy)
     small_target = _extent(target_xy, estimate_xy) < _ZOOM_FRACTION * whole
     small_uavs = _extent(uav_xy.reshape(-1, 2)) < _ZOOM_FRACTION * whole
-    zoom_target = small_target if zoom is None else bool(zoom)
+    zoom_target = (small_target or estimate_cov is not None) if zoom is None else bool(zoom)
     zoom_uavs = small_uavs and zoom is not False
     panels = 1 + zoom_uavs + zoom_target
     fig = _new_figure(6.5 + 4.5 * (panels - 1), 5.5)
@@ -195,7 +210,26 @@ def trajectories_figure(uav_xy: np.ndarray, target_xy: np.ndarray,
         d = target_xy[-1] - uav_xy[-1].mean(axis=0)
         ax.set_title(f"UAVs (zoom); target {np.hypot(*d) / 1e3:.0f} km away, dotted", fontsize="medium")
         _finish_map(ax, zunit, ax.get_title(), legend=False, adjustable="box")
-    if zoom_target:
+    if zoom_target and estimate_cov is not None and estimate_xy is not None:
+        ax = axes[k]
+        (x0, x1), (y0, y1) = end_window(target_xy[-1], estimate_xy[-1], estimate_cov, probability)
+        origin = target_xy[-1]
+        shift = lambda xy: np.asarray(xy, dtype=float) - origin   # noqa: E731  metres from the final truth
+        ax.plot(*shift(target_xy).T, color=TARGET_COLOR, lw=1.6, label="target (true)")
+        ax.plot(*shift(estimate_xy).T, color=ESTIMATE_COLOR, lw=0.8, label="target (estimate)")
+        ax.plot(*shift(target_xy[-1]), **_END)
+        ax.plot(*shift(estimate_xy[-1]), "x", color=ESTIMATE_COLOR, ms=8, mew=1.6, label="final estimate")
+        ring = shift(ellipse_points(estimate_xy[-1], estimate_cov, probability))
+        ax.plot(ring[:, 0], ring[:, 1], color=ESTIMATE_COLOR, lw=1.2, ls="--",
+                label=f"{100 * probability:.0f} % ellipse of the estimate")
+        ax.set_xlim(x0, x1)
+        ax.set_ylim(y0, y1)
+        ax.set_aspect("equal", adjustable="box")
+        ax.set_xlabel("x from the final true position (m)")
+        ax.set_ylabel("y (m)")
+        ax.set_title("The target at the end (zoom)")
+        ax.legend(loc="lower right", fontsize="small")
+    elif zoom_target:
         ax = axes[k]
         zscale, zunit = _map_scale(target_xy, estimate_xy)
         _draw_track(ax, target_xy, zscale, TARGET_COLOR, "target (true)", 1.6)
@@ -213,10 +247,14 @@ def los_angles_figure(t: np.ndarray, uav_xy: np.ndarray, target_xy: np.ndarray, 
                       labels: Sequence[str] | None = None) -> Figure:
     """Line-of-sight angles seen from the target against time.
 
-    Top: bearing of each UAV from the target (deg, unwrapped along time by
-    :func:`continuous_bearings_deg`). Bottom (n >= 2): angle at
+    Top: bearing of each UAV from the target (deg), drawn continuous along time
+    (:func:`continuous_bearings_deg`) and labelled as bearings in (-180, 180]
+    (:func:`~uavtrack.sim.report.content.wrap_deg`), so a curve crossing south draws on
+    without a jump and without a tick such as -190. Bottom (n >= 2): angle at
     the target between UAV i and UAV 1 (deg, 0-180), from
-    :func:`~uavtrack.estimation.geometry.los_angles_to_first`.
+    :func:`~uavtrack.estimation.geometry.los_angles_to_first`, with the angles of an optimal
+    geometry (:func:`~uavtrack.sim.report.content.optimal_separations_deg`: 90 deg for two
+    UAVs) as reference lines.
 
     Parameters
     ----------
@@ -235,17 +273,24 @@ def los_angles_figure(t: np.ndarray, uav_xy: np.ndarray, target_xy: np.ndarray, 
         ax.plot(t, bearings[:, i], color=colors[i], label=labels[i])
     ax.set_ylabel("bearing from target (deg)")
     ax.set_title("Line-of-sight angles seen from the target")
+    ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _pos: f"{float(wrap_deg(v)):g}"))
+    ax.legend(loc="best", fontsize="small")
     if n > 1:
         sep = np.rad2deg(los_angles_to_first(uav_xy, target_xy))
         ax = axes[1]
+        references = optimal_separations_deg(n)
+        for j, ref in enumerate(references):
+            ax.axhline(ref, color="0.35", lw=1.0, ls="--", zorder=1,
+                       label=(f"{ref:g} deg: the optimal geometry" if n == 2 else
+                              "evenly spread over 180 deg (an optimal geometry)") if j == 0 else None)
         for i in range(1, n):
-            ax.plot(t, sep[:, i - 1], color=colors[i])   # colour = UAV i, as above
+            ax.plot(t, sep[:, i - 1], color=colors[i], label=labels[i])   # colour = UAV i, as above
         ax.set_ylabel(f"angle to {labels[0]} at target (deg)")
         ax.set_title(f"Angle at the target between each UAV and {labels[0]}", fontsize="medium")
         top = float(np.nanmax(sep)) if np.any(np.isfinite(sep)) else 180.0
-        ax.set_ylim(0, min(180.0, max(10.0, 1.1 * top)))
+        ax.set_ylim(0, min(180.0, max(10.0, 1.1 * top, 1.1 * max(references, default=0.0))))
+        ax.legend(loc="lower right", fontsize="small")
         axes[-1].set_xlabel("time (s)")
-    _figure_legend(fig, axes[:1])
     return fig
 
 
@@ -297,10 +342,13 @@ def speed_yaw_rate_figure(t: np.ndarray, uav_state: np.ndarray, control: np.ndar
              (1, 4, "yaw rate omega (rad/s)", "Yaw rate", ("-w_max", "+w_max")))
     for ax, (j, state_index, ylabel, name, bound_names) in zip(axes, specs):
         for i in range(n):
-            ax.plot(t, x[:, i, state_index], color=colors[i], lw=1.4, label=f"{labels[i]}")
+            # The state wide and light underneath, the command thin, dashed and on top, so a
+            # command the state follows closely stays visible.
+            ax.plot(t, x[:, i, state_index], color=colors[i], lw=3.0, alpha=0.4, zorder=2,
+                    solid_capstyle="butt", label=f"{labels[i]}")
             if K:
-                ax.plot(tu, u_steps[:, i, j], color=colors[i], lw=0.9, ls="--", drawstyle="steps-post",
-                        label=f"{labels[i]} command")
+                ax.plot(tu, u_steps[:, i, j], color=colors[i], lw=1.0, ls=(0, (4, 2)), zorder=3,
+                        drawstyle="steps-post", label=f"{labels[i]} command")
         for g, (lo, hi, idx) in enumerate(_bound_groups(np.stack([lower[:, j], upper[:, j]], axis=1))):
             who = "" if len(idx) == n else " (" + ", ".join(labels[i] for i in idx) + ")"
             ax.axhline(lo, color="0.3", lw=1.0, ls=":", label=f"bounds{who}")
@@ -378,7 +426,8 @@ def error_entropy_figure(t: np.ndarray, position_errors, entropies, *,
 
 @styled
 def band_figure(t: np.ndarray, curves: Sequence[Mapping[str, object]], *, ylabel: str, title: str,
-                log: bool = False, band_label: str = "5-95 % of runs") -> Figure:
+                log: bool = False, band_label: str = "5-95 % of runs",
+                ylim: tuple[float, float] | None = None, note: str | None = None) -> Figure:
     """Monte Carlo curves against time, each with its band over seeds.
 
     Parameters
@@ -390,30 +439,50 @@ def band_figure(t: np.ndarray, curves: Sequence[Mapping[str, object]], *, ylabel
         in the same colour, e.g. the mean error) with ``dashed_label``.
     ylabel, title : axis label and title.
     log : logarithmic y axis.
-    band_label : legend text of the shaded bands.
+    band_label : what the shaded bands are; the legend's title says it, and each curve's legend
+        entry shows its line over a swatch of its own band's colour.
+    ylim : y-axis limits, or None for matplotlib's.
+    note : a remark shown as the legend's last entry, or None.
     """
+    from matplotlib.patches import Patch
+
     t = np.asarray(t, dtype=float)
     fig = _new_figure(7.5, 4.5)
     ax = fig.add_subplot()
+    handles, texts = [], []
+    banded = False
     for color, c in zip(_colors(len(curves)), curves):
         tc = np.asarray(c["t"], dtype=float) if c.get("t") is not None else t
+        (line,) = ax.plot(tc, np.asarray(c["center"], dtype=float), color=color, lw=1.6, zorder=3)
         if c.get("low") is not None and c.get("high") is not None:
             ax.fill_between(tc, np.asarray(c["low"], dtype=float), np.asarray(c["high"], dtype=float),
-                            color=color, alpha=0.18, lw=0)
-        ax.plot(tc, np.asarray(c["center"], dtype=float), color=color, lw=1.6, label=str(c["label"]))
+                            color=color, alpha=0.18, lw=0, zorder=1)
+            handles.append((Patch(color=color, alpha=0.3, lw=0), line))
+            banded = True
+        else:
+            handles.append(line)
+        texts.append(str(c["label"]))
         if c.get("dashed") is not None:
-            ax.plot(tc, np.asarray(c["dashed"], dtype=float), color=color, lw=1.0, ls="--",
-                    label=str(c.get("dashed_label", "")) or None)
-    if any(c.get("low") is not None for c in curves):
-        ax.fill_between([], [], [], color="gray", alpha=0.25, lw=0, label=band_label)
+            (dash,) = ax.plot(tc, np.asarray(c["dashed"], dtype=float), color=color, lw=1.0, ls="--", zorder=2)
+            if c.get("dashed_label"):
+                handles.append(dash)
+                texts.append(str(c["dashed_label"]))
     if log:
         ax.set_yscale("log")
         ax.grid(True, which="both")
+    if ylim is not None:
+        ax.set_ylim(*ylim)
     ax.set_xlabel("time (s)")
     ax.set_ylabel(ylabel)
     ax.set_title(title)
-    if curves:
-        ax.legend(loc="best")
+    if note:   # the last legend entry, without a symbol, so it never covers the curves or the labels
+        from matplotlib.lines import Line2D
+        import textwrap
+        handles.append(Line2D([], [], ls="none"))
+        texts.append(textwrap.fill(note, 60))
+    if handles:
+        ax.legend(handles, texts, loc="best", fontsize="small", title=f"shaded: {band_label}" if banded else None,
+                  title_fontsize="small")
     return fig
 
 
@@ -522,7 +591,8 @@ def run_figures(result, control_lower: np.ndarray, control_upper: np.ndarray) ->
     cov = np.asarray(result["target_covariance"])
     sigma = np.sqrt(cov[:, pos[0], pos[0]] + cov[:, pos[1], pos[1]])
     out = {
-        "trajectories": trajectories_figure(uav_xy, truth[:, pos], est[:, pos]),
+        "trajectories": trajectories_figure(uav_xy, truth[:, pos], est[:, pos],
+                                            estimate_cov=cov[-1][np.ix_(pos, pos)]),
         "los_angles": los_angles_figure(t, uav_xy, truth[:, pos]),
         "speed_yaw_rate": speed_yaw_rate_figure(t, result["uav_state"], result["control"],
                                                 control_lower, control_upper,
