@@ -4,14 +4,17 @@ Each frame shows, at one sample time t[k]:
 
 * the whole map: every UAV's track so far, the true target's, and the lines of sight from the
   UAVs to the target;
-* a zoom on the target: its true track, the estimated position and the 95 % ellipse of the
-  estimate's position covariance (eq. 17's Gaussian, P_xx, P_xy, P_yy);
+* a zoom on the target: the estimated position with a short trail of the estimates of the
+  frames before it, fading with age (:func:`~uavtrack.sim.report.content.trail_alphas`), and the
+  95 % ellipse of the estimate's position covariance (eq. 17's Gaussian, P_xx, P_xy, P_yy);
 * the angle at the target between each UAV's line of sight and UAV 1's, so far (deg; the paper's
   90 deg for two UAVs);
 * the entropy of the estimate (eq. 17, nats), so far.
 
-Frames are drawn in the toolkit's figure style on an Agg canvas (the caller's backend is
-untouched) and written by matplotlib's animation writers to a temporary file that is renamed
+One legend for all panels sits under them and does not move between frames; the text is set
+larger than in the static figures (:data:`ANIMATION_STYLE`), so that a frame reads at the width
+of a README page. Frames are drawn in the toolkit's figure style on an Agg canvas (the caller's
+backend is untouched) and written by matplotlib's animation writers to a temporary file that is renamed
 into place (mode 0644).
 """
 from __future__ import annotations
@@ -25,11 +28,15 @@ from typing import Sequence
 
 import numpy as np
 from matplotlib import rc_context
+from matplotlib.collections import LineCollection
+from matplotlib.colors import to_rgba
+from matplotlib.lines import Line2D
 from matplotlib.patches import Ellipse
 
 from ...core.optional import MissingDependency
 from ...estimation.geometry import los_angles_to_first
 from ...estimation.target_model import POSITION_INDEX
+from .content import optimal_separations_deg, trail_alphas
 from .figures import _map_scale, uav_labels
 from .style import (ESTIMATE_COLOR, STYLE, TARGET_COLOR, check_dpi, colors, new_figure)
 from ..results.io import FILE_MODE, make_dirs
@@ -38,6 +45,11 @@ from .animation_defaults import ANIMATION_DPI, ANIMATION_FORMATS, DEFAULT_FPS, D
 
 ELLIPSE_CHI2_95 = 5.991464547107979
 """The 0.95 quantile of the chi-square distribution with 2 degrees of freedom."""
+TRAIL_FRAMES = 12
+"""Estimates of this many frames before the current one form the fading trail in the zoom."""
+ANIMATION_STYLE = {"font.size": 12.0, "axes.titlesize": 12.5, "axes.labelsize": 11.5, "legend.fontsize": 11.0,
+                   "xtick.labelsize": 10.5, "ytick.labelsize": 10.5, "lines.linewidth": 1.8}
+"""Text sizes of the animation's frames, over the figure style (pt; a frame is 11 x 5.5 in)."""
 
 
 def frame_indices(samples: int, max_frames: int = DEFAULT_MAX_FRAMES) -> np.ndarray:
@@ -84,7 +96,7 @@ def check_animation_format(fmt: str, option: str = "--format") -> str:
 class _Frames:
     """The artists of the animation and how to move them to sample k."""
 
-    def __init__(self, result, labels: Sequence[str] | None, title: str):
+    def __init__(self, result, labels: Sequence[str] | None, title: str, frames: np.ndarray | None = None):
         a = result.arrays
         self.t = np.asarray(a["t"], dtype=float)
         self.uav = np.asarray(a["uav_state"])[..., :2]
@@ -100,6 +112,7 @@ class _Frames:
         labels = list(labels) if labels is not None else uav_labels(n)
         cols = colors(n)
 
+        self.frames = np.arange(self.t.shape[0]) if frames is None else np.asarray(frames, dtype=int)
         self.fig = new_figure(11.0, 5.5)
         grid = self.fig.add_gridspec(2, 3, width_ratios=[1.25, 1.0, 1.15])
         ax_map = self.fig.add_subplot(grid[:, 0])
@@ -119,13 +132,12 @@ class _Frames:
         ax_map.set_aspect("equal", adjustable="box")
         ax_map.set_xlabel(f"x ({unit})")
         ax_map.set_ylabel(f"y ({unit})")
-        ax_map.set_title("UAVs, target and lines of sight")
-        self.tracks = [ax_map.plot([], [], color=c, lw=1.3, label=lab)[0] for c, lab in zip(cols, labels)]
-        self.heads = [ax_map.plot([], [], "o", color=c, ms=5)[0] for c in cols]
-        self.los = [ax_map.plot([], [], color=c, lw=0.7, ls=":")[0] for c in cols]
-        self.target_track = ax_map.plot([], [], color=TARGET_COLOR, lw=1.8, label="target (true)")[0]
-        self.target_head = ax_map.plot([], [], "s", color=TARGET_COLOR, ms=5)[0]
-        ax_map.legend(loc="best")
+        ax_map.set_title("UAVs and lines of sight")
+        self.tracks = [ax_map.plot([], [], color=c, lw=1.8, label=lab)[0] for c, lab in zip(cols, labels)]
+        self.heads = [ax_map.plot([], [], "o", color=c, ms=6)[0] for c in cols]
+        self.los = [ax_map.plot([], [], color=c, lw=0.9, ls=":")[0] for c in cols]
+        self.target_track = ax_map.plot([], [], color=TARGET_COLOR, lw=2.2, label="target (true)")[0]
+        self.target_head = ax_map.plot([], [], "s", color=TARGET_COLOR, ms=6)[0]
 
         # Zoom on the target: a window that holds every frame's 95 % ellipse and the estimate.
         half = np.array([max(covariance_ellipse(c)[:2]) / 2.0 for c in self.cov])
@@ -136,17 +148,17 @@ class _Frames:
         ax_zoom.set_aspect("equal", adjustable="box")
         ax_zoom.set_xlabel(f"x - x_target ({self.zunit})")
         ax_zoom.set_ylabel(f"y - y_target ({self.zunit})")
-        ax_zoom.set_title("Target: estimate and 95 % ellipse")
+        ax_zoom.set_title("Estimate around the target")
         w = window * self.zs
         ax_zoom.set_xlim(-w, w)
         ax_zoom.set_ylim(-w, w)
-        ax_zoom.plot([0.0], [0.0], "s", color=TARGET_COLOR, ms=6, label="target (true)")
-        self.est_track = ax_zoom.plot([], [], color=ESTIMATE_COLOR, lw=0.8, alpha=0.6)[0]
-        self.est_head = ax_zoom.plot([], [], "x", color=ESTIMATE_COLOR, ms=8, mew=2, label="estimate")[0]
-        self.ellipse = Ellipse((0.0, 0.0), 0.0, 0.0, fill=False, color=ESTIMATE_COLOR, lw=1.4,
-                               label="95 % ellipse")
+        ax_zoom.plot([0.0], [0.0], "s", color=TARGET_COLOR, ms=7)
+        self.trail_rgba = np.array([to_rgba(ESTIMATE_COLOR, a) for a in trail_alphas(TRAIL_FRAMES)])
+        self.est_track = LineCollection([], linewidths=1.6, capstyle="round")
+        ax_zoom.add_collection(self.est_track)
+        self.est_head = ax_zoom.plot([], [], "x", color=ESTIMATE_COLOR, ms=10, mew=2.4)[0]
+        self.ellipse = Ellipse((0.0, 0.0), 0.0, 0.0, fill=False, color=ESTIMATE_COLOR, lw=1.6)
         ax_zoom.add_patch(self.ellipse)
-        ax_zoom.legend(loc="upper right")
         self.zoom_axes = ax_zoom
 
         # Angles and entropy so far, on the axes of the whole run.
@@ -155,9 +167,11 @@ class _Frames:
         if self.sep is not None:
             top = float(np.nanmax(self.sep)) if np.any(np.isfinite(self.sep)) else 90.0
             ax_sep.set_ylim(0.0, min(180.0, max(10.0, 1.1 * top)))
+            for ref in optimal_separations_deg(n):   # the optimal geometry, as in the static figure
+                ax_sep.axhline(ref, color="0.35", lw=1.0, ls="--", zorder=1)
             self.sep_lines = [ax_sep.plot([], [], color=cols[i])[0] for i in range(1, n)]
-            ax_sep.set_ylabel(f"angle to {labels[0]} (deg)")
-            ax_sep.set_title("Angle between lines of sight", fontsize="medium")
+            ax_sep.set_ylabel("deg")
+            ax_sep.set_title(f"Angle at the target to {labels[0]}", fontsize="medium")
         else:
             self.sep_lines = []
             ax_sep.set_title("One UAV: no angle between lines of sight", fontsize="medium")
@@ -167,10 +181,19 @@ class _Frames:
             m = 0.05 * max(hi_h - lo_h, 1e-6)
             ax_ent.set_ylim(lo_h - m, hi_h + m)
         self.ent_line = ax_ent.plot([], [], color="0.2")[0]
-        ax_ent.set_ylabel("entropy (nats)")
+        ax_ent.set_ylabel("nats")
         ax_ent.set_xlabel("time (s)")
-        ax_ent.set_title("Entropy of the estimate, eq. (17)", fontsize="medium")
-        self.clock = ax_map.text(0.02, 0.02, "", transform=ax_map.transAxes, fontsize="small")
+        ax_ent.set_title("Entropy of the estimate", fontsize="medium")
+        self.clock = ax_map.text(0.03, 0.03, "", transform=ax_map.transAxes, fontsize="medium",
+                                 bbox=dict(facecolor="white", edgecolor="none", alpha=0.8, pad=2))
+        # One legend for every panel, under them: it never moves and covers no data.
+        handles = [Line2D([], [], color=c, lw=1.8, marker="o", ms=6, label=lab) for c, lab in zip(cols, labels)]
+        handles += [Line2D([], [], color=TARGET_COLOR, lw=2.2, marker="s", ms=6, label="target (true)"),
+                    Line2D([], [], color=ESTIMATE_COLOR, lw=1.6, marker="x", ms=9, mew=2.2,
+                           label="estimate, with its recent trail"),
+                    Line2D([], [], color=ESTIMATE_COLOR, lw=1.6, label="95 % ellipse of the estimate")]
+        self.legend = self.fig.legend(handles=handles, loc="outside lower center", ncol=min(len(handles), 6),
+                                      frameon=False, handlelength=2.0, columnspacing=1.4)
 
     def moving_artists(self) -> list:
         """The artists :meth:`draw` changes, in drawing order."""
@@ -186,8 +209,14 @@ class _Frames:
                                  [self.uav[k, i, 1] * s, self.truth[k, 1] * s])
         self.target_track.set_data(self.truth[:k + 1, 0] * s, self.truth[:k + 1, 1] * s)
         self.target_head.set_data([self.truth[k, 0] * s], [self.truth[k, 1] * s])
-        rel = (self.est[:k + 1] - self.truth[:k + 1]) * zs
-        self.est_track.set_data(rel[:, 0], rel[:, 1])
+        # The trail: the estimates at the frames before this one (relative to the truth there).
+        shown = self.frames[self.frames <= k][-(TRAIL_FRAMES + 1):]
+        if shown.size == 0 or shown[-1] != k:
+            shown = np.append(shown, k)[-(TRAIL_FRAMES + 1):]
+        rel = (self.est[shown] - self.truth[shown]) * zs
+        segments = np.stack([rel[:-1], rel[1:]], axis=1)
+        self.est_track.set_segments(list(segments))
+        self.est_track.set_color(self.trail_rgba[-len(segments):] if len(segments) else "none")
         self.est_head.set_data([rel[-1, 0]], [rel[-1, 1]])
         width, height, angle = covariance_ellipse(self.cov[k])
         self.ellipse.set_center((rel[-1, 0], rel[-1, 1]))
@@ -202,7 +231,7 @@ class _Frames:
 
 
 def _write_gif(drawing: "_Frames", frames: np.ndarray, path: str, fps: int) -> None:
-    """Draw each frame on the Agg canvas and write them as one looping GIF (pillow, 128 colours).
+    """Draw each frame on the Agg canvas and write them as one looping GIF (pillow, 64 colours).
 
     The axes, ticks, labels and titles do not change between frames, so they are drawn once and
     each frame restores that background and draws only the moving artists (then the legends, so
@@ -226,7 +255,7 @@ def _write_gif(drawing: "_Frames", frames: np.ndarray, path: str, fps: int) -> N
             for artist in (*moving, *legends):
                 artist.axes.draw_artist(artist)
             rgb = Image.frombuffer("RGBA", size, bytes(canvas.buffer_rgba()), "raw", "RGBA", 0, 1).convert("RGB")
-            images.append(rgb.quantize(colors=128, method=Image.Quantize.MEDIANCUT))
+            images.append(rgb.quantize(colors=64, method=Image.Quantize.MEDIANCUT))
     finally:
         for artist in (*moving, *legends):
             artist.set_animated(False)
@@ -288,11 +317,11 @@ def animate_run(run, out: str | Path | None = None, fmt: str = "gif", *, fps: in
         raise ResultsError(f"{target.parent}: exists and is not a directory")
 
     frames = frame_indices(result.arrays["t"].shape[0], max_frames)
-    rc = dict(STYLE)
+    rc = {**STYLE, **ANIMATION_STYLE}
     if fmt == "mp4":
         rc["animation.ffmpeg_path"] = _ffmpeg_path()
     with rc_context(rc):
-        drawing = _Frames(result, labels, title)
+        drawing = _Frames(result, labels, title, frames)
         drawing.fig.set_dpi(dpi)
         try:
             make_dirs(target.parent)

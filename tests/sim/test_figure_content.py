@@ -5,6 +5,7 @@ band swatches in the curves' colours, the commands above the states, the fading 
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -144,3 +145,27 @@ def test_band_legend_swatches_have_their_bands_colours():
         assert to_rgba(band.get_facecolor()[0])[:3] == pytest.approx(to_rgba(patch.get_facecolor())[:3])
     assert ax.get_ylim() == (0.0, 30.0) and legend.get_title().get_text() == "shaded: 5-95 % of runs"
     assert [x.get_text() for x in legend.get_texts()][-1] == "a remark"
+
+
+def test_the_animation_keeps_one_fixed_legend_and_fades_the_trail(tmp_path):
+    from uavtrack.sim.closed_loop.runner import simulate
+    from uavtrack.sim.report.animation import TRAIL_FRAMES, _Frames, frame_indices
+    from pathlib import Path
+
+    result = simulate(Path(__file__).resolve().parents[2] / "examples" / "two_uavs.toml", "cruise", duration=20.0)
+    frames = frame_indices(result.arrays["t"].shape[0], 30)
+    drawing = _Frames(result, None, "x", frames)
+    assert all(ax.get_legend() is None for ax in drawing.fig.axes) and drawing.fig.legends == [drawing.legend]
+    drawing.draw(int(frames[-1]))
+    colours = drawing.est_track.get_colors()
+    assert len(colours) == TRAIL_FRAMES
+    assert np.allclose(colours[:, 3], content.trail_alphas(TRAIL_FRAMES))
+    drawing.draw(int(frames[2]))
+    assert len(drawing.est_track.get_segments()) == 2       # a trail of the frames so far
+    refs = [l for l in drawing.fig.axes[2].get_lines() if np.allclose(l.get_ydata(), 90.0)]
+    assert len(refs) == 1
+
+
+def test_the_documentation_animation_is_under_one_megabyte():
+    gif = Path(__file__).resolve().parents[2] / "docs" / "img" / "two_uavs_rti_animation.gif"
+    assert gif.is_file() and gif.stat().st_size < 1_000_000
