@@ -337,12 +337,12 @@ def _machine() -> dict:
     except OSError:
         load = None
     return {"cpu_count": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version(),
-            "casadi": casadi.__version__, "loadavg_at_end": load}
+            "casadi": getattr(casadi, "__version__", None), "loadavg_at_end": load}
 
 
 def merge_results(parts: list[dict]) -> dict:
     """Several bench results (e.g. one per group of team sizes) as one, for the tables and the figure."""
-    out = {"uavs": [], "backends": [], "median_over_repeats": {}, "optimality": {}, "quality": {}}
+    out: dict[str, Any] = {"uavs": [], "backends": [], "median_over_repeats": {}, "optimality": {}, "quality": {}}
     for part in parts:
         out["uavs"] += [n for n in part["uavs"] if n not in out["uavs"]]
         out["backends"] += [b for b in part["backends"] if b not in out["backends"]]
@@ -354,52 +354,69 @@ def merge_results(parts: list[dict]) -> dict:
 
 # ------------------------------------------------------------------ figure
 def draw_front(result: dict, path: Path) -> Path:
-    """ms per step (median, whole controller call) against optimality (warm, median), one panel per team size."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    """The optimality-runtime front: ms per step (median of the controller call) against the
+    missed share of the achievable gain (warm start, median over the stored instances), one
+    panel per team size; each backend's settings joined by a line, the front of the settings
+    that no other beats in both (:func:`~uavtrack.sim.report.content.pareto_front`) drawn as a
+    staircase. Lower left is better."""
     from matplotlib.ticker import NullFormatter
+
+    from ..report.content import missed_share, pareto_front
+    from ..report.style import colors, new_figure, save_figure, styled
 
     uavs = result["uavs"]
     opt = result.get("optimality", {})
     settings = result["backends"]
-    timings = result["median_over_repeats"].values()
-    # the CPU time of the call where every setting has it (wall time counts the waits of a shared machine)
-    key = "step_cpu_median_ms" if all(math.isfinite(t.get("step_cpu_median_ms", math.nan)) for t in timings) \
-        else "step_median_ms"
-    xlabel = ("ms per step (median CPU time of the controller call)" if key == "step_cpu_median_ms"
-              else "ms per step (median wall time of the controller call)")
-    markers = "osD^vP*Xhp<>"
-    fig, axes = plt.subplots(1, len(uavs), figsize=(4.2 * len(uavs), 4.0), squeeze=False)
-    for ax, n in zip(axes[0], uavs):
-        for i, s in enumerate(settings):
-            t = result["median_over_repeats"].get(f"{s}/{n}")
-            o = opt.get(f"{s}/{n}")
-            if t is None or o is None:
-                continue
-            gap = max(1.0 - o["warm_median"], 1e-7)
-            ax.scatter([t[key]], [gap], marker=markers[i % len(markers)], s=60, label=s, zorder=3)
-        ax.set_xscale("log")
-        ax.xaxis.set_minor_formatter(NullFormatter())       # decade labels only (no overlapping minor labels)
-        ax.set_yscale("log")
-        ax.invert_yaxis()
-        ax.set_xlabel(xlabel)
-        ax.set_title(f"{n} UAVs")
-        ax.grid(True, which="both", alpha=0.3)
-    axes[0][0].set_ylabel("1 - recovered fraction of J_hold - J_ref\n(warm start, median over stored instances)")
-    handles, labels = [], []                 # every setting once, also those only some panels have
-    for ax in axes[0]:
-        for h, lab in zip(*ax.get_legend_handles_labels()):
-            if lab not in labels:
-                handles.append(h)
-                labels.append(lab)
-    fig.legend(handles, labels, loc="lower center", ncol=min(4, max(1, len(labels))), fontsize=8, frameon=False)
-    fig.suptitle("Optimality against runtime of the NMPC backends (this machine, 2 cores)")
-    fig.tight_layout(rect=(0, 0.12, 1, 0.95))
+    # Wall time: the CPU time of the call leaves out a solve in a solver process (fatrop's default).
+    key = "step_median_ms"
+    xlabel = "ms per step (median wall time of the controller call)"
+    backends = list(dict.fromkeys(parse_setting(s)[0] for s in settings))
+    palette = dict(zip(backends, colors(len(backends))))
+    markers = dict(zip(backends, "osD^vP*Xhp<>"))
+
+    @styled
+    def draw():
+        fig = new_figure(max(7.0, 4.6 * len(uavs)), 4.8)
+        axes = fig.subplots(1, len(uavs), squeeze=False)[0]
+        for ax, n in zip(axes, uavs):
+            points = []
+            for s in settings:
+                t, o = result["median_over_repeats"].get(f"{s}/{n}"), opt.get(f"{s}/{n}")
+                if t is not None and o is not None:
+                    points.append((s, parse_setting(s)[0], float(t[key]), missed_share(o["warm_median"])))
+            for b in backends:
+                mine = sorted((p for p in points if p[1] == b), key=lambda p: p[2])
+                if mine:
+                    ax.plot([p[2] for p in mine], [p[3] for p in mine], color=palette[b], lw=1.0, alpha=0.7,
+                            marker=markers[b], ms=7, label=b)
+                    for p in mine:
+                        opts = p[0].partition(":")[2]
+                        default = "1 iteration (default)" if b == "rti" else "converged"
+                        ax.annotate(opts.replace("iterations=", "it ") or default, (p[2], p[3]),
+                                    textcoords="offset points", xytext=(5, 4), fontsize="x-small")
+            if points:
+                front = pareto_front(np.array([p[2] for p in points]), np.array([p[3] for p in points]))
+                fx = [points[i][2] for i in front]
+                fy = [points[i][3] for i in front]
+                ax.step(fx, fy, where="post", color="0.3", lw=1.2, ls="--", zorder=1, label="front")
+            ax.set_xscale("log")
+            ax.set_yscale("log")
+            ax.xaxis.set_minor_formatter(NullFormatter())
+            ax.set_xlabel(xlabel)
+            ax.set_title(f"{n} UAVs")
+        axes[0].set_ylabel("missed share of the achievable gain\n(warm start, median; 1: none gained)")
+        handles, labels = [], []
+        for ax in axes:
+            for h, lab in zip(*ax.get_legend_handles_labels()):
+                if lab not in labels:
+                    handles.append(h)
+                    labels.append(lab)
+        fig.legend(handles, labels, loc="outside lower center", ncol=min(6, max(1, len(labels))), frameon=False)
+        fig.suptitle("Optimality against runtime of the NMPC backends (lower left is better)")
+        return fig
+
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save_figure(draw(), path)
 
 
 # ------------------------------------------------------------------ command line

@@ -67,13 +67,12 @@ def add_logging_options(parser: argparse.ArgumentParser, *, top: bool = False) -
     """``-v``, ``-q`` and ``--log-level`` on ``parser``. On a sub-command's parser the options have
     no default, so that ``uavtrack -v run ...`` and ``uavtrack run ... -v`` mean the same."""
     group = parser.add_argument_group("logging")
-    default = {} if top else {"default": argparse.SUPPRESS}
     group.add_argument("-v", "--verbose", action="count", help="more messages on stderr: -v info, -vv debug",
-                       **({"default": 0} if top else default))
+                       default=0 if top else argparse.SUPPRESS)
     group.add_argument("-q", "--quiet", action="store_true", help="no progress, and only errors on stderr",
-                       **default)
+                       default=False if top else argparse.SUPPRESS)
     group.add_argument("--log-level", metavar="LEVEL", help=f"log level by name: {', '.join(LEVELS)}",
-                       **default)
+                       default=None if top else argparse.SUPPRESS)
 
 
 class _Prefixed(logging.Formatter):

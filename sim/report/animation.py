@@ -24,7 +24,7 @@ import os
 import shutil
 import tempfile
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Sequence, cast
 
 import numpy as np
 from matplotlib import rc_context
@@ -216,7 +216,7 @@ class _Frames:
         rel = (self.est[shown] - self.truth[shown]) * zs
         segments = np.stack([rel[:-1], rel[1:]], axis=1)
         self.est_track.set_segments(list(segments))
-        self.est_track.set_color(self.trail_rgba[-len(segments):] if len(segments) else "none")
+        self.est_track.set_color(list(self.trail_rgba[-len(segments):]) if len(segments) else "none")
         self.est_head.set_data([rel[-1, 0]], [rel[-1, 1]])
         width, height, angle = covariance_ellipse(self.cov[k])
         self.ellipse.set_center((rel[-1, 0], rel[-1, 1]))
@@ -239,9 +239,12 @@ def _write_gif(drawing: "_Frames", frames: np.ndarray, path: str, fps: int) -> N
     """
     from PIL import Image
 
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
     canvas = drawing.fig.canvas
+    assert isinstance(canvas, FigureCanvasAgg)   # new_figure puts every figure on an Agg canvas
     moving = drawing.moving_artists()
-    legends = [ax.get_legend() for ax in drawing.fig.axes if ax.get_legend() is not None]
+    legends = [lg for lg in (ax.get_legend() for ax in drawing.fig.axes) if lg is not None]
     for artist in (*moving, *legends):
         artist.set_animated(True)
     try:
@@ -253,7 +256,7 @@ def _write_gif(drawing: "_Frames", frames: np.ndarray, path: str, fps: int) -> N
             drawing.draw(int(k))
             canvas.restore_region(background)
             for artist in (*moving, *legends):
-                artist.axes.draw_artist(artist)
+                artist.axes.draw_artist(artist)   # type: ignore[union-attr]  # every one sits on axes
             rgb = Image.frombuffer("RGBA", size, bytes(canvas.buffer_rgba()), "raw", "RGBA", 0, 1).convert("RGB")
             images.append(rgb.quantize(colors=64, method=Image.Quantize.MEDIANCUT))
     finally:
@@ -317,10 +320,10 @@ def animate_run(run, out: str | Path | None = None, fmt: str = "gif", *, fps: in
         raise ResultsError(f"{target.parent}: exists and is not a directory")
 
     frames = frame_indices(result.arrays["t"].shape[0], max_frames)
-    rc = {**STYLE, **ANIMATION_STYLE}
+    rc: dict[str, Any] = {**STYLE, **ANIMATION_STYLE}
     if fmt == "mp4":
         rc["animation.ffmpeg_path"] = _ffmpeg_path()
-    with rc_context(rc):
+    with rc_context(cast(Any, rc)):
         drawing = _Frames(result, labels, title, frames)
         drawing.fig.set_dpi(dpi)
         try:

@@ -106,6 +106,27 @@ def below_bound_note(share: float, runs: int) -> str | None:
             f"over infinitely many runs; an RMSE over {runs} runs scatters by up to about {spread:.0f} %")
 
 
+def missed_share(recovered: float, floor: float = 1e-7) -> float:
+    """The share of the achievable gain ``J_hold - J_ref`` a solver missed, ``1 - recovered``,
+    between ``floor`` (so that a converged solver, recovered 1 or a hair above it, still has a
+    place on a logarithmic axis) and 1 (a plan no better than holding course, or worse, misses
+    all of the gain)."""
+    return min(max(1.0 - float(recovered), floor), 1.0)
+
+
+def pareto_front(costs: np.ndarray, misses: np.ndarray) -> np.ndarray:
+    """Indices of the points no other point beats in both cost and missed share (lower is better
+    in both), sorted by cost: the optimality-runtime front. Equal points are kept once."""
+    c, m = np.asarray(costs, dtype=float), np.asarray(misses, dtype=float)
+    order = np.lexsort((m, c))                 # by cost, then by missed share
+    front, best = [], math.inf
+    for i in order:
+        if m[i] < best:
+            front.append(int(i))
+            best = m[i]
+    return np.array(front, dtype=int)
+
+
 def trail_alphas(length: int, floor: float = 0.08) -> np.ndarray:
     """Opacity of the ``length`` segments of a trail, oldest first: rising linearly from
     ``floor`` to 1 at the newest segment."""

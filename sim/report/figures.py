@@ -27,7 +27,7 @@ and written atomically.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Mapping, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 from matplotlib.figure import Figure
@@ -92,7 +92,7 @@ def continuous_bearings_deg(bearings: np.ndarray) -> np.ndarray:
     return b
 
 
-def _map_scale(*arrays: np.ndarray) -> tuple[float, str]:
+def _map_scale(*arrays: np.ndarray | None) -> tuple[float, str]:
     finite = [np.asarray(a, dtype=float).reshape(-1, 2) for a in arrays if a is not None]
     pts = np.concatenate(finite) if finite else np.zeros((1, 2))
     pts = pts[np.all(np.isfinite(pts), axis=1)]
@@ -449,7 +449,8 @@ def band_figure(t: np.ndarray, curves: Sequence[Mapping[str, object]], *, ylabel
     t = np.asarray(t, dtype=float)
     fig = _new_figure(7.5, 4.5)
     ax = fig.add_subplot()
-    handles, texts = [], []
+    handles: list[Any] = []
+    texts: list[str] = []
     banded = False
     for color, c in zip(_colors(len(curves)), curves):
         tc = np.asarray(c["t"], dtype=float) if c.get("t") is not None else t

@@ -11,7 +11,7 @@ from __future__ import annotations
 import functools
 import io
 from pathlib import Path
-from typing import Callable, Iterable, TypeVar
+from typing import Any, Callable, Iterable, Literal, TypeVar, cast
 
 from matplotlib import rc_context
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -70,7 +70,8 @@ def styled(function: _F) -> _F:
     return wrapper  # type: ignore[return-value]
 
 
-def new_figure(width: float, height: float, layout: str | None = "constrained") -> Figure:
+def new_figure(width: float, height: float,
+               layout: Literal["constrained", "compressed", "tight"] | None = "constrained") -> Figure:
     """A figure of ``width`` x ``height`` inches on its own Agg canvas (no pyplot, no display)."""
     fig = Figure(figsize=(width, height), dpi=DEFAULT_DPI, layout=layout)
     FigureCanvasAgg(fig)
@@ -113,7 +114,7 @@ def figure_bytes(fig: Figure, fmt: str = "png", dpi: int = DEFAULT_DPI) -> bytes
     if fmt not in FIGURE_FORMATS:
         raise ValueError(f"format {fmt!r}: allowed: {', '.join(FIGURE_FORMATS)}")
     buf = io.BytesIO()
-    with rc_context(STYLE):
+    with rc_context(cast(Any, STYLE)):
         fig.savefig(buf, format=fmt, dpi=dpi, metadata=_METADATA[fmt])
     return buf.getvalue()
 

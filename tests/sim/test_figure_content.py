@@ -169,3 +169,11 @@ def test_the_animation_keeps_one_fixed_legend_and_fades_the_trail(tmp_path):
 def test_the_documentation_animation_is_under_one_megabyte():
     gif = Path(__file__).resolve().parents[2] / "docs" / "img" / "two_uavs_rti_animation.gif"
     assert gif.is_file() and gif.stat().st_size < 1_000_000
+
+
+def test_the_front_keeps_the_settings_no_other_beats_in_both():
+    costs = np.array([1.0, 2.0, 3.0, 2.5, 0.5, 3.0])
+    misses = np.array([1e-2, 1e-4, 1e-7, 1e-3, 1e-1, 1e-7])
+    assert content.pareto_front(costs, misses).tolist() == [4, 0, 1, 2]   # 3 is beaten by 1, 5 equals 2
+    assert content.missed_share(1.0000247) == 1e-7 and content.missed_share(0.99) == pytest.approx(0.01)
+    assert content.missed_share(-38.7) == 1.0        # worse than holding course: all of the gain missed

@@ -152,7 +152,7 @@ def test_a_short_run_zooms_on_the_uavs_and_the_target(run20):
     from uavtrack.sim.results.run_result import RunResult
     fig = figure(RunResult.load(run20), "trajectories")
     titles = [ax.get_title() for ax in fig.axes]
-    assert len(fig.axes) == 3 and titles[1].startswith("UAVs (zoom)") and titles[2] == "Target track (zoom)"
+    assert len(fig.axes) == 3 and titles[1].startswith("UAVs (zoom)") and titles[2] == "The target at the end (zoom)"
     uav_panel = fig.axes[1]
     span = np.ptp(np.asarray(uav_panel.get_xlim()))
     assert span < 10_000.0, "the UAV panel shows the UAVs' few km, not the 113 km to the target"
