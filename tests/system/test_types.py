@@ -1,0 +1,76 @@
+"""The type checker on the library: mypy over the package ``uavtrack`` (its examples excluded).
+
+Every module type-checks cleanly except those in NOT_YET_CLEAN, which still have errors (mostly
+numpy and CasADi values that mypy cannot follow). The list only shrinks: a module that becomes
+clean must leave it, and a module outside it that gains an error fails the test. The package
+ships ``py.typed`` and its public names are visible to the checker."""
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+
+NOT_YET_CLEAN = frozenset({
+    "estimation/eif_graph.py", "estimation/pcrb.py",
+    "ocp/backends/base.py", "ocp/backends/casadi/codegen.py", "ocp/backends/casadi/condensed.py",
+    "ocp/backends/casadi/option_types.py", "ocp/backends/casadi/rti.py", "ocp/backends/casadi/solvers.py",
+    "ocp/backends/casadi/stage_model.py", "ocp/backends/gradient/costate.py", "ocp/backends/gradient/solver.py",
+    "ocp/backends/worker.py", "ocp/deadline.py", "ocp/nmpc_controller.py", "ocp/problem.py", "ocp/reference.py",
+    "sim/closed_loop/compiled_step.py", "sim/closed_loop/plant.py", "sim/closed_loop/runner.py",
+    "sim/config/limits.py", "sim/config/scenario.py", "sim/config/tables.py",
+    "sim/planners/deadline.py", "sim/planners/lvfg.py", "sim/planners/nmpc.py", "sim/planners/three_d.py",
+    "sim/report/campaign_report.py", "sim/report/three_d_stats.py", "sim/results/provenance.py",
+})
+"""Modules (relative to the package) that mypy does not pass yet."""
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory) -> Path:
+    """One mypy cache for the module's runs: the second reuses what the first checked."""
+    return tmp_path_factory.mktemp("mypy_cache")
+
+
+def _mypy(cache: Path, *targets: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "mypy", "--ignore-missing-imports", "--no-error-summary",
+                           "--cache-dir", str(cache), *targets],
+                          cwd=REPO, capture_output=True, text=True, timeout=900)
+
+
+def test_mypy_passes_every_module_of_the_library_but_the_listed_ones(cache):
+    pytest.importorskip("mypy")
+    done = _mypy(cache, "-p", "uavtrack", "--exclude", "uavtrack/examples/")
+    failing = {m.group(1) for m in re.finditer(r"^uavtrack/(\S+?\.py):\d+: error:", done.stdout, flags=re.M)}
+    assert done.returncode in (0, 1) and "Traceback" not in done.stderr, done.stderr[-2000:]
+    new = sorted(failing - NOT_YET_CLEAN)
+    assert not new, "mypy errors in modules that passed:\n" + "\n".join(
+        line for line in done.stdout.splitlines() if any(line.startswith(f"uavtrack/{m}") for m in new))
+    fixed = sorted(NOT_YET_CLEAN - failing)
+    assert not fixed, f"these modules pass mypy now; remove them from NOT_YET_CLEAN: {fixed}"
+
+
+def test_the_public_api_type_checks_for_a_user(tmp_path, cache):
+    pytest.importorskip("mypy")
+    user = tmp_path / "user.py"
+    user.write_text(
+        "import uavtrack\n"
+        "scenario = uavtrack.load_scenario('examples/two_uavs.toml')\n"
+        "result: uavtrack.RunResult = uavtrack.simulate(scenario, duration=10.0, progress=True)\n"
+        "try:\n"
+        "    uavtrack.RunResult.load('nope')\n"
+        "except uavtrack.UavtrackError as err:\n"
+        "    problems: list[str] = err.problems\n"
+        "n: int = uavtrack.simulate(scenario)\n")           # a RunResult is not an int
+    done = _mypy(cache, str(user))
+    errors = [line for line in done.stdout.splitlines() if ": error:" in line and "user.py:" in line]
+    assert len(errors) == 1 and "user.py:8:" in errors[0] and "RunResult" in errors[0], "\n".join(errors)
+
+
+def test_the_package_ships_py_typed():
+    assert (REPO / "uavtrack" / "py.typed").is_file()
+    text = (REPO / "pyproject.toml").read_text()
+    assert re.search(r'^uavtrack = \["py.typed"\]', text, flags=re.M)
