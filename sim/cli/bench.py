@@ -279,12 +279,13 @@ def run_bench(backends: list[str], uavs: list[int], steps: int, repeat: int, exa
     _check_settings(backends, uavs + list(quality_uavs or []))
     scenarios = {n: load_scenario(examples / _SCENARIOS[n]) for n in sorted(set(uavs) | set(quality_uavs or []))}
     raw: dict[str, list[dict]] = {}
+    width = max(map(len, backends), default=0)
     for r in range(repeat):
         for n in uavs:
             for b in backends:
                 rec = time_setting(scenarios[n], b, steps, seed)
                 raw.setdefault(f"{b}/{n}", []).append(rec)
-                echo(f"  [{r + 1}/{repeat}] {b:28s} {n:2d} UAVs: median {rec['step_median_ms']:7.2f} ms, "
+                echo(f"  [{r + 1}/{repeat}] {b:{width}s} {n:2d} UAVs: median {rec['step_median_ms']:7.2f} ms, "
                      f"p95 {rec['step_p95_ms']:7.2f} ms, call cpu {rec['step_cpu_median_ms']:7.3f} ms, "
                      f"loop cpu {rec['cpu_per_step_ms']:7.2f} ms/step, "
                      f"{rec['iterations_median']:.0f} it, {rec['failures']} failures")
@@ -301,7 +302,7 @@ def run_bench(backends: list[str], uavs: list[int], steps: int, repeat: int, exa
             for b in backends:
                 o = optimality(scenarios[n], b, path)
                 result["optimality"][f"{b}/{n}"] = o
-                echo(f"  optimality {b:28s} {n:2d} UAVs: warm {100 * o['warm_median']:8.3f} % "
+                echo(f"  optimality {b:{width}s} {n:2d} UAVs: warm {100 * o['warm_median']:8.3f} % "
                      f"(min {100 * o['warm_min']:.3f} %), cold {100 * o['cold_median']:8.3f} %")
     if quality_seeds > 0:
         result["quality"] = {}
@@ -420,26 +421,34 @@ def draw_front(result: dict, path: Path) -> Path:
 
 
 # ------------------------------------------------------------------ command line
+def setting_width(result: dict) -> int:
+    """Width of the tables' setting column: the longest setting name (at least that of the heading)."""
+    names = [k.rsplit("/", 1)[0] for k in (*result.get("median_over_repeats", {}), *result.get("optimality", {}))]
+    names += [s for q in result.get("quality", {}).values() for s in q.get("settings", {})]
+    return max([len("setting"), *map(len, names)])
+
+
 def _print_tables(result: dict) -> None:
-    print(f"{'setting':28s} {'UAVs':>4s} {'median ms':>10s} {'p95 ms':>9s} {'call cpu':>9s} {'loop cpu':>9s} "
+    w = setting_width(result)
+    print(f"{'setting':{w}s} {'UAVs':>4s} {'median ms':>10s} {'p95 ms':>9s} {'call cpu':>9s} {'loop cpu':>9s} "
           f"{'iter':>5s} {'fail':>5s} {'objective':>11s} {'run s':>7s}")
     for key, s in result["median_over_repeats"].items():
         b, n = key.rsplit("/", 1)
-        print(f"{b:28s} {n:>4s} {s['step_median_ms']:10.3f} {s['step_p95_ms']:9.3f} "
+        print(f"{b:{w}s} {n:>4s} {s['step_median_ms']:10.3f} {s['step_p95_ms']:9.3f} "
               f"{s.get('step_cpu_median_ms', float('nan')):9.3f} {s['cpu_per_step_ms']:9.3f} "
               f"{s['iterations_median']:5.0f} {s['failures']:5.0f} {s['objective_median']:11.4g} {s['run_wall_s']:7.2f}")
     if result.get("optimality"):
-        print(f"\n{'setting':28s} {'UAVs':>4s} {'warm %':>10s} {'warm min %':>11s} {'cold %':>10s}")
+        print(f"\n{'setting':{w}s} {'UAVs':>4s} {'warm %':>10s} {'warm min %':>11s} {'cold %':>10s}")
         for key, o in result["optimality"].items():
             b, n = key.rsplit("/", 1)
-            print(f"{b:28s} {n:>4s} {100 * o['warm_median']:10.4f} {100 * o['warm_min']:11.4f} "
+            print(f"{b:{w}s} {n:>4s} {100 * o['warm_median']:10.4f} {100 * o['warm_min']:11.4f} "
                   f"{100 * o['cold_median']:10.4f}")
     for n, q in result.get("quality", {}).items():
         print(f"\nclosed-loop quality, {n} UAVs, {q['seeds']} seeds x {q['duration_s']:g} s, against {q['reference']}:")
-        print(f"{'setting':28s} {'H end':>8s} {'dH nats':>9s} {'dLOS deg':>9s} {'RMSE m':>8s} {'dRMSE':>7s} "
+        print(f"{'setting':{w}s} {'H end':>8s} {'dH nats':>9s} {'dLOS deg':>9s} {'RMSE m':>8s} {'dRMSE':>7s} "
               f"{'fail':>5s} {'equal':>6s}")
         for s, v in q["settings"].items():
-            print(f"{s:28s} {v['mean_final_entropy']:8.4f} {v['d_entropy_nats']:+9.4f} {v['max_d_los_deg']:9.3f} "
+            print(f"{s:{w}s} {v['mean_final_entropy']:8.4f} {v['d_entropy_nats']:+9.4f} {v['max_d_los_deg']:9.3f} "
                   f"{v['mean_rmse_m']:8.2f} {100 * v['d_rmse_rel']:+6.1f}% {v['failures']:5d} "
                   f"{'yes' if v['equal_quality'] else 'no':>6s}")
 

@@ -60,3 +60,16 @@ def test_the_controllers_table_is_as_wide_as_its_longest_name(capsys, monkeypatc
     assert cli_main(["controllers"]) == 0
     lines = capsys.readouterr().out.splitlines()
     assert lines == ["a                          first", "a_rather_long_plugin_name  second"]
+
+
+def test_the_bench_tables_are_as_wide_as_their_longest_setting(capsys):
+    from uavtrack.sim.cli.bench import _print_tables, setting_width
+    row = {"step_median_ms": 1.0, "step_p95_ms": 2.0, "step_cpu_median_ms": 0.5, "cpu_per_step_ms": 0.7,
+           "iterations_median": 1, "failures": 0, "objective_median": -1.0, "run_wall_s": 0.1}
+    result = {"median_over_repeats": {"rti/2": row, "ipopt:iterations=3:codegen=true/2": row}}
+    assert setting_width(result) == len("ipopt:iterations=3:codegen=true")
+    assert setting_width({"median_over_repeats": {"rti/2": row}}) == len("setting")
+    _print_tables(result)
+    lines = capsys.readouterr().out.splitlines()
+    starts = {line.index(" 2 ") for line in lines[1:]}
+    assert len(starts) == 1 and lines[0].index("UAVs") < min(starts) + 3

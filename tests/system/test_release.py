@@ -27,8 +27,9 @@ def _env() -> dict[str, str]:
     return {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV", "PYTHONHOME")}
 
 
-def _run(cmd: list[str], cwd: Path, timeout: float = 1200) -> subprocess.CompletedProcess:
-    done = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, timeout=timeout, env=_env())
+def _run(cmd: list[str], cwd: Path, timeout: float = 1200, env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
+    done = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, timeout=timeout,
+                          env=_env() if env is None else env)
     assert done.returncode == 0, f"{' '.join(cmd)}:\n{done.stdout[-3000:]}\n{done.stderr[-3000:]}"
     return done
 
@@ -52,7 +53,8 @@ def dist(tmp_path_factory) -> tuple[Path, Path, str]:
     head = _run(["git", "rev-parse", "HEAD"], REPO).stdout.strip()
     _run(["git", "checkout", "--quiet", head], clone)
     assert _run(["git", "tag"], clone).stdout.strip() == ""
-    _run([sys.executable, "-m", "build", "--outdir", str(tmp / "dist"), str(clone)], clone)
+    # the frontend runs where this test runs (with its path); the backend in pip's isolated environment
+    _run([sys.executable, "-m", "build", "--outdir", str(tmp / "dist"), str(clone)], clone, env=dict(os.environ))
     wheels, sdists = list((tmp / "dist").glob("*.whl")), list((tmp / "dist").glob("*.tar.gz"))
     assert len(wheels) == 1 and len(sdists) == 1
     return wheels[0], sdists[0], head[:7]
