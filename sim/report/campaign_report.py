@@ -174,7 +174,7 @@ class _Accumulator:
         self.entropies.append(np.array(result["entropy"], dtype=float))
         fails = int(np.sum(~result["solver_success"]))
         err = np.sqrt(e2)
-        row = {"seed": seed, "position_error_final_m": float(err[-1]), "position_error_mean_m": float(np.mean(err)),
+        row: dict[str, Any] = {"seed": seed, "position_error_final_m": float(err[-1]), "position_error_mean_m": float(np.mean(err)),
                "position_rmse_m": float(np.sqrt(np.mean(e2))), "entropy_final_nats": float(result["entropy"][-1]),
                "entropy_mean_nats": float(np.mean(result["entropy"])),
                "solver_failures": fails, "fallbacks": int(np.sum(result["fallback"]))}
@@ -244,14 +244,21 @@ def aggregate_campaign(directory: str | Path) -> CampaignReport:
         del result
 
     t = next((a.t for a in acc.values() if a.t is not None), None)
-    rmse, entropy, per_controller = {}, {}, {}
-    err_mean, err_band, ent_band, runs = {}, {}, {}, {}
-    pcrb_sigma, anees = {}, {}
+    rmse: dict[str, np.ndarray] = {}
+    entropy: dict[str, np.ndarray] = {}
+    per_controller: dict[str, Any] = {}
+    err_mean: dict[str, np.ndarray] = {}
+    err_band: dict[str, Any] = {}
+    ent_band: dict[str, Any] = {}
+    runs: dict[str, Any] = {}
+    pcrb_sigma: dict[str, np.ndarray] = {}
+    anees: dict[str, Any] = {}
     for name, a in acc.items():
         n = len(a.seeds)
         entry: dict[str, Any] = {"runs": n, "runs_missing": len(a.missing),
                                  "seeds_missing": [s for s, _ in a.missing]}
         if n:
+            assert a.sum_sq_error is not None and a.sum_entropy is not None   # set by the first run added
             rmse[name] = np.sqrt(a.sum_sq_error / n)
             entropy[name] = a.sum_entropy / n
             errors, ents = np.array(a.errors), np.array(a.entropies)
@@ -350,6 +357,7 @@ def _consistency_entry(a: _Accumulator):
         entry["gate"] = {"note": "the filter has no innovation gate"}
     else:
         g = gate_summary(np.concatenate(a.statuses, axis=0), a.bounds.gate_probability)
+        assert g is not None   # a gate probability is set
         entry["gate"] = {"gate_probability": g.gate_probability, "gate_tests": g.gate_tests, "gated": g.gated,
                          "expected": g.expected, "bounds_95": list(g.bounds), "flagged": g.flagged}
     return state, entry
@@ -376,7 +384,7 @@ def _planner_comparison(acc: dict[str, _Accumulator]) -> list[dict[str, Any]]:
                 return float(np.sqrt(np.mean(a.bound_sigmas[k] ** 2)))
             de = np.array([A.run_rmse[ia[s]] - B.run_rmse[ib[s]] for s in common])
             db = np.array([rms_bound(A, ia[s]) - rms_bound(B, ib[s]) for s in common])
-            entry = {"controllers": [first, second], "paired_seeds": len(common),
+            entry: dict[str, Any] = {"controllers": [first, second], "paired_seeds": len(common),
                      "rms_error_difference_m": _paired(de), "rms_bound_difference_m": _paired(db)}
             se_e, se_b = entry["rms_error_difference_m"]["standard_error"], entry["rms_bound_difference_m"]["standard_error"]
             entry["standard_error_ratio"] = se_e / se_b if se_e is not None and se_b else None
@@ -423,6 +431,7 @@ def _csv(reports: list[tuple[str | None, CampaignReport]], with_campaign: bool) 
                                                           "anees", "anees_band_low", "anees_band_high"])
     for label, report in reports:
         for name, rmse in report.position_rmse.items():
+            assert report.t is not None   # a controller with an RMSE curve had a complete run
             blank = np.full(rmse.shape, np.nan)
             s = report.anees.get(name)
             band = s.band if s is not None and s.band is not None else (np.nan, np.nan)
@@ -616,7 +625,7 @@ def write_comparison(directories: list[str | Path], out: str | Path, *, formats:
     dirs = [Path(d) for d in directories]
     reports = [aggregate_campaign(d) for d in dirs]
     labels = campaign_labels([r.summary for r in reports], dirs)
-    pairs = list(zip(labels, reports))
+    pairs: list[tuple[str | None, CampaignReport]] = list(zip(labels, reports))
     summary = {"report_schema_version": REPORT_SCHEMA_VERSION,
                "campaigns": [{"label": lab, **r.summary} for lab, r in pairs]}
     written = _write_files(Path(out), summary, _csv(pairs, with_campaign=True), pairs, "comparison", formats, dpi,

@@ -17,6 +17,7 @@ import argparse
 import json
 import math
 import time
+from typing import Any
 
 import numpy as np
 
@@ -45,7 +46,7 @@ def d_optimality_residual(target_xy, uav_xyh, sensors, grid: int = 360) -> float
                         np.broadcast_to(u[i, 2], np.shape(a))], axis=-1)
         return sensors[i].information(np.broadcast_to(t, pos.shape[:-1] + (2,)), pos)
 
-    actual = sum(sensors[i].information(t, u[i]) for i in range(n))
+    actual = np.sum([sensors[i].information(t, u[i]) for i in range(n)], axis=0)
     if n == 1:
         return 0.0
     if n > 3:
@@ -92,7 +93,7 @@ def run_summary_3d(result, scenario) -> dict:
     }
 
 
-VARIANTS = {
+VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "nmpc_3d": ("ipopt", {}),
     "nmpc_const_alt": ("ipopt", {"three_d.plan_altitude": False}),
     "nmpc_3d_step_visibility": ("ipopt", {"three_d.visibility_width": 1.0}),

@@ -24,7 +24,7 @@ NOT_YET_CLEAN = frozenset({
     "sim/closed_loop/compiled_step.py", "sim/closed_loop/plant.py", "sim/closed_loop/runner.py",
     "sim/config/limits.py", "sim/config/scenario.py", "sim/config/tables.py",
     "sim/planners/deadline.py", "sim/planners/lvfg.py", "sim/planners/nmpc.py", "sim/planners/three_d.py",
-    "sim/report/campaign_report.py", "sim/report/three_d_stats.py", "sim/results/provenance.py",
+    "sim/results/provenance.py",
 })
 """Modules (relative to the package) that mypy does not pass yet."""
 
