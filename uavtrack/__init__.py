@@ -55,7 +55,16 @@ _EXPORTS = {
     "Settings": "uavtrack.core.settings",
 }
 
-__all__ = sorted(_EXPORTS) + ["__version__"]
+# Written out, so that type checkers read the public names (a test checks it against _EXPORTS).
+__all__ = [
+    "Backend", "CampaignError", "CampaignNotFoundError", "ConfigError", "ControlStats", "Controller",
+    "MissingDependency", "PlannerContext", "ResultsError", "ResultsNotFoundError", "RunAborted", "RunResult",
+    "Scenario", "ScenarioNotFoundError", "Settings", "StorageError", "UavtrackError",
+    "aggregate_campaign", "build_controller", "figure", "known_controllers", "load_scenario", "plan_campaign",
+    "plot_run", "register_backend", "register_controller", "run_campaign", "run_closed_loop", "simulate",
+    "write_report",
+    "__version__",
+]
 
 if TYPE_CHECKING:   # the names as type checkers and editors see them; at run time they load on first use
     from uavtrack.core.errors import ConfigError, MissingDependency, ScenarioNotFoundError, UavtrackError

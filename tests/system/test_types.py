@@ -74,3 +74,10 @@ def test_the_package_ships_py_typed():
     assert (REPO / "uavtrack" / "py.typed").is_file()
     text = (REPO / "pyproject.toml").read_text()
     assert re.search(r'^uavtrack = \["py.typed"\]', text, flags=re.M)
+
+
+def test_the_written_out_exports_are_the_lazy_ones():
+    import uavtrack
+    assert uavtrack.__all__ == sorted(uavtrack._EXPORTS) + ["__version__"]
+    for name in uavtrack._EXPORTS:
+        assert getattr(uavtrack, name) is not None
