@@ -17,7 +17,9 @@ Each subclass also derives from the built-in exception that fits, so code that a
     ├── MissingDependency(ImportError)     an optional package (an extra) is not installed
     └── RunAborted(RuntimeError)           a run stopped early (uavtrack.sim.closed_loop.watch)
 
-``str(err)`` is always one line per problem.
+``str(err)`` is always one line per problem. The "not found" errors list ``FileNotFoundError``
+first among their bases, so that they are built (and unpickled, also by tblib, which Dask uses)
+as the ``OSError`` they are.
 """
 from __future__ import annotations
 
@@ -44,7 +46,7 @@ class ConfigError(UavtrackError, ValueError):
     """
 
 
-class ScenarioNotFoundError(ConfigError, FileNotFoundError):
+class ScenarioNotFoundError(FileNotFoundError, ConfigError):
     """A scenario file (or bundled example) that does not exist."""
 
 

@@ -29,7 +29,7 @@ class CampaignError(UavtrackError, ValueError):
     """A campaign cannot be planned, resumed or executed. ``str(err)`` is one line."""
 
 
-class CampaignNotFoundError(CampaignError, FileNotFoundError):
+class CampaignNotFoundError(FileNotFoundError, CampaignError):
     """A campaign directory (its campaign.json) that does not exist. ``str(err)`` is one line."""
 
 

@@ -65,7 +65,7 @@ class ResultsError(StorageError):
     """A results directory cannot be written or read. ``str(err)`` is one line."""
 
 
-class ResultsNotFoundError(ResultsError, FileNotFoundError):
+class ResultsNotFoundError(FileNotFoundError, ResultsError):
     """A results directory that does not exist. ``str(err)`` is one line."""
 
 

@@ -28,6 +28,10 @@ def test_every_exported_error_is_a_uavtrack_error_and_its_builtin(name, builtin)
     err = cls("somewhere: something is wrong")
     assert str(err) == "somewhere: something is wrong"
     assert str(pickle.loads(pickle.dumps(err))) == str(err)     # Dask sends them between processes
+    tblib = pytest.importorskip("tblib.pickling_support")       # as Dask's workers pickle them
+    tblib.install(cls)
+    again = pickle.loads(pickle.dumps(err))
+    assert type(again) is cls and str(again) == str(err)
 
 
 def test_a_missing_scenario_file_is_a_file_not_found_error(tmp_path):
