@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import types
 import typing
-from typing import Annotated, Any, Iterable, Mapping
+from typing import Annotated, Any, Iterable, Mapping, Self
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, PlainSerializer, ValidationError
 from pydantic_core import PydanticCustomError
@@ -31,7 +31,7 @@ class Settings(BaseModel):
                               validate_default=False, revalidate_instances="never")
 
     @classmethod
-    def from_table(cls, table: Any, where: str = ""):
+    def from_table(cls, table: Any, where: str = "") -> Self:
         """Validate a table (a dict from TOML or Python); ConfigError listing every problem."""
         try:
             return cls.model_validate(table)
@@ -43,7 +43,7 @@ class Settings(BaseModel):
         has no null); ``type(s).from_table(s.to_table()) == s``."""
         return _plain(self.model_dump(exclude_none=True))
 
-    def replace(self, **changes: Any):
+    def replace(self, **changes: Any) -> Self:
         """A validated copy with some fields changed."""
         return type(self).from_table({**self.to_table(), **changes})
 

@@ -13,11 +13,15 @@ every filter update (0.2 % of a cruise step, docs/reliability.md) and the runner
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ...core.errors import UavtrackError
 from ..config.limits import WATCH_POSITION
+
+if TYPE_CHECKING:
+    from ..results.run_result import RunResult
 
 _BIG = float(np.finfo(float).max)     # a finite bound that catches inf and NaN (NaN fails every comparison)
 
@@ -30,7 +34,7 @@ class RunAborted(UavtrackError, RuntimeError):
     the run stopped.
     """
 
-    def __init__(self, reason: str, result=None, step: int = 0):
+    def __init__(self, reason: str, result: "RunResult | None" = None, step: int = 0) -> None:
         super().__init__(reason)
         self.reason = reason
         self.result = result

@@ -27,11 +27,14 @@ and written atomically.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Mapping, Sequence
 
 import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.ticker import FuncFormatter
+
+if TYPE_CHECKING:
+    from ..results.run_result import RunResult
 
 from ...estimation.metrics import position_error
 from ...estimation.target_model import POSITION_INDEX
@@ -624,7 +627,7 @@ def _stored_bounds(result, where: str) -> tuple[np.ndarray, np.ndarray]:
     return scenario.control_lower, scenario.control_upper
 
 
-def figure(result, name: str) -> Figure:
+def figure(result: "RunResult", name: str) -> Figure:
     """One figure of a run (a :class:`~uavtrack.sim.results.run_result.RunResult`): ``name`` in :data:`FIGURE_NAMES`."""
     if name not in FIGURE_NAMES + THREE_D_FIGURE_NAMES:
         raise ValueError(f"figure {name!r} is unknown; allowed: {', '.join(FIGURE_NAMES + THREE_D_FIGURE_NAMES)}")
@@ -632,7 +635,7 @@ def figure(result, name: str) -> Figure:
     return run_figures(result, lower, upper)[name]
 
 
-def plot_run(run, out_dir: str | Path | None = None, formats: Sequence[str] | str = ("png",),
+def plot_run(run: "str | Path | RunResult", out_dir: str | Path | None = None, formats: Sequence[str] | str = ("png",),
              dpi: int = DEFAULT_DPI) -> list[Path]:
     """Draw the figures of a run as PNG, PDF or SVG files.
 

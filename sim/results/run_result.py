@@ -42,7 +42,11 @@ import shutil
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:   # the optional extra uavtrack[data], for the annotations only
+    import pandas
+    import xarray
 
 import numpy as np
 
@@ -96,13 +100,13 @@ class RunResult:
         return run_summary(self.arrays)
 
     # ------------------------------------------------------ interop
-    def to_xarray(self):
+    def to_xarray(self) -> "xarray.Dataset":
         """The run as an ``xarray.Dataset`` with named dimensions, units and metadata
         (:func:`~uavtrack.sim.results.interop.to_xarray`; needs ``uavtrack[data]``)."""
         from .interop import to_xarray
         return to_xarray(self)
 
-    def to_dataframe(self, per: str = "time"):
+    def to_dataframe(self, per: str = "time") -> "pandas.DataFrame":
         """The run as a tidy ``pandas.DataFrame``, one row per sample time (``per="time"``) or per
         sample time and UAV (``per="uav"``) (:func:`~uavtrack.sim.results.interop.to_dataframe`;
         needs ``uavtrack[data]``)."""

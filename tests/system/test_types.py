@@ -81,3 +81,26 @@ def test_the_written_out_exports_are_the_lazy_ones():
     assert uavtrack.__all__ == sorted(uavtrack._EXPORTS) + ["__version__"]
     for name in uavtrack._EXPORTS:
         assert getattr(uavtrack, name) is not None
+
+
+def test_every_public_function_and_method_of_the_api_is_annotated():
+    import inspect
+
+    import uavtrack
+    missing = []
+    for name in uavtrack.__all__:
+        obj = getattr(uavtrack, name) if name != "__version__" else None
+        if inspect.isfunction(obj):
+            functions = [(name, obj)]
+        elif inspect.isclass(obj) and not getattr(obj, "_is_protocol", False):
+            functions = [(f"{name}.{n}", getattr(m, "__func__", m)) for n, m in vars(obj).items()
+                         if (inspect.isfunction(getattr(m, "__func__", m))) and (not n.startswith("_") or n == "__init__")]
+        else:
+            continue
+        for qualified, f in functions:
+            sig = inspect.signature(f)
+            bare = [p for p, v in sig.parameters.items() if v.annotation is inspect.Parameter.empty
+                    and p not in ("self", "cls") and v.kind not in (v.VAR_POSITIONAL, v.VAR_KEYWORD)]
+            if bare or (sig.return_annotation is inspect.Signature.empty and f.__name__ != "__init__"):
+                missing.append(f"{qualified}{sig}")
+    assert not missing, "\n".join(missing)
