@@ -24,7 +24,7 @@ PAGES = sorted(DOCS.rglob("*.md")) + [REPO / "README.md"]
 INTERNAL = re.compile(
     r"for the lead|the lead will|after the merge|before the merge|once the .{0,40} (?:are|is) on main"
     r"|on this branch|this branch|until the branches|to be filled|fill in the figure|to be measured"
-    r"|\bTODO\b|\bFIXME\b|\bTBD\b", re.IGNORECASE)
+    r"|\bTODO\b|\bFIXME\b|\bTBD\b|(?:was|were|is|are) not (?:yet )?on main|when this was written", re.IGNORECASE)
 IMAGE = re.compile(r"!\[[^\]]*\]\(([^)\s]+)\)")
 LINK = re.compile(r"(?<!!)\[[^\]]+\]\(([^)\s#]+)(#[^)\s]*)?\)")
 FENCE = re.compile(r"```(\w*)\n(.*?)```", re.DOTALL)
@@ -43,7 +43,8 @@ def test_pages_have_no_internal_process_sentences(page):
 
 def test_the_internal_sentence_check_catches_what_it_is_for():
     for line in ("Changes to shared files (for the lead)", "python x.py   # after the merge",
-                 "On this branch the figure", "the lead will fill in the figure", "is to be measured"):
+                 "On this branch the figure", "the lead will fill in the figure", "is to be measured",
+                 "The NMPC was not on main when this was written"):
         assert INTERNAL.search(line), line
     assert not INTERNAL.search("Every run is merged into the report; the leading column is campaign")
 
