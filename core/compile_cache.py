@@ -112,7 +112,7 @@ def _source_digest(sources: Sequence[str]) -> str:
 def structure_key(tag: str, structure: Mapping, sources: Sequence[str]) -> str:
     """The cache key of one set of functions (hex, 20 characters); ``sources``: the modules (paths
     relative to the package root) whose code writes their graphs."""
-    blob = json.dumps({"tag": tag, "structure": structure, "casadi": ca.__version__, "cflags": CFLAGS,
+    blob = json.dumps({"tag": tag, "structure": structure, "casadi": getattr(ca, "__version__", "?"), "cflags": CFLAGS,
                        "sources": _source_digest(sources)}, sort_keys=True, default=_json_default)
     return hashlib.sha256(blob.encode()).hexdigest()[:20]
 
@@ -253,7 +253,7 @@ def compile_source(source: Path, lib: Path, compiler: str, key: str) -> None:
                 if "No space" in run.stderr or "Read-only" in run.stderr or "Permission denied" in run.stderr:
                     raise OSError(0, last)
             raise ConfigError(f"compiling {lib.name} failed: {(run.stderr.strip().splitlines() or ['?'])[-1]}")
-        record = {"version": RECORD_VERSION, "key": key, "sha256": _digest(part), "casadi": ca.__version__}
+        record = {"version": RECORD_VERSION, "key": key, "sha256": _digest(part), "casadi": getattr(ca, "__version__", "?")}
         record_part.write_text(json.dumps(record, sort_keys=True) + "\n")
         os.replace(part, lib)
         os.replace(record_part, _record_path(lib))
@@ -350,9 +350,9 @@ class BufferedCall:
         self.inputs, self.outputs = list(inputs), list(outputs)
         self._buf, self._eval = f.buffer()
         for k, a in enumerate(self.inputs):
-            self._buf.set_arg(k, memoryview(a.reshape(-1, order="A")))
+            self._buf.set_arg(k, memoryview(a.reshape(-1, order="A")))  # type: ignore[call-arg, arg-type]
         for k, a in enumerate(self.outputs):
-            self._buf.set_res(k, memoryview(a.reshape(-1, order="A")))
+            self._buf.set_res(k, memoryview(a.reshape(-1, order="A")))  # type: ignore[call-arg, arg-type]
 
     def __call__(self) -> int:
         """Evaluate; returns CasADi's status flag (0: success)."""

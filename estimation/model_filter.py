@@ -147,7 +147,9 @@ class ModelEIF(ModelFilterCore):
         if not accepted:
             return x_pred, P_pred
         Y_post = symmetrize(spd_inverse(P_pred) + sum(a.H.T @ a.R_inverse @ a.H for a in accepted))   # eq. (12)
-        i_nu = sum(a.H.T @ a.R_inverse @ a.innovation for a in accepted)                            # eq. (13)
+        i_nu = np.zeros(self.nx)
+        for a in accepted:
+            i_nu += a.H.T @ a.R_inverse @ a.innovation                                               # eq. (13)
         x_post = x_pred + spd_solve(Y_post, i_nu)                                                    # eq. (14)
         return x_post, spd_inverse(Y_post)
 

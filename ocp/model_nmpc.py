@@ -69,7 +69,7 @@ class ModelNMPC:
         self.name = method
         self.vehicles, self.sensors, self.target = tuple(vehicles), tuple(sensors), target
         self.Ts = float(Ts)
-        self.settings = settings if settings is not None else NMPCSettings()
+        self.settings = settings if settings is not None else NMPCSettings.model_validate({})
         s = self.settings
         if s.objective not in ("logdet", "det", "trace"):
             raise ConfigError(f"[nmpc] objective = {s.objective!r}: allowed: logdet, det, trace")

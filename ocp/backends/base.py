@@ -17,7 +17,7 @@ from ...core.budget import SizeEstimate
 from ...core.errors import ConfigError
 from ...core.settings import Settings
 from ..prediction import Normalization, normalization_from_values, probe_plans, raw_objective
-from ..problem import TrackingProblem
+from ..problem import NMPCSettings, TrackingProblem
 
 
 @dataclass(frozen=True)
@@ -112,7 +112,7 @@ class Backend(abc.ABC):
                               f"use a backend that can (e.g. ipopt) or switch them off in [nmpc]")
 
     @classmethod
-    def size_estimate(cls, n_uavs: int, settings, options: Mapping[str, Any] | None = None) -> SizeEstimate | None:
+    def size_estimate(cls, n_uavs: int, settings: NMPCSettings, options: Mapping[str, Any] | None = None) -> SizeEstimate | None:
         """Memory and time to build this backend for ``n_uavs`` UAVs and the ``[nmpc]`` ``settings``
         (an :class:`~uavtrack.ocp.problem.NMPCSettings`), before anything is built; None: small
         whatever the settings allow. Compared with the limits of :mod:`uavtrack.core.budget` at load."""

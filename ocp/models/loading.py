@@ -121,13 +121,15 @@ def check_finite_jacobians(model: Model, where: str, *, x: np.ndarray | None = N
                            u: np.ndarray | None = None, Ts: float = 0.5,
                            target: TargetMotionModel | None = None, pose: np.ndarray | None = None) -> None:
     """ConfigError if the model's Jacobian at the given point (its initial state) holds NaN or inf."""
+    x = np.asarray(x, dtype=float)
     if isinstance(model, VehicleModel):
         A, B = model.jacobians(x, u if u is not None else model.hold_control(x), Ts)
         bad = not (np.all(np.isfinite(A)) and np.all(np.isfinite(B)))
     elif isinstance(model, TargetMotionModel):
         bad = not np.all(np.isfinite(model.transition_matrix(x, Ts)))
     else:
-        H = np.array(model.functions(target)["H"](x, pose))
+        assert isinstance(model, SensorModel) and target is not None
+        H = np.array(model.functions(target)["H"](x, np.asarray(pose, dtype=float)))
         bad = not np.all(np.isfinite(H))
     if bad:
         raise ConfigError(f"{where}: the Jacobian of {type(model).__name__} at the initial state is not finite")

@@ -22,7 +22,8 @@ from typing import Any, Iterator
 
 
 from .plan import (CAMPAIGN_FILE, CAMPAIGN_KIND, CAMPAIGN_SCHEMA_VERSION, RUNS_DIR, CampaignError,
-                                        CampaignPlan, RunTask, _hashed_scenario, config_hash_of_dict)
+                                        CampaignNotFoundError, CampaignPlan, RunTask, _hashed_scenario,
+                                        config_hash_of_dict)
 from ...core.interrupts import remove_if_killed, removed
 from ..results.io import FILE_MODE, atomic_write_json, make_dirs, remove_empty_dirs, write_error
 from ..results.run_result import ResultsError, RunResult
@@ -89,7 +90,7 @@ def read_manifest(directory: str | Path) -> dict[str, Any]:
     try:
         manifest = json.loads(path.read_text())
     except FileNotFoundError:
-        raise CampaignError(f"{directory}: not a campaign directory ({CAMPAIGN_FILE} is missing)") from None
+        raise CampaignNotFoundError(f"{directory}: not a campaign directory ({CAMPAIGN_FILE} is missing)") from None
     except (OSError, json.JSONDecodeError, UnicodeDecodeError) as err:
         raise CampaignError(f"{path}: cannot be read ({err})") from None
     if not isinstance(manifest, dict) or manifest.get("kind") != CAMPAIGN_KIND:

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from ...core.budget import SizeEstimate, Work
-from ...core.errors import ConfigError
+from ...core.errors import ConfigError, UavtrackError
 from ..config.scenario import Scenario
 
 CAMPAIGN_FILE = "campaign.json"
@@ -27,8 +27,12 @@ RUNS_DIR = "runs"
 MAX_SEED = 2**63 - 1
 
 
-class CampaignError(ValueError):
+class CampaignError(UavtrackError, ValueError):
     """A campaign cannot be planned, resumed or executed. ``str(err)`` is one line."""
+
+
+class CampaignNotFoundError(FileNotFoundError, CampaignError):
+    """A campaign directory (its campaign.json) that does not exist. ``str(err)`` is one line."""
 
 
 # ------------------------------------------------------------------ hashing

@@ -312,12 +312,13 @@ def run_bench(backends: list[str], uavs: list[int], steps: int, repeat: int, exa
     check_bench_size(len(backends), uavs, steps, repeat, quality_seeds, quality_uavs, quality_duration)
     scenarios = {n: load_scenario(examples / _SCENARIOS[n]) for n in sorted(set(uavs) | set(quality_uavs or []))}
     raw: dict[str, list[dict]] = {}
+    width = max(map(len, backends), default=0)
     for r in range(repeat):
         for n in uavs:
             for b in backends:
                 rec = time_setting(scenarios[n], b, steps, seed)
                 raw.setdefault(f"{b}/{n}", []).append(rec)
-                echo(f"  [{r + 1}/{repeat}] {b:28s} {n:2d} UAVs: median {rec['step_median_ms']:7.2f} ms, "
+                echo(f"  [{r + 1}/{repeat}] {b:{width}s} {n:2d} UAVs: median {rec['step_median_ms']:7.2f} ms, "
                      f"p95 {rec['step_p95_ms']:7.2f} ms, call cpu {rec['step_cpu_median_ms']:7.3f} ms, "
                      f"loop cpu {rec['cpu_per_step_ms']:7.2f} ms/step, "
                      f"{rec['iterations_median']:.0f} it, {rec['failures']} failures")
@@ -334,7 +335,7 @@ def run_bench(backends: list[str], uavs: list[int], steps: int, repeat: int, exa
             for b in backends:
                 o = optimality(scenarios[n], b, path)
                 result["optimality"][f"{b}/{n}"] = o
-                echo(f"  optimality {b:28s} {n:2d} UAVs: warm {100 * o['warm_median']:8.3f} % "
+                echo(f"  optimality {b:{width}s} {n:2d} UAVs: warm {100 * o['warm_median']:8.3f} % "
                      f"(min {100 * o['warm_min']:.3f} %), cold {100 * o['cold_median']:8.3f} %")
     if quality_seeds > 0:
         result["quality"] = {}
@@ -370,12 +371,12 @@ def _machine() -> dict:
     except OSError:
         load = None
     return {"cpu_count": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version(),
-            "casadi": casadi.__version__, "loadavg_at_end": load}
+            "casadi": getattr(casadi, "__version__", None), "loadavg_at_end": load}
 
 
 def merge_results(parts: list[dict]) -> dict:
     """Several bench results (e.g. one per group of team sizes) as one, for the tables and the figure."""
-    out = {"uavs": [], "backends": [], "median_over_repeats": {}, "optimality": {}, "quality": {}}
+    out: dict[str, Any] = {"uavs": [], "backends": [], "median_over_repeats": {}, "optimality": {}, "quality": {}}
     for part in parts:
         out["uavs"] += [n for n in part["uavs"] if n not in out["uavs"]]
         out["backends"] += [b for b in part["backends"] if b not in out["backends"]]
@@ -387,75 +388,100 @@ def merge_results(parts: list[dict]) -> dict:
 
 # ------------------------------------------------------------------ figure
 def draw_front(result: dict, path: Path) -> Path:
-    """ms per step (median, whole controller call) against optimality (warm, median), one panel per team size."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    """The optimality-runtime front: ms per step (median of the controller call) against the
+    missed share of the achievable gain (warm start, median over the stored instances), one
+    panel per team size; each backend's settings joined by a line, the front of the settings
+    that no other beats in both (:func:`~uavtrack.sim.report.content.pareto_front`) drawn as a
+    staircase. Lower left is better."""
     from matplotlib.ticker import NullFormatter
+
+    from ..report.content import missed_share, pareto_front
+    from ..report.style import colors, new_figure, save_figure, styled
 
     uavs = result["uavs"]
     opt = result.get("optimality", {})
     settings = result["backends"]
-    timings = result["median_over_repeats"].values()
-    # the CPU time of the call where every setting has it (wall time counts the waits of a shared machine)
-    key = "step_cpu_median_ms" if all(math.isfinite(t.get("step_cpu_median_ms", math.nan)) for t in timings) \
-        else "step_median_ms"
-    xlabel = ("ms per step (median CPU time of the controller call)" if key == "step_cpu_median_ms"
-              else "ms per step (median wall time of the controller call)")
-    markers = "osD^vP*Xhp<>"
-    fig, axes = plt.subplots(1, len(uavs), figsize=(4.2 * len(uavs), 4.0), squeeze=False)
-    for ax, n in zip(axes[0], uavs):
-        for i, s in enumerate(settings):
-            t = result["median_over_repeats"].get(f"{s}/{n}")
-            o = opt.get(f"{s}/{n}")
-            if t is None or o is None:
-                continue
-            gap = max(1.0 - o["warm_median"], 1e-7)
-            ax.scatter([t[key]], [gap], marker=markers[i % len(markers)], s=60, label=s, zorder=3)
-        ax.set_xscale("log")
-        ax.xaxis.set_minor_formatter(NullFormatter())       # decade labels only (no overlapping minor labels)
-        ax.set_yscale("log")
-        ax.invert_yaxis()
-        ax.set_xlabel(xlabel)
-        ax.set_title(f"{n} UAVs")
-        ax.grid(True, which="both", alpha=0.3)
-    axes[0][0].set_ylabel("1 - recovered fraction of J_hold - J_ref\n(warm start, median over stored instances)")
-    handles, labels = [], []                 # every setting once, also those only some panels have
-    for ax in axes[0]:
-        for h, lab in zip(*ax.get_legend_handles_labels()):
-            if lab not in labels:
-                handles.append(h)
-                labels.append(lab)
-    fig.legend(handles, labels, loc="lower center", ncol=min(4, max(1, len(labels))), fontsize=8, frameon=False)
-    fig.suptitle("Optimality against runtime of the NMPC backends (this machine, 2 cores)")
-    fig.tight_layout(rect=(0, 0.12, 1, 0.95))
+    # Wall time: the CPU time of the call leaves out a solve in a solver process (fatrop's default).
+    key = "step_median_ms"
+    xlabel = "ms per step (median wall time of the controller call)"
+    backends = list(dict.fromkeys(parse_setting(s)[0] for s in settings))
+    palette = dict(zip(backends, colors(len(backends))))
+    markers = dict(zip(backends, "osD^vP*Xhp<>"))
+
+    @styled
+    def draw():
+        fig = new_figure(max(7.0, 4.6 * len(uavs)), 4.8)
+        axes = fig.subplots(1, len(uavs), squeeze=False)[0]
+        for ax, n in zip(axes, uavs):
+            points = []
+            for s in settings:
+                t, o = result["median_over_repeats"].get(f"{s}/{n}"), opt.get(f"{s}/{n}")
+                if t is not None and o is not None:
+                    points.append((s, parse_setting(s)[0], float(t[key]), missed_share(o["warm_median"])))
+            for b in backends:
+                mine = sorted((p for p in points if p[1] == b), key=lambda p: p[2])
+                if mine:
+                    ax.plot([p[2] for p in mine], [p[3] for p in mine], color=palette[b], lw=1.0, alpha=0.7,
+                            marker=markers[b], ms=7, label=b)
+                    for p in mine:
+                        opts = p[0].partition(":")[2]
+                        default = "1 iteration (default)" if b == "rti" else "converged"
+                        ax.annotate(opts.replace("iterations=", "it ") or default, (p[2], p[3]),
+                                    textcoords="offset points", xytext=(5, 4), fontsize="x-small")
+            if points:
+                front = pareto_front(np.array([p[2] for p in points]), np.array([p[3] for p in points]))
+                fx = [points[i][2] for i in front]
+                fy = [points[i][3] for i in front]
+                ax.step(fx, fy, where="post", color="0.3", lw=1.2, ls="--", zorder=1, label="front")
+            ax.set_xscale("log")
+            ax.set_yscale("log")
+            ax.xaxis.set_minor_formatter(NullFormatter())
+            ax.set_xlabel(xlabel)
+            ax.set_title(f"{n} UAVs")
+        axes[0].set_ylabel("missed share of the achievable gain\n(warm start, median; 1: none gained)")
+        handles, labels = [], []
+        for ax in axes:
+            for h, lab in zip(*ax.get_legend_handles_labels()):
+                if lab not in labels:
+                    handles.append(h)
+                    labels.append(lab)
+        fig.legend(handles, labels, loc="outside lower center", ncol=min(6, max(1, len(labels))), frameon=False)
+        fig.suptitle("Optimality against runtime of the NMPC backends (lower left is better)")
+        return fig
+
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save_figure(draw(), path)
 
 
 # ------------------------------------------------------------------ command line
+def setting_width(result: dict) -> int:
+    """Width of the tables' setting column: the longest setting name (at least that of the heading)."""
+    names = [k.rsplit("/", 1)[0] for k in (*result.get("median_over_repeats", {}), *result.get("optimality", {}))]
+    names += [s for q in result.get("quality", {}).values() for s in q.get("settings", {})]
+    return max([len("setting"), *map(len, names)])
+
+
 def _print_tables(result: dict) -> None:
-    print(f"{'setting':28s} {'UAVs':>4s} {'median ms':>10s} {'p95 ms':>9s} {'call cpu':>9s} {'loop cpu':>9s} "
+    w = setting_width(result)
+    print(f"{'setting':{w}s} {'UAVs':>4s} {'median ms':>10s} {'p95 ms':>9s} {'call cpu':>9s} {'loop cpu':>9s} "
           f"{'iter':>5s} {'fail':>5s} {'objective':>11s} {'run s':>7s}")
     for key, s in result["median_over_repeats"].items():
         b, n = key.rsplit("/", 1)
-        print(f"{b:28s} {n:>4s} {s['step_median_ms']:10.3f} {s['step_p95_ms']:9.3f} "
+        print(f"{b:{w}s} {n:>4s} {s['step_median_ms']:10.3f} {s['step_p95_ms']:9.3f} "
               f"{s.get('step_cpu_median_ms', float('nan')):9.3f} {s['cpu_per_step_ms']:9.3f} "
               f"{s['iterations_median']:5.0f} {s['failures']:5.0f} {s['objective_median']:11.4g} {s['run_wall_s']:7.2f}")
     if result.get("optimality"):
-        print(f"\n{'setting':28s} {'UAVs':>4s} {'warm %':>10s} {'warm min %':>11s} {'cold %':>10s}")
+        print(f"\n{'setting':{w}s} {'UAVs':>4s} {'warm %':>10s} {'warm min %':>11s} {'cold %':>10s}")
         for key, o in result["optimality"].items():
             b, n = key.rsplit("/", 1)
-            print(f"{b:28s} {n:>4s} {100 * o['warm_median']:10.4f} {100 * o['warm_min']:11.4f} "
+            print(f"{b:{w}s} {n:>4s} {100 * o['warm_median']:10.4f} {100 * o['warm_min']:11.4f} "
                   f"{100 * o['cold_median']:10.4f}")
     for n, q in result.get("quality", {}).items():
         print(f"\nclosed-loop quality, {n} UAVs, {q['seeds']} seeds x {q['duration_s']:g} s, against {q['reference']}:")
-        print(f"{'setting':28s} {'H end':>8s} {'dH nats':>9s} {'dLOS deg':>9s} {'RMSE m':>8s} {'dRMSE':>7s} "
+        print(f"{'setting':{w}s} {'H end':>8s} {'dH nats':>9s} {'dLOS deg':>9s} {'RMSE m':>8s} {'dRMSE':>7s} "
               f"{'fail':>5s} {'equal':>6s}")
         for s, v in q["settings"].items():
-            print(f"{s:28s} {v['mean_final_entropy']:8.4f} {v['d_entropy_nats']:+9.4f} {v['max_d_los_deg']:9.3f} "
+            print(f"{s:{w}s} {v['mean_final_entropy']:8.4f} {v['d_entropy_nats']:+9.4f} {v['max_d_los_deg']:9.3f} "
                   f"{v['mean_rmse_m']:8.2f} {100 * v['d_rmse_rel']:+6.1f}% {v['failures']:5d} "
                   f"{'yes' if v['equal_quality'] else 'no':>6s}")
 

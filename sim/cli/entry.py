@@ -62,15 +62,21 @@ def run(argv: list[str] | None = None) -> int:
     sys.stdout.flush()
     sys.stderr.flush()
     cleanup_r, cleanup_w = os.pipe()     # the command names files to remove should it be killed
+    # SIGINT and SIGTERM wait, blocked, until each side has its handler: a signal between the fork
+    # and the supervisor's handler would otherwise kill the supervisor and leave the command alone.
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, _SIGNALS)
     pid = os.fork()
     if pid == 0:
+        for sig in _SIGNALS:
+            signal.signal(sig, _early_stop)
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
         os.close(cleanup_r)
         os.environ["UAVTRACK_CLEANUP_FD"] = f"{cleanup_w}:{os.getpid()}"
         _become_child()
         os._exit(_child_main(argv))
     os.close(cleanup_w)
     try:
-        return _supervise(pid, cleanup_r)
+        return _supervise(pid, cleanup_r, mask)
     finally:
         with contextlib.suppress(OSError):
             os.close(cleanup_r)
@@ -122,7 +128,7 @@ def _become_child() -> None:
         pass
 
 
-def _supervise(pid: int, cleanup_fd: int | None = None) -> int:
+def _supervise(pid: int, cleanup_fd: int | None = None, mask=None) -> int:
     with contextlib.suppress(OSError):
         os.setpgid(pid, pid)        # also here: whichever of the two runs first
     received: list[int] = []
@@ -142,6 +148,9 @@ def _supervise(pid: int, cleanup_fd: int | None = None) -> int:
     try:
         while True:
             try:
+                if mask is not None:     # the handler is in place: let a waiting signal through
+                    unblock, mask = mask, None
+                    signal.pthread_sigmask(signal.SIG_SETMASK, unblock)
                 if not received:
                     _, status = os.waitpid(pid, 0)
                     return _exit_status(status)

@@ -11,14 +11,16 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import logging
 import os
 import sys
 from pathlib import Path
 
-from ...core.errors import ConfigError
+from ...core.errors import ConfigError, UavtrackError
 from ...core.interrupts import Interrupted, deferred_interrupts, handle_interrupts
 from ...core.progress import plural
-from ..results.io import ENVIRONMENT_ERRNOS, StorageError, WriteError, probe_writable, write_error
+from ..results.io import ENVIRONMENT_ERRNOS, WriteError, probe_writable, write_error
+from .logs import add_logging_options, level_of, log_level_in, logging_to, parse_level
 from ..results.run_result import check_replaceable
 from ..results.summary import futile_run_problem, summary_lines
 
@@ -28,11 +30,14 @@ _COMMAND_MODULES: tuple[str, ...] = ("uavtrack.sim.cli.plot", "uavtrack.sim.cli.
                                     "uavtrack.sim.cli.bench")
 
 
-class UserError(Exception):
+log = logging.getLogger("uavtrack.cli")
+
+
+class UserError(UavtrackError, ValueError):
     """A mistake in the user's request; printed as one line."""
 
 
-class RunFailed(Exception):
+class RunFailed(UavtrackError, RuntimeError):
     """A run that started but could not finish (it diverged); printed as one line, exit status 1."""
 
 
@@ -56,7 +61,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
     _check_output(out, args.force)
     if args.plot:
         formats, dpi = figure_options(args)
+    log.info("%s: controller %s, seed %s, %g s; results to %s", scenario.name, scenario.controller,
+             args.seed if args.seed is not None else scenario.seed,
+             args.duration if args.duration is not None else scenario.duration, out)
     controller = build_controller(scenario)
+    log.debug("controller built: %r", controller)
     try:
         result = run_closed_loop(scenario, controller, seed=args.seed, duration=args.duration,
                                  progress=not args.quiet)
@@ -188,8 +197,10 @@ def _check_output(out: Path, force: bool) -> None:
 
 def _cmd_controllers(args: argparse.Namespace) -> int:
     from ..planners.registry import controller_descriptions
-    for name, desc in controller_descriptions().items():
-        print(f"{name:12s} {desc}")
+    descriptions = controller_descriptions()
+    width = max(map(len, descriptions), default=0)
+    for name, desc in descriptions.items():
+        print(f"{name:{width}s}  {desc}")
     return 0
 
 
@@ -263,7 +274,6 @@ def build_parser() -> argparse.ArgumentParser:
     add_dpi_option(p)
     p.add_argument("--json", action="store_true",
                    help="print the summary as one JSON object on stdout, and nothing else there")
-    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     p.set_defaults(func=_cmd_run)
 
     p = sub.add_parser("controllers", help="list the available controllers",
@@ -273,6 +283,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     for mod in _COMMAND_MODULES:
         importlib.import_module(mod).add_parser(sub)
+    add_logging_options(parser, top=True)
+    for command in sub.choices.values():
+        add_logging_options(command)
     return parser
 
 
@@ -281,6 +294,7 @@ def main(argv: list[str] | None = None) -> int:
     130 / 143 stopped by SIGINT / SIGTERM)."""
     with handle_interrupts():
         try:
+            level = parse_level(text) if (text := log_level_in(sys.argv[1:] if argv is None else argv)) else None
             parser = build_parser()
             if "_ARGCOMPLETE" in os.environ:   # shell completion asks; only then is argcomplete imported
                 try:
@@ -288,22 +302,22 @@ def main(argv: list[str] | None = None) -> int:
                 except ImportError:
                     pass
                 else:
+                    from .completion import attach
+                    attach(parser)
                     argcomplete.autocomplete(parser)
             args = parser.parse_args(argv)
-            return int(args.func(args) or 0)
+            with logging_to(level if level is not None else level_of(args.verbose, args.quiet, None)):
+                return int(args.func(args) or 0)
         except WriteError as err:        # the disk, a quota or permissions: the environment's, exit 1
             print(f"uavtrack: error: {err}", file=sys.stderr)
             return 1
-        except (ConfigError, StorageError, UserError) as err:
+        except UavtrackError as err:   # a run that could not finish is a RuntimeError: exit 1
             print(f"uavtrack: error: {err}", file=sys.stderr)
-            return 2
+            return 1 if isinstance(err, RuntimeError) else 2
         except OSError as err:
             if err.errno not in ENVIRONMENT_ERRNOS:
                 raise
             print(f"uavtrack: error: {write_error(err, err.filename or '?')}", file=sys.stderr)
-            return 1
-        except RunFailed as err:
-            print(f"uavtrack: error: {err}", file=sys.stderr)
             return 1
         except Interrupted as err:
             print(f"uavtrack: {err}; stopped, unfinished runs were not saved", file=sys.stderr)
@@ -311,6 +325,10 @@ def main(argv: list[str] | None = None) -> int:
         except KeyboardInterrupt:
             print("uavtrack: interrupted; stopped, unfinished runs were not saved", file=sys.stderr)
             return 130
+        except BrokenPipeError:   # stdout closed early (uavtrack controllers | head): not an error
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+            return 0
 
 
 if __name__ == "__main__":

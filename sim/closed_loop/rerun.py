@@ -80,6 +80,8 @@ def rerun(directory: str | Path, progress: bool | None = False) -> RerunOutcome:
     the directory is damaged or its scenario cannot be flown again.
     """
     d = Path(directory)
+    recorded: RunResult
+    result: RunResult
     if _run_kind(d) == MODEL_RUN_KIND:
         recorded = ModelRunResult.load(d)
         try:
@@ -89,8 +91,8 @@ def rerun(directory: str | Path, progress: bool | None = False) -> RerunOutcome:
         result = run_model_loop(scenario, build_model_controller(scenario), progress=bool(progress))
     else:
         recorded = RunResult.load(d)
-        scenario = recorded_scenario(recorded, str(d))
-        result = run_closed_loop(scenario, build_controller(scenario), progress=progress)
+        paper = recorded_scenario(recorded, str(d))
+        result = run_closed_loop(paper, build_controller(paper), progress=progress)
     new = {k: v for k, v in result.arrays.items() if k not in TIMING_KEYS}
     identical = npz_bytes(new) == (d / RESULTS_FILE).read_bytes()
     differing = []

@@ -37,13 +37,13 @@ from __future__ import annotations
 import copy
 import math
 from dataclasses import dataclass, field, replace
-from typing import Any, Literal, Mapping
+from typing import Any, Literal, Mapping, cast
 
 import numpy as np
-from pydantic import Field
+from pydantic import Field, field_validator
 
 from ...core.errors import ConfigError
-from ...core.settings import Settings, Vector
+from ...core.settings import Settings, invalid
 from ...estimation.linalg import is_spd
 from ...ocp.models.base import SensorModel, TargetMotionModel, VehicleModel
 from ...ocp.models.loading import build_model, check_finite_jacobians
@@ -70,7 +70,14 @@ class ModelRunTable(Settings):
 class PlacementTable(Settings):
     """Where the target starts: position (m), speed (m/s), course (deg from +x)."""
 
-    position: Vector(2) = Field(description="m, initial position [x, y]")
+    @field_validator("position")
+    @classmethod
+    def _on_the_map(cls, value):
+        if len(value) != 2 or max(abs(value[0]), abs(value[1])) > limits.MAX_POSITION:
+            raise invalid("position", list(value), f"must be [x, y], each within +-{limits.MAX_POSITION:g} m")
+        return value
+
+    position: list[float] = Field(description="m, initial position [x, y]")
     speed: float = Field(ge=0, le=1000.0, description="m/s, initial speed")
     heading_deg: float = Field(0.0, description="deg, initial course, counter-clockwise from +x")
 
@@ -103,7 +110,7 @@ class ModelScenario:
     position: tuple[float, float] = (80000.0, 80000.0)
     speed: float = 8.5
     heading_deg: float = 0.0
-    filter_model: TargetMotionModel | None = None
+    filter_model: TargetMotionModel = None  # type: ignore[assignment]   # default: target
     prior_variances: tuple[float, ...] | None = None
     prior_matrix: tuple[tuple[float, ...], ...] | None = None
     initial_estimate: str = "sampled"
@@ -113,7 +120,7 @@ class ModelScenario:
     duration: float = 1500.0
     seed: int = 0
     controller: str = "ipopt"
-    nmpc: NMPCSettings = field(default_factory=NMPCSettings)
+    nmpc: NMPCSettings = field(default_factory=lambda: NMPCSettings.model_validate({}))
     name: str = "scenario"
     description: str = ""
     source: str = field(default="", compare=False)
@@ -202,7 +209,7 @@ class ModelScenario:
         if self.prior_variances is not None:
             return np.diag(np.asarray(self.prior_variances, dtype=float))
         defaults = {"m": 100.0, "m/s": 50.0}
-        return np.diag([defaults.get(u, 1e-4) for u in self.filter_model.state_units])
+        return np.diag(np.array([defaults.get(u, 1e-4) for u in self.filter_model.state_units], dtype=float))
 
     @property
     def mismatched(self) -> bool:
@@ -331,8 +338,9 @@ def model_scenario_from_dict(raw: Mapping[str, Any], source: str = "") -> ModelS
     controller = _table(raw, "controller").get("name", "ipopt")
     nmpc = NMPCSettings.from_table(_table(raw, "nmpc"), "[nmpc]")
     name = run.name or (source.rsplit("/", 1)[-1].removesuffix(".toml") if source else "scenario")
-    return ModelScenario(target=target, filter_model=filter_model, vehicles=tuple(vehicles), sensors=tuple(sensors),
-                         initial_states=tuple(states), position=tuple(placement.position), speed=placement.speed,
+    return ModelScenario(target=cast(TargetMotionModel, target), filter_model=cast(TargetMotionModel, filter_model),
+                         vehicles=tuple(cast(list[VehicleModel], vehicles)), sensors=tuple(cast(list[SensorModel], sensors)),
+                         initial_states=tuple(states), position=(placement.position[0], placement.position[1]), speed=placement.speed,
                          heading_deg=placement.heading_deg,
                          prior_variances=tuple(settings.P0_diag) if settings.P0_diag is not None else None,
                          prior_matrix=tuple(map(tuple, settings.P0)) if settings.P0 is not None else None, initial_estimate=settings.initial_estimate,

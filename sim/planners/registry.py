@@ -252,4 +252,6 @@ def make_controller(name: str, context: PlannerContext) -> Controller:
         text = (str(err).strip().splitlines() or [""])[0]
         raise ConfigError(f"controller {name!r}: its factory failed: {type(err).__name__}"
                           f"{': ' + text if text else ''}") from None
-    return ContainedController(controller, context.control_lower, context.control_upper, context.cruise_controls)
+    contained: Controller = ContainedController(controller, context.control_lower, context.control_upper,  # type: ignore[assignment]
+                                                context.cruise_controls)
+    return contained

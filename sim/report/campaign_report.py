@@ -60,6 +60,7 @@ from ...estimation.pcrb import measurement_information, pcrb_along_run, pcrb_rec
 from ...estimation.target_model import POSITION_INDEX
 from ..config.scenario import Scenario
 from ..campaign.manifest import load_verified_run, manifest_tasks, read_manifest
+from .content import below_bound_note, nees_axis_limits, share_below_bound
 from .figures import band_figure
 from .time_to_accuracy import accuracy_statistics, run_row
 from .style import DEFAULT_DPI, check_dpi, figure_bytes, parse_formats
@@ -173,7 +174,7 @@ class _Accumulator:
         self.entropies.append(np.array(result["entropy"], dtype=float))
         fails = int(np.sum(~result["solver_success"]))
         err = np.sqrt(e2)
-        row = {"seed": seed, "position_error_final_m": float(err[-1]), "position_error_mean_m": float(np.mean(err)),
+        row: dict[str, Any] = {"seed": seed, "position_error_final_m": float(err[-1]), "position_error_mean_m": float(np.mean(err)),
                "position_rmse_m": float(np.sqrt(np.mean(e2))), "entropy_final_nats": float(result["entropy"][-1]),
                "entropy_mean_nats": float(np.mean(result["entropy"])),
                "solver_failures": fails, "fallbacks": int(np.sum(result["fallback"]))}
@@ -243,14 +244,21 @@ def aggregate_campaign(directory: str | Path) -> CampaignReport:
         del result
 
     t = next((a.t for a in acc.values() if a.t is not None), None)
-    rmse, entropy, per_controller = {}, {}, {}
-    err_mean, err_band, ent_band, runs = {}, {}, {}, {}
-    pcrb_sigma, anees = {}, {}
+    rmse: dict[str, np.ndarray] = {}
+    entropy: dict[str, np.ndarray] = {}
+    per_controller: dict[str, Any] = {}
+    err_mean: dict[str, np.ndarray] = {}
+    err_band: dict[str, Any] = {}
+    ent_band: dict[str, Any] = {}
+    runs: dict[str, Any] = {}
+    pcrb_sigma: dict[str, np.ndarray] = {}
+    anees: dict[str, Any] = {}
     for name, a in acc.items():
         n = len(a.seeds)
         entry: dict[str, Any] = {"runs": n, "runs_missing": len(a.missing),
                                  "seeds_missing": [s for s, _ in a.missing]}
         if n:
+            assert a.sum_sq_error is not None and a.sum_entropy is not None   # set by the first run added
             rmse[name] = np.sqrt(a.sum_sq_error / n)
             entropy[name] = a.sum_entropy / n
             errors, ents = np.array(a.errors), np.array(a.entropies)
@@ -349,6 +357,7 @@ def _consistency_entry(a: _Accumulator):
         entry["gate"] = {"note": "the filter has no innovation gate"}
     else:
         g = gate_summary(np.concatenate(a.statuses, axis=0), a.bounds.gate_probability)
+        assert g is not None   # a gate probability is set
         entry["gate"] = {"gate_probability": g.gate_probability, "gate_tests": g.gate_tests, "gated": g.gated,
                          "expected": g.expected, "bounds_95": list(g.bounds), "flagged": g.flagged}
     return state, entry
@@ -375,7 +384,7 @@ def _planner_comparison(acc: dict[str, _Accumulator]) -> list[dict[str, Any]]:
                 return float(np.sqrt(np.mean(a.bound_sigmas[k] ** 2)))
             de = np.array([A.run_rmse[ia[s]] - B.run_rmse[ib[s]] for s in common])
             db = np.array([rms_bound(A, ia[s]) - rms_bound(B, ib[s]) for s in common])
-            entry = {"controllers": [first, second], "paired_seeds": len(common),
+            entry: dict[str, Any] = {"controllers": [first, second], "paired_seeds": len(common),
                      "rms_error_difference_m": _paired(de), "rms_bound_difference_m": _paired(db)}
             se_e, se_b = entry["rms_error_difference_m"]["standard_error"], entry["rms_bound_difference_m"]["standard_error"]
             entry["standard_error_ratio"] = se_e / se_b if se_e is not None and se_b else None
@@ -422,6 +431,7 @@ def _csv(reports: list[tuple[str | None, CampaignReport]], with_campaign: bool) 
                                                           "anees", "anees_band_low", "anees_band_high"])
     for label, report in reports:
         for name, rmse in report.position_rmse.items():
+            assert report.t is not None   # a controller with an RMSE curve had a complete run
             blank = np.full(rmse.shape, np.nan)
             s = report.anees.get(name)
             band = s.band if s is not None and s.band is not None else (np.nan, np.nan)
@@ -519,6 +529,12 @@ def campaign_figures(reports: list[tuple[str | None, CampaignReport]], title: st
     bounds_positive = all(np.all(np.asarray(c["center"]) > 0) and np.all(np.asarray(c["dashed"]) > 0)
                           for c in bounds)
     nees_curves = _nees_curves(reports)
+    bands = [(float(c["low"][0]), float(c["high"][0])) for c in nees_curves if c.get("low") is not None]
+    nees_ylim = nees_axis_limits(max(bands, key=lambda b: b[1]) if bands else None,
+                                 [np.asarray(c["center"]) for c in nees_curves])
+    shares = [share_below_bound(c["center"], c["dashed"]) for c in bounds]
+    runs = min((r.summary["controllers"][n]["runs"] for _, r in reports for n in r.pcrb_sigma), default=1)
+    bound_note = below_bound_note(max(shares, default=0.0), runs)
     no_band = [c for c in nees_curves if c.get("low") is None]
     nees_title = f"{title}: average NEES of the full state (4 dof) over runs"
     if no_band:
@@ -529,9 +545,10 @@ def campaign_figures(reports: list[tuple[str | None, CampaignReport]], title: st
         Path(ENTROPY_FIGURE).stem: band_figure(t, _band_curves(reports, "entropy"), ylabel="entropy (nats)",
                                                title=f"{title}: entropy of the estimate, eq. (17)"),
         Path(PCRB_FIGURE).stem: band_figure(t, bounds, ylabel="position RMSE and bound (m)", log=bounds_positive,
-                                            title=f"{title}: RMSE against the posterior Cramer-Rao bound"),
-        Path(NEES_FIGURE).stem: band_figure(t, nees_curves, ylabel="average NEES", log=True, title=nees_title,
-                                            band_label="chi-square 95 % band"),
+                                            title=f"{title}: RMSE against the posterior Cramer-Rao bound",
+                                            note=bound_note),
+        Path(NEES_FIGURE).stem: band_figure(t, nees_curves, ylabel="average NEES", title=nees_title,
+                                            band_label="chi-square 95 % band", ylim=nees_ylim),
     }
 
 
@@ -600,7 +617,7 @@ def write_comparison(directories: list[str | Path], out: str | Path, *, formats:
     dirs = [Path(d) for d in directories]
     reports = [aggregate_campaign(d) for d in dirs]
     labels = campaign_labels([r.summary for r in reports], dirs)
-    pairs = list(zip(labels, reports))
+    pairs: list[tuple[str | None, CampaignReport]] = list(zip(labels, reports))
     summary = {"report_schema_version": REPORT_SCHEMA_VERSION,
                "campaigns": [{"label": lab, **r.summary} for lab, r in pairs]}
     written = _write_files(Path(out), summary, _csv(pairs, with_campaign=True), pairs, "comparison", formats, dpi,

@@ -20,13 +20,15 @@ from typing import Any
 
 import numpy as np
 
+from ...core.errors import UavtrackError
+
 FILE_MODE = 0o644
 DIR_MODE = 0o755
 MAX_HEADER_BYTES = 1 << 16
 """npy headers longer than this are refused (a forged header must not exhaust memory)."""
 
 
-class StorageError(ValueError):
+class StorageError(UavtrackError, ValueError):
     """A file cannot be written or read. ``str(err)`` is one line."""
 
 
@@ -82,11 +84,11 @@ def write_files(dest: Path | str, files: dict[str, bytes], what: str = "") -> li
     try:
         try:
             for name, data in files.items():
-                fd, tmp = tempfile.mkstemp(prefix=f".{name}.tmp-", dir=dest)
-                temps.append((name, Path(tmp)))
+                fd, tmp_name = tempfile.mkstemp(prefix=f".{name}.tmp-", dir=dest)
+                temps.append((name, Path(tmp_name)))
                 with os.fdopen(fd, "wb") as fh:
                     fh.write(data)
-                os.chmod(tmp, FILE_MODE)
+                os.chmod(tmp_name, FILE_MODE)
             for name, tmp in temps:
                 os.replace(tmp, dest / name)
         except OSError as err:

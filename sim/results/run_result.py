@@ -2,7 +2,7 @@
 
 A run directory holds
 
-* ``results.npz`` — every deterministic array (see README "Result files");
+* ``results.npz`` — every deterministic array (see docs/records.md, "The arrays");
   identical bytes for identical seeds and code;
 * ``timing.npz`` — wall-clock arrays (``solve_time``, ``solver_time``),
   which differ between otherwise identical runs;
@@ -42,7 +42,11 @@ import shutil
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
+
+if TYPE_CHECKING:   # the optional extra uavtrack[data], for the annotations only
+    import pandas
+    import xarray
 
 import numpy as np
 
@@ -69,9 +73,13 @@ class ResultsError(StorageError):
     """A results directory cannot be written or read. ``str(err)`` is one line."""
 
 
+class ResultsNotFoundError(FileNotFoundError, ResultsError):
+    """A results directory that does not exist. ``str(err)`` is one line."""
+
+
 @dataclass
 class RunResult:
-    """Arrays of one closed-loop run and its metadata (see README for names and shapes)."""
+    """Arrays of one closed-loop run and its metadata (docs/records.md lists names and shapes)."""
 
     arrays: dict[str, np.ndarray]
     meta: dict[str, Any] = field(default_factory=dict)
@@ -106,13 +114,13 @@ class RunResult:
         return run_summary(self.arrays)
 
     # ------------------------------------------------------ interop
-    def to_xarray(self):
+    def to_xarray(self) -> "xarray.Dataset":
         """The run as an ``xarray.Dataset`` with named dimensions, units and metadata
         (:func:`~uavtrack.sim.results.interop.to_xarray`; needs ``uavtrack[data]``)."""
         from .interop import to_xarray
         return to_xarray(self)
 
-    def to_dataframe(self, per: str = "time"):
+    def to_dataframe(self, per: str = "time") -> "pandas.DataFrame":
         """The run as a tidy ``pandas.DataFrame``, one row per sample time (``per="time"``) or per
         sample time and UAV (``per="uav"``) (:func:`~uavtrack.sim.results.interop.to_dataframe`;
         needs ``uavtrack[data]``)."""
@@ -182,7 +190,7 @@ class RunResult:
         """Read a run directory; ResultsError with one clear line if it is incomplete or corrupt."""
         d = Path(directory)
         if not d.is_dir():
-            raise ResultsError(f"{d}: no such results directory")
+            raise ResultsNotFoundError(f"{d}: no such results directory")
         meta_path = d / META_FILE
         try:
             meta = json.loads(meta_path.read_text())

@@ -2,7 +2,7 @@
 
 One row per array: its name, its dimensions, its dtype, its units, the file that holds it and
 what index k means. The table drives the runner's allocation (:func:`allocate`), the loader's
-checks of names, shapes and dtypes (:func:`check_arrays`), the README's table
+checks of names, shapes and dtypes (:func:`check_arrays`), the table of docs/records.md
 (:func:`markdown_table`) and the dimension names of ``RunResult.to_xarray``.
 
 Dimensions: ``time`` (K+1 sample times t[k] = k Ts), ``step`` (K control steps), ``uav`` (n),
@@ -17,6 +17,7 @@ from typing import Mapping
 
 import numpy as np
 
+from ...core.errors import UavtrackError
 from ...estimation.innovations import MeasurementStatus
 from ...estimation.target_model import TARGET_STATE_LABELS
 from ...ocp.uav_model import CONTROL_LABELS, UAV_STATE_LABELS
@@ -107,7 +108,7 @@ STAT_SPEC = ArraySpec(STAT_PREFIX + "*", ("step",), "float64", "", RESULTS_FILE,
                       "stat_sigma (NaN where a step lacks it)", required=False)
 
 
-class SchemaError(ValueError):
+class SchemaError(UavtrackError, ValueError):
     """Arrays that do not fit the schema; ``str(err)`` is one line naming the array."""
 
 
@@ -181,7 +182,7 @@ def check_arrays(arrays: Mapping[str, np.ndarray], where: str = "") -> tuple[int
 
 
 def markdown_table() -> str:
-    """The README's table of result arrays."""
+    """The table of result arrays in docs/records.md."""
     rows = ["| array | file | dims | units | meaning at index k |", "|---|---|---|---|---|"]
     for spec in SCHEMA + (STAT_SPEC,):
         rows.append(f"| `{spec.name}` | {spec.file} | ({', '.join(spec.dims)}) | {spec.units} | {spec.doc} |")

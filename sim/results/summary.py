@@ -102,7 +102,7 @@ def futile_run_problem(summary: Mapping[str, Any]) -> str | None:
     if steps < 1 or (s["failures"] < steps and s["fallbacks"] < steps):
         return None
     counts = s.get("status_counts") or {}
-    common = max(counts, key=counts.get) if counts else "?"
+    common = max(counts, key=lambda k: counts[k]) if counts else "?"
     what = f"all {steps} solves failed" if s["failures"] >= steps else f"all {steps} commands were fallbacks"
     return f"{what} (most common status: {common!r})"
 

@@ -9,6 +9,7 @@ import contextlib
 import os
 import sys
 import tempfile
+from typing import Any
 
 
 @contextlib.contextmanager
@@ -58,7 +59,7 @@ def flush_c_stdio() -> None:
         _libc.fflush(None)
 
 
-_libc = None
+_libc: Any = None
 
 
 def first_line(err: Exception) -> str:
