@@ -84,3 +84,53 @@ def test_the_recipe_runs_a_campaign_through_job_scripts_and_its_runs_reproduce(t
                        duration=2.0, jobs=1, wait=300, cluster_class=JobScriptsLocally,
                        prologue=[f"export PYTHONPATH={REPO}"])
     assert len(again.skipped) == 2 and not again.executed, "the same command completes, it does not redo"
+
+
+def _in_process_jobs():
+    """A stand-in for SLURMCluster in the recipe: records the options the recipe gives it, and runs
+    ``jobs`` worker threads in this process (distributed's LocalCluster without processes)."""
+    from distributed import LocalCluster
+
+    class InProcessJobs(LocalCluster):
+        made: list[dict] = []
+
+        def __init__(self, **options):
+            InProcessJobs.made.append(options)
+            super().__init__(n_workers=0, processes=False, threads_per_worker=1, dashboard_address=None)
+
+        def scale(self, n=0, jobs=0, **kw):
+            super().scale(jobs or n, **kw)
+
+    return InProcessJobs
+
+
+@pytest.mark.filterwarnings("ignore:Port 8787 is already in use")
+def test_the_recipes_command_line_plans_runs_and_resumes_a_campaign_on_the_cluster_it_asks_for(tmp_path, monkeypatch,
+                                                                                                 capsys):
+    """The recipe's main() and run() with the batch system replaced by worker threads (the job
+    script itself is checked above, and run by bash in the slow test): the options reach the
+    cluster, the runs are flown and saved, and the same command again only skips."""
+    recipe = _recipe()
+    real, InProcessJobs = recipe.batch_cluster, _in_process_jobs()
+    monkeypatch.setattr(recipe, "batch_cluster", lambda **kw: real(**kw, cluster_class=InProcessJobs))
+    out = tmp_path / "mc"
+    argv = [str(REPO / "examples" / "two_uavs.toml"), "--runs", "2", "--controller", "cruise", "--duration", "1",
+            "--jobs", "2", "--partition", "short", "--account", "proj42", "--walltime", "00:10:00",
+            "--memory", "1GB", "--prologue", "source /opt/venv/bin/activate", "--wait", "60", "--out", str(out)]
+    assert recipe.main(argv) == 0
+    assert capsys.readouterr().out.strip() == f"{out}: 0 already complete, 2 run now, 0 failed"
+    options = InProcessJobs.made[0]
+    assert options["queue"] == "short" and options["account"] == "proj42"
+    assert options["walltime"] == "00:10:00" and options["memory"] == "1GB"
+    assert options["cores"] == 1 and options["processes"] == 1 and options["python"] == sys.executable
+    assert options["job_script_prologue"] == [*recipe.SINGLE_THREAD, "source /opt/venv/bin/activate"]
+    assert sorted(p.name for p in (out / "runs" / "cruise").iterdir()) == ["seed_0000", "seed_0001"]
+    assert recipe.main(argv) == 0
+    assert capsys.readouterr().out.strip() == f"{out}: 2 already complete, 0 run now, 0 failed"
+
+
+def test_without_dask_jobqueue_the_recipe_says_what_to_install(monkeypatch):
+    recipe = _recipe()
+    monkeypatch.setitem(sys.modules, "dask_jobqueue", None)
+    with pytest.raises(SystemExit, match=r"needs dask-jobqueue: pip install 'uavtrack\[slurm\]'"):
+        recipe.batch_cluster()
