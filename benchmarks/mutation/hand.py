@@ -1,4 +1,4 @@
-"""A fixed set of hand-written mutants of the estimation, NMPC and plant code (not part of the default test run).
+"""A fixed set of hand-written mutants of the toolkit (not part of the default test run).
 
 Each mutant is one small change of the kind a real bug makes (a sign, a factor, a dropped term,
 a skipped shift, a widened bound, a standard deviation where a variance belongs). For each one
@@ -17,8 +17,10 @@ Usage (from the repository root)::
     python benchmarks/mutation/hand.py --out /tmp/hand2 --skip-baseline NAME ...   # re-check survivors
 
 Results: ``<out>/results.jsonl`` (one line per finished mutant or baseline; rerunning skips what is
-there) and a table on stdout. The per-module test selections are those of ``run.py`` (the Cosmic
-Ray driver), plus ``tests/sim/test_plant*.py`` for the plant.
+there) and a table per family on stdout. The per-module test selections are those of ``run.py``
+(the Cosmic Ray driver), or of ``EXTRA_TARGETS`` below; each is a part of the default suite (slow
+tests are left out), so a mutant that survives its selection may still be killed by another
+default test, and the score is a lower bound of the default suite's.
 """
 from __future__ import annotations
 
@@ -35,8 +37,23 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from run import TARGETS, export_tree  # noqa: E402
 
+_B = "tests/estimation/test_float_boundaries.py"
 EXTRA_TARGETS = {
     "sim/closed_loop/plant.py": ("tests/sim/test_plant_statistics.py", "tests/sim/test_plant.py"),
+    "ocp/backends/casadi/rti.py": ("tests/ocp/test_rti_globalization.py", "tests/ocp/test_rti_backend.py"),
+    "ocp/backends/gradient/solver.py": ("tests/ocp/test_gradient_step_rule.py", "tests/ocp/test_gradient_backend.py"),
+    "sim/planners/deadline.py": ("tests/sim/test_deadline_phases.py", "tests/sim/test_deadline.py"),
+    "ocp/deadline.py": ("tests/sim/test_deadline.py", "tests/sim/test_deadline_phases.py"),
+    "sim/closed_loop/three_d.py": ("tests/three_d/test_three_d_plant.py", "tests/three_d/test_three_d_model.py",
+                                   "tests/three_d/test_three_d_closed_loop.py"),
+    "ocp/uav_model_3d.py": ("tests/three_d/test_three_d_model.py", "tests/three_d/test_three_d_plant.py",
+                            "tests/three_d/test_three_d_closed_loop.py"),
+    "sim/report/time_to_accuracy.py": ("tests/sim/test_time_to_accuracy.py", "tests/sim/test_deadline.py",
+                                       "tests/sim/test_report_bounds.py"),
+    "sim/closed_loop/compiled_step.py": ("tests/sim/test_compiled_step.py", _B),
+    "estimation/eif_graph.py": ("tests/sim/test_compiled_step.py", _B),
+    "estimation/geometry.py": ("tests/estimation/test_geometry.py", "tests/estimation/test_sensors.py", _B),
+    "estimation/innovations.py": (_B, *TARGETS["estimation/innovations.py"]),
     "ocp/uav_model.py": ("tests/ocp/test_uav_model.py", "tests/ocp/test_nmpc_prediction.py"),
     "ocp/backends/casadi/stage_model.py": ("tests/ocp/test_nmpc_prediction.py", "tests/ocp/test_nmpc_backends.py"),
 }
@@ -68,20 +85,20 @@ MUTANTS: tuple[Mutant, ...] = (
     M("residual-not-wrapped", "estimation/sensors.py", "d[..., -1] = wrap_angle(d[..., -1])",
       "d[..., -1] = d[..., -1]", "dropped term"),
     # --- linearization and gate (shared by EIF and EKF)
-    M("gate-S-without-R", "estimation/innovations.py", "S = H @ prior_covariance @ H.T + R",
-      "S = H @ prior_covariance @ H.T + 0.5 * R", "factor"),
-    M("gate-S-without-HPH", "estimation/innovations.py", "S = H @ prior_covariance @ H.T + R", "S = R",
-      "dropped term"),
-    M("gate-dimension-2", "estimation/innovations.py", "d2 <= gate_threshold(gate_probability, dim)",
-      "d2 <= gate_threshold(gate_probability, 2)", "wrong quantity"),
-    M("too-close-check-dropped", "estimation/innovations.py", "if not sensor.in_range(target_pos, uav_positions[i]):",
-      "if sensor.in_range(target_pos, uav_positions[i]) and False:", "dropped check"),
+    M("gate-S-without-R", "estimation/innovations.py", "+ R_rows[j][l] for l in range(dim)]",
+      "+ 0.5 * R_rows[j][l] for l in range(dim)]", "factor"),
+    M("gate-S-without-HPH", "estimation/innovations.py",
+      "S = np.array([[hp[j][0] * rows[l][0] + hp[j][1] * rows[l][1] + R_rows[j][l]",
+      "S = np.array([[0.0 * hp[j][0] * rows[l][0] + R_rows[j][l]", "dropped term"),
+    M("gate-dimension-2", "estimation/innovations.py", "<= gate_threshold(gate_probability, dim):",
+      "<= gate_threshold(gate_probability, 2):", "wrong quantity"),
+    M("too-close-check-dropped", "estimation/innovations.py", "        if not ok:\n            status[i] = MeasurementStatus.TOO_CLOSE",
+      "        if False:\n            status[i] = MeasurementStatus.TOO_CLOSE", "dropped check"),
     # --- EIF, eq. (7)-(14)
     M("eif-predict-without-Q", "estimation/eif.py", "@ self._F.T + self._Q)", "@ self._F.T)", "dropped term"),
-    M("eif-y-drop-Hx", "estimation/eif.py", "y += HtRinv @ (m.innovation + m.H @ x_pred)",
-      "y += HtRinv @ m.innovation", "dropped term"),
-    M("eif-Y-half-information", "estimation/eif.py", "Y += HtRinv @ m.H ", "Y += 0.5 * HtRinv @ m.H ", "factor"),
-    M("eif-mean-not-updated", "estimation/eif.py", "x_post = x_pred + spd_solve(Y, b) if accepted else x_pred",
+    M("eif-y-drop-Hx", "estimation/eif.py", "y[0] += bx + ixx * px + ixy * py", "y[0] += bx", "dropped term"),
+    M("eif-Y-half-information", "estimation/eif.py", "Y[0, 0] += ixx\n", "Y[0, 0] += 0.5 * ixx\n", "factor"),
+    M("eif-mean-not-updated", "estimation/eif.py", "x_post = x_pred + spd_solve(Y, np.array([bx, 0.0, by, 0.0]))",
       "x_post = x_pred", "dropped term"),
     # --- EKF (the covariance-form twin)
     M("ekf-joseph-drop-KRK", "estimation/ekf.py", "P_post = I_KH @ P @ I_KH.T + K @ R @ K.T",
@@ -143,7 +160,102 @@ MUTANTS: tuple[Mutant, ...] = (
       "z[i, cols] = clean", "dropped term"),
     M("plant-unsaturated", "sim/closed_loop/plant.py", "u = saturate(control_cmd, self._lower, self._upper)",
       "u = np.asarray(control_cmd, dtype=float)", "dropped clip"),
+    # --- the real-time iteration's globalization (rti)
+    M("rti-armijo-any-decrease", "ocp/backends/casadi/rti.py", "phi <= phi0 + _ARMIJO * alpha * slope + noise",
+      "phi <= phi0 + noise", "dropped term"),
+    M("rti-rejected-trial-kept", "ocp/backends/casadi/rti.py", "        Utry[:] = U                                       #",
+      "        pass                                              #", "dropped step"),
+    M("rti-step-clipped-not-plan", "ocp/backends/casadi/rti.py", "np.add(U, du if alpha == 1.0 else alpha * du, out=Utry)",
+      "np.add(U, np.clip(alpha * du, -1.0, 1.0), out=Utry)", "wrong quantity"),
+    M("rti-step-size-not-recorded", "ocp/backends/casadi/rti.py", "                return alpha, phi\n",
+      "                return 1.0, phi\n", "wrong quantity"),
+    M("rti-backtrack-quarter", "ocp/backends/casadi/rti.py", "            alpha *= 0.5\n", "            alpha *= 0.25\n",
+      "factor"),
+    M("rti-slope-unclamped", "ocp/backends/casadi/rti.py", "slope = min(float(self.g.dot(du)), 0.0)",
+      "slope = float(self.g.dot(du))", "dropped clip"),
+    M("rti-feedback-unclipped", "ocp/backends/casadi/rti.py",
+      "        np.add(self.U, self.du, out=self.Utry)\n        self.Utry.clip(-1.0, 1.0, out=self.Utry)\n",
+      "        np.add(self.U, self.du, out=self.Utry)\n", "dropped clip"),
+    # --- the gradient backend's step rule
+    M("gradient-shrink-on-success", "ocp/backends/gradient/solver.py", "                delta = float(steps[a])\n",
+      "                delta = float(steps[a]) * alpha\n", "wrong step"),
+    M("gradient-cost-of-first-try", "ocp/backends/gradient/solver.py",
+      "best, best_cost = cands[a], float(costs[a])", "best, best_cost = cands[a], float(costs[0])", "wrong index"),
+    M("gradient-literal-best-is-start", "ocp/backends/gradient/solver.py", "J_min, best = c, u.copy()",
+      "J_min, best = c, plan.copy()", "wrong quantity"),
+    M("gradient-freeze-wrong-side", "ocp/backends/gradient/solver.py", "(plan >= ev.center + ev.half - tol) & (gz < 0)",
+      "(plan >= ev.center + ev.half - tol) & (gz > 0)", "sign"),
+    # --- the deadline planner
+    M("deadline-time-to-go-fixed", "sim/planners/deadline.py", "return self.deadline - t if self.deadline",
+      "return self.deadline if self.deadline", "dropped term"),
+    M("deadline-handover-any-uav", "sim/planners/deadline.py", "if np.all(r <= s.handover_range):",
+      "if np.any(r <= s.handover_range):", "wrong quantity"),
+    M("deadline-accuracy-one-axis", "sim/planners/deadline.py", "math.sqrt(max(P[0, 0] + P[2, 2], 0.0)) <= s.accuracy",
+      "math.sqrt(max(P[0, 0], 0.0)) <= s.accuracy", "dropped term"),
+    M("deadline-leg-from-run-start", "sim/planners/deadline.py", "np.searchsorted(ends, t - t_plan + 1e-9",
+      "np.searchsorted(ends, t + 1e-9", "dropped term"),
+    M("deadline-heading-unwrapped", "sim/planners/deadline.py", "err = wrap_angle(sol.headings[leg] - uav_state[:, 2])",
+      "err = sol.headings[leg] - uav_state[:, 2]", "dropped term"),
+    M("deadline-replan-past-first-leg", "sim/planners/deadline.py",
+      "max(min(s.replan_interval, first_leg), self.Ts)", "max(s.replan_interval, self.Ts)", "dropped term"),
+    M("deadline-legs-over-leg-count", "ocp/deadline.py", "* (horizon / self.parts)", "* (horizon / self.L)",
+      "wrong quantity"),
+    M("deadline-noise-velocity-power", "ocp/deadline.py", "c = q * Ts**2 * k", "c = q * Ts * k", "factor"),
+    # --- the 3-D plant and model
+    M("three-d-climb-up-unsaturated", "sim/closed_loop/three_d.py",
+      "np.clip(climb, -self._climb_max, self._climb_max)", "np.clip(climb, -self._climb_max, None)", "dropped clip"),
+    M("three-d-climb-down-unsaturated", "sim/closed_loop/three_d.py",
+      "np.clip(climb, -self._climb_max, self._climb_max)", "np.clip(climb, None, self._climb_max)", "dropped clip"),
+    M("three-d-records-the-command", "sim/closed_loop/three_d.py", "        self.last_climb = climb\n",
+      "        self.last_climb = np.zeros(n) if climb_cmd is None else np.asarray(climb_cmd, dtype=float)\n",
+      "wrong quantity"),
+    M("three-d-climb-lag-sign", "ocp/uav_model_3d.py", "(climb_cmd - hd) / tau_h", "(hd - climb_cmd) / tau_h", "sign"),
+    M("three-d-split-drops-climb", "sim/closed_loop/three_d.py", "return u[:, :2].copy(), u[:, 2].copy()",
+      "return u[:, :2].copy(), np.zeros(n)", "dropped term"),
+    # --- the report (time to accuracy)
+    M("report-sigma-velocity-entry", "sim/report/time_to_accuracy.py", "P[:, 0, 0] + P[:, 2, 2]",
+      "P[:, 0, 0] + P[:, 1, 1]", "wrong index"),
+    M("report-reach-strict", "sim/report/time_to_accuracy.py", "np.asarray(sigma) <= threshold",
+      "np.asarray(sigma) < threshold", "bound"),
+    M("report-never-dropped", "sim/report/time_to_accuracy.py",
+      "np.array([math.inf if x is None else float(x) for x in values], dtype=float)",
+      "np.array([float(x) for x in values if x is not None], dtype=float)", "dropped term"),
+    M("report-percentile-lower-only", "sim/report/time_to_accuracy.py", "if not math.isfinite(values[hi]):",
+      "if not math.isfinite(values[lo]):", "wrong index"),
+    # --- the compiled plant and filter step
+    M("compiled-filter-wrap-minus-pi", "estimation/eif_graph.py", "m = ca.fmod(nu[-1] + math.pi, 2.0 * math.pi)",
+      "m = ca.fmod(nu[-1] - math.pi, 2.0 * math.pi)", "off by pi"),
+    M("compiled-gate-strict", "estimation/eif_graph.py", "passes = d2 <= threshold", "passes = d2 < threshold", "bound"),
+    M("compiled-filter-without-Q", "estimation/eif_graph.py", "P_pred = ca.mtimes(FP, F.T) + Q",
+      "P_pred = ca.mtimes(FP, F.T)", "dropped term"),
+    M("compiled-plant-wrap-minus-pi", "sim/closed_loop/compiled_step.py", "m = ca.fmod(row[1] + np.pi, 2.0 * np.pi)",
+      "m = ca.fmod(row[1] - np.pi, 2.0 * np.pi)", "off by pi"),
+    # --- float boundaries of the numpy wraps and gate
+    M("wrap-minus-pi", "estimation/geometry.py", "return (np.asarray(angle, dtype=float) + np.pi) % (2.0 * np.pi) - np.pi",
+      "return (np.asarray(angle, dtype=float) - np.pi) % (2.0 * np.pi) - np.pi", "off by pi"),
+    M("innovation-wrap-minus-pi", "estimation/innovations.py", "(nu[bearing_at] + math.pi) % (2.0 * math.pi)",
+      "(nu[bearing_at] - math.pi) % (2.0 * math.pi)", "off by pi"),
+    M("gate-strict", "estimation/innovations.py", "if not _mahalanobis2(S, np.array(nu)) <= gate_threshold",
+      "if not _mahalanobis2(S, np.array(nu)) < gate_threshold", "bound"),
 )
+
+FAMILIES: dict[str, str] = {
+    # family of each mutant: by name prefix, else by module
+    "rti-": "rti globalization", "gradient-": "gradient step rule", "deadline-": "deadline planner",
+    "three-d-": "3-D plant and model", "report-": "report", "compiled-": "compiled step",
+    "wrap-minus-pi": "float boundaries", "innovation-wrap-minus-pi": "float boundaries", "gate-strict": "float boundaries",
+    "plant-": "plant",
+}
+
+
+def family(m: "Mutant") -> str:
+    """The family a mutant is counted in (docs/testing.md reports the score per family)."""
+    for prefix, name in FAMILIES.items():
+        if m.name.startswith(prefix):
+            return name
+    if m.path.startswith("estimation/"):
+        return "filter and sensors"
+    return "planner core"
 
 
 def _fill(mutants: tuple[Mutant, ...], tree: Path) -> list[Mutant]:
@@ -244,6 +356,16 @@ def main(argv=None) -> int:
     ran = [done[m.name] for m in mutants if m.name in done]
     killed = sum(r["killed"] for r in ran)
     print(f"\n{killed} of {len(ran)} mutants killed (commit {(out / 'commit.txt').read_text().strip()[:12]})")
+    by_family: dict[str, list[int]] = {}
+    for m in mutants:
+        if m.name in done:
+            counts = by_family.setdefault(family(m), [0, 0])
+            counts[0] += 1
+            counts[1] += bool(done[m.name]["killed"])
+    print("\n| family | mutants | killed |\n|---|---|---|")
+    for name, (n, k) in by_family.items():
+        print(f"| {name} | {n} | {k} |")
+    print(f"| **total** | **{len(ran)}** | **{killed} ({100.0 * killed / max(len(ran), 1):.0f} %)** |")
     for r in ran:
         if not r["killed"]:
             print(f"  survived: {r['name']} ({r['path']}: {r['old']!r} -> {r['new']!r})")
