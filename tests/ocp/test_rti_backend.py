@@ -269,3 +269,26 @@ def test_prepared_feedback_gives_the_plans_of_the_full_step_when_the_prediction_
     u_f, s_f = full.compute(0.0, x, m, Y)
     assert s_p.extra.get("prepared") == 1.0 and "prepared" not in s_f.extra and s_p.extra["prepare_time"] > 0
     np.testing.assert_allclose(prepared._plan, full._plan, atol=1e-9 * np.max(problem.control_range))
+
+
+@pytest.mark.parametrize("qpsol", ["qpoases", "hpipm", "osqp", "proxqp", "daqp"])
+def test_every_qp_solver_takes_the_step_of_the_default_one(two, qpsol):
+    """One real-time iteration from the hold plan: the same plan to the QP solvers' tolerances
+    (within 2e-3 of each command's range: hpipm and osqp stop first, hpipm 1.1e-3 off on the last
+    stage) and the same step size."""
+    problem = build_problem(two.planner_context("rti"))
+    inst = _random_instance(two, np.random.default_rng(4))
+    guess = WarmStart(problem.hold_plan(inst.uav_state))
+    ref = make_backend("rti", problem, {"codegen": False}).solve(inst, guess)
+    sol = make_backend("rti", problem, {"codegen": False, "qpsol": qpsol}).solve(inst, guess)
+    assert sol.success and ref.success, (sol.status, ref.status)
+    assert sol.extra["step_size"] == ref.extra["step_size"]
+    assert np.max(np.abs(sol.plan - ref.plan) / problem.control_range) < 2e-3
+    assert np.max(np.abs(sol.plan - guess.plan) / problem.control_range) > 0.1       # a step that matters
+
+
+def test_a_gauss_newton_hessian_needs_a_convex_objective(two):
+    problem = TrackingProblem.build(two.Ts, two.uav_params, two.sensors, two.target_model,
+                                    NMPCSettings(objective="det"))
+    with pytest.raises(ConfigError, match=r"hessian = 'gauss-newton' .* need objective logdet or trace"):
+        make_backend("rti", problem, {"codegen": False, "hessian": "gauss-newton"})
