@@ -153,3 +153,61 @@ def test_a_start_with_an_undefined_cost_is_returned_as_it_is(two_uavs, monkeypat
     sol = backend.solve(inst, WarmStart(plan0))
     assert sol.status == "undefined_cost" and not sol.success and sol.iterations == 1
     np.testing.assert_array_equal(sol.plan, plan0)
+
+
+@pytest.mark.parametrize("options", [{}, {"scaling": "literal"}])
+def test_a_vanishing_gradient_ends_the_search_at_once_as_a_success(two_uavs, monkeypatch, options):
+    problem = make_problem(two_uavs)
+    backend = GradientBackend(problem, options)
+    inst, plan0 = random_instance(problem, np.random.default_rng(36))
+    plan0 = np.clip(plan0, problem.control_lower, problem.control_upper)
+    monkeypatch.setattr(PenalizedCost, "gradient", lambda ev, plan, fwd: np.zeros(plan0.shape))
+    sol = backend.solve(inst, WarmStart(plan0))
+    assert sol.status == "zero_gradient" and sol.success and sol.iterations == 1
+    np.testing.assert_array_equal(sol.plan, plan0)
+
+
+def test_a_batch_whose_forward_pass_fails_is_costed_plan_by_plan_with_the_same_outcome(two_uavs, monkeypatch):
+    problem = make_problem(two_uavs)
+    backend = GradientBackend(problem)
+    inst, plan0 = random_instance(problem, np.random.default_rng(37))
+    want = backend.solve(inst, WarmStart(plan0))
+    forward = backend.model.forward
+
+    def batch_fails(ctx, plans):
+        if np.ndim(plans) == 4:
+            raise np.linalg.LinAlgError("batch")
+        return forward(ctx, plans)
+
+    monkeypatch.setattr(backend.model, "forward", batch_fails)
+    got = backend.solve(inst, WarmStart(plan0))
+    assert got.iterations == want.iterations and got.status == want.status
+    np.testing.assert_allclose(got.plan, want.plan, rtol=0, atol=1e-9)
+
+
+def test_after_an_undefined_cost_the_literal_rule_steps_again_from_the_best_plan(two_uavs, monkeypatch):
+    """Table 1 with a cost that cannot be evaluated at the third iterate: Delta shrinks, and the next
+    try is the best plan stepped along the best plan's gradient with the smaller Delta."""
+    problem = make_problem(two_uavs, objective="logdet")
+    backend = GradientBackend(problem, {"scaling": "literal", "step": 1e-3, "epsilon": 2e-5, "max_iterations": 6})
+    s = backend.settings
+    inst, _ = random_instance(problem, np.random.default_rng(33))
+    plans, grads = [], {}
+    cost, gradient = PenalizedCost.cost, PenalizedCost.gradient
+
+    def spy_cost(ev, plan):
+        plans.append(np.array(plan))
+        return (math.inf, None) if len(plans) == 3 else cost(ev, plan)
+
+    def spy_gradient(ev, plan, fwd):
+        g = gradient(ev, plan, fwd)
+        grads[len(plans)] = g
+        return g
+
+    monkeypatch.setattr(PenalizedCost, "cost", spy_cost)
+    monkeypatch.setattr(PenalizedCost, "gradient", spy_gradient)
+    sol = backend.solve(inst, WarmStart(problem.hold_plan(inst.uav_state)))
+    assert sol.status == "max_iterations" and len(plans) == 6
+    # tries 1 and 2 lowered J_min (checked: the start's gradient steps from it), try 3 undefined
+    np.testing.assert_allclose(plans[1], plans[0] - s.step * grads[1], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(plans[3], plans[1] - s.step * s.alpha * grads[2], rtol=0, atol=1e-12)
