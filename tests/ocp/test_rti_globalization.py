@@ -222,3 +222,41 @@ def test_qp_steps_of_more_than_half_the_range_are_taken_whole(problem, scenario)
                                                                - backend.steps[0]["U"])), abs=1e-9)
             assert moved > 0.5
     assert swings >= 3, swings
+
+
+def test_a_step_that_raises_phi_is_refused_however_steep_its_slope(problem, scenario):
+    """The slope enters Armijo's condition only when it is a descent slope: a step whose g.du is
+    positive (here a small real ascent inward, beside a push outward on the commands whose
+    gradient is positive, which the clip of the plan takes away again) may not raise Phi at all."""
+    def turn(U, du, g):
+        inward = np.where(g < 0, -1e-3, 0.0)          # from the upper bound, down where Phi then rises
+        outward = (U >= 1.0) & (g > 0)
+        return inward + np.where(outward, 1e5 * abs(g @ inward) / abs(g[outward].sum()), 0.0)
+
+    backend = Recording(problem, turn=turn)
+    inst = _instance(scenario, np.random.default_rng(5))
+    upper = np.broadcast_to(problem.control_upper, (problem.horizon, problem.n_uavs, 2)).copy()
+    norm = pr.normalization(problem, inst.uav_state, inst.target_mean, inst.target_information)
+    sol = backend.solve(inst, WarmStart(upper))
+    (rec,) = backend.steps
+    assert rec["g"] @ rec["du"] > 0
+    phi0 = _phi(problem, inst, norm, upper)
+    assert _phi(problem, inst, norm, _physical(problem, np.clip(rec["U"] + rec["du"], -1, 1))) > phi0 + _phi_tol(phi0)
+    assert sol.extra["step_size"] == 0.0
+    np.testing.assert_allclose(sol.plan, upper, rtol=0, atol=1e-9 * problem.control_range.max())
+
+
+def test_the_prepared_feedback_step_is_clipped_to_the_bounds(problem, scenario):
+    """The feedback phase of ``prepare`` takes the prepared QP's full step; a step that leaves the
+    bounds (here 1.5 in scaled units, half a range beyond the upper bound) ends on the bound."""
+    backend = Recording(problem, {"prepare": True, "line_search": False}, turn=lambda U, du, g: 1.5 - U)
+    inst = _instance(scenario, np.random.default_rng(6))
+    warm = WarmStart(problem.hold_plan(inst.uav_state))
+    backend.prepare(inst, warm)
+    sol = backend.solve(inst, warm)
+    assert sol.status == "rti (prepared)"
+    np.testing.assert_allclose(sol.plan, np.broadcast_to(problem.control_upper, sol.plan.shape), rtol=0, atol=1e-12)
+    # and the objective reported is Phi of that plan, not of the step beyond the bounds
+    norm = pr.normalization(problem, inst.uav_state, inst.target_mean, inst.target_information)
+    phi = _phi(problem, inst, norm, sol.plan)
+    assert sol.objective == pytest.approx(phi, abs=_phi_tol(phi))
