@@ -131,3 +131,20 @@ def test_a_measurement_exactly_on_the_gate_threshold_is_fused_by_both_filters(ki
     _, status = eif.update(eif.predict(InformationEstimate.from_moments(TARGET, P)), z, uav)
     out = f(TARGET, P.ravel(), z.ravel(), uav.ravel(), eif_step_parameters(MODEL, sensors, 0.0))
     assert status.tolist() == [MeasurementStatus.GATED] == [int(out[5])]
+
+
+@pytest.mark.parametrize("offset_ulps", [-1, 0, 1])
+def test_the_compiled_plant_wraps_a_measured_bearing_at_pi_as_the_numpy_wrap_does(offset_ulps):
+    """A UAV due east of the target (true bearing exactly pi) and a bearing noise of -1, 0 or +1 ulp
+    of pi: the compiled plant's measured bearing is the numpy wrap of pi + noise, bit for bit (-pi
+    for all three: pi + a rounds to 2 pi for the float just below pi)."""
+    from uavtrack.sim.closed_loop.compiled_step import plant_functions
+
+    sensor = SensorModel()
+    (_, measure) = plant_functions((sensor,))
+    uav = np.array([1500.0, 2000.0, 0.0, 100.0, 0.0])
+    noise_rad = offset_ulps * np.spacing(PI)
+    par = np.array([sensor.sigma_range, sensor.sigma_bearing, 0.0, 0.0])
+    z = np.array(measure(uav, TARGET, [0.0, noise_rad / sensor.sigma_bearing], [1.0], par)).ravel()
+    bearing = PI + noise_rad
+    assert z[1] == wrap_angle(bearing) == -PI
