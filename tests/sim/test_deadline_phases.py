@@ -195,3 +195,24 @@ def test_once_handed_over_the_nmpc_keeps_flying_and_reset_returns_to_the_long_ra
     assert len(resets) == 1                                           # reset once, at the hand-over
     ctrl.reset()
     assert ctrl.compute(0.0, x, *bad)[1].extra["phase"] == 0.0
+
+
+def test_the_long_range_plan_starts_from_the_current_accuracy_fills_the_horizon_and_keeps_the_speed_bounds(two_uavs):
+    ctrl = _controller(two_uavs, deadline=DEADLINE)
+    planner = ctrl.long_range
+    x = two_uavs.initial_uav_state
+    m, Y = _estimate(10.0, 20.0)
+    P = np.linalg.inv(Y)
+    los = np.arctan2(m[2] - x[:, 1], m[0] - x[:, 0])
+    away = np.tile(los + np.pi, (planner.L, 1))            # flying away from the target: a poor start
+    toward = np.tile(los, (planner.L, 1))
+    both = planner.solve(x[:, :2], m, P, 480.0, None, True, [away, toward])
+    assert both.sigma.shape == (planner.parts + 1,)
+    assert both.sigma[0] == pytest.approx(np.sqrt(100.0 + 400.0), rel=1e-12)      # sqrt(P_xx + P_yy) now
+    assert both.durations.sum() == pytest.approx(480.0, rel=1e-12)
+    lo, hi = two_uavs.control_lower[:, 0], two_uavs.control_upper[:, 0]
+    assert np.all(both.speeds >= lo - 1e-6) and np.all(both.speeds <= hi + 1e-6)
+    # the best of the starts is returned
+    alone = [planner.solve(x[:, :2], m, P, 480.0, None, True, [g]) for g in (away, toward)]
+    assert both.cost == pytest.approx(min(a.cost for a in alone), rel=1e-9)
+    assert both.cost <= max(a.cost for a in alone)
