@@ -130,3 +130,23 @@ def test_run_records_the_documented_shapes(scenario):
     assert res["control"].shape == (K, n, 2)
     assert res["target_covariance"].shape == (K + 1, 4, 4)
     np.testing.assert_array_equal(res["uav_state"][0], scenario.initial_uav_state)
+
+
+def test_the_numpy_plant_saturates_commands_in_both_directions(scenario):
+    """The numpy plant itself (the closed loop flies the compiled plant by default): commands beyond
+    each bound, one ulp beyond and on them are applied as the bound, and the UAVs move with that."""
+    from uavtrack.ocp.uav_model import euler_step
+    from uavtrack.sim.closed_loop.plant import Plant
+
+    plant = Plant(scenario, seed=2)
+    lo, hi = scenario.control_lower, scenario.control_upper
+    cmd = np.array([[hi[0, 0] + 30.0, lo[0, 1] - 1.0],
+                    [np.nextafter(lo[1, 0], -np.inf), np.nextafter(hi[1, 1], np.inf)],
+                    [hi[2, 0], lo[2, 1]]])
+    want = np.array([[hi[0, 0], lo[0, 1]], [lo[1, 0], hi[1, 1]], [hi[2, 0], lo[2, 1]]])
+    before = plant.uav_state.copy()
+    applied = plant.step(cmd)
+    np.testing.assert_array_equal(applied, want)
+    tau_v = np.array([u.params.tau_v for u in scenario.uavs])
+    tau_w = np.array([u.params.tau_w for u in scenario.uavs])
+    np.testing.assert_array_equal(plant.uav_state, euler_step(before, want, scenario.Ts, tau_v, tau_w))
