@@ -6,6 +6,8 @@ compiled-code cache is in tests/system/test_compile_cache.py.
 """
 from __future__ import annotations
 
+import contextlib
+
 import errno
 import json
 import logging
@@ -558,11 +560,15 @@ def test_row11_a_command_killed_by_the_supervisor_leaves_no_lock_file_behind(tmp
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     env.pop("UAVTRACK_NO_SUPERVISOR", None)
     proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, env=env)
-    assert proc.stdout.readline().strip() == "ready"
-    assert lock.exists()
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=120)
+                            text=True, env=env, start_new_session=True)
+    try:
+        assert proc.stdout.readline().strip() == "ready"
+        assert lock.exists()
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+    finally:      # never leave the stuck command behind, whatever failed
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.killpg(proc.pid, signal.SIGKILL)
     assert proc.returncode == 130 and "was killed" in err
     assert not lock.exists() and other.read_text() == "not named"
 
