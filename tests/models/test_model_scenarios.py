@@ -259,3 +259,15 @@ def test_a_model_run_is_flown_again_from_its_meta_json(tmp_path):
     outcome = rerun(saved)
     assert outcome.identical and isinstance(outcome.result, ModelRunResult)
     assert outcome.result.meta["scenario"]["seed"] == 9 and outcome.result.meta["scenario"]["duration"] == 5.0
+
+
+def test_the_cli_plots_a_model_run_and_prints_json(tmp_path, capsys):
+    import json
+    from uavtrack.sim.cli.main import main
+    out = tmp_path / "r"
+    code = main(["run", str(EXAMPLES / "turning_ship.toml"), "--duration", "3", "--out", str(out), "--quiet",
+                 "--controller", "cruise", "--plot", "--dpi", "40", "--json"])
+    summary = json.loads(capsys.readouterr().out)
+    assert code == 0 and summary["steps"] == 6 and summary["controller"] == "cruise"
+    assert sorted(p.name for p in out.glob("*.png")) == ["errors.png", "tracks.png"]
+    assert summary["figures"] == [str(out / "tracks.png"), str(out / "errors.png")]
