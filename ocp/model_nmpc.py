@@ -45,12 +45,13 @@ METHODS: dict[str, tuple[str, dict[str, Any]]] = {
                           "convexify_strategy": "regularize", "convexify_margin": 1e-6, "print_time": False,
                           "print_header": False, "print_iteration": False, "print_status": False,
                           "error_on_fail": False, "qpsol_options": {"print_iter": False, "print_header": False,
-                                                                     "error_on_fail": False}}),
+                                                                     "error_on_fail": False, "max_iter": 100}}),
 }
 """How each controller solves the model NLP: IPOPT to convergence, or one SQP iteration per sample
 (the real-time iteration: an exact-Hessian QP, regularized where it is indefinite, solved by
-qrqp, with a line search),
-warm-started from the shifted last plan."""
+qrqp in at most 100 active-set iterations, with a line search), warm-started from the shifted
+last plan. The cap bounds the step's cost: uncapped, a QP with many active speed and standoff rows
+took up to qrqp's default 1000 iterations."""
 
 
 class ModelNMPC:
