@@ -32,6 +32,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import signal
+import sys
 import threading
 from typing import Callable, Iterator, TypeVar
 
@@ -108,13 +109,28 @@ def handle_interrupts() -> Iterator[None]:
         return
     _installed = 1
     _requested = None
+    previous_hook = sys.unraisablehook
+    sys.unraisablehook = _quiet_about_interrupts(previous_hook)
     try:
         yield
     finally:
         _installed = 0
+        sys.unraisablehook = previous_hook
         for sig, old in previous.items():
             signal.signal(sig, old if old is not None else signal.SIG_DFL)
         _requested = None
+
+
+def _quiet_about_interrupts(previous):
+    """An unraisable-exception hook that drops :class:`Interrupted`: a signal that lands inside a
+    garbage-collector callback or a ``__del__`` cannot propagate from there (Python would print it
+    as "Exception ignored in ..."), but it is recorded, and the next :func:`raise_if_interrupted`
+    raises it where it can stop the command."""
+    def hook(unraisable):
+        if isinstance(unraisable.exc_value, Interrupted):
+            return
+        previous(unraisable)
+    return hook
 
 
 @contextlib.contextmanager

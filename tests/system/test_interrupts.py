@@ -307,3 +307,28 @@ def test_a_signal_mid_campaign_stops_uavtrack_mc_keeping_only_complete_runs(tmp_
         load_verified_run(run_dir, tasks[run_dir.name], manifest["steps"])
     assert len(saved) < 40
     assert killed or not (out / ".campaign.lock").exists()
+
+
+@pytest.mark.filterwarnings("error::pytest.PytestUnraisableExceptionWarning")
+def test_a_signal_inside_a_gc_callback_is_not_printed_and_still_stops_the_command(capsys):
+    """Raised inside a garbage-collector callback, the interrupt cannot propagate (Python calls it
+    unraisable); it is not printed, and the next check raises it."""
+    import gc
+    from uavtrack.core.interrupts import Interrupted, handle_interrupts, raise_if_interrupted
+
+    def callback(phase, info):
+        if phase == "start":
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)          # the handler runs here, inside the callback
+
+    with handle_interrupts():
+        gc.callbacks.append(callback)
+        try:
+            gc.collect()
+        except Interrupted:
+            pass                       # delivered outside the callback: also fine
+        finally:
+            gc.callbacks.remove(callback)
+        with pytest.raises(Interrupted):
+            raise_if_interrupted()
+    assert "Exception ignored" not in capsys.readouterr().err
