@@ -23,16 +23,11 @@ from ...core.interrupts import interruptible, raise_if_interrupted
 from ...estimation.consistency import LostTargetWatch, position_nees_scalar
 from ...estimation.eif import ExtendedInformationFilter, InformationEstimate
 from ...estimation.innovations import MeasurementStatus
-from ...estimation.metrics import gaussian_entropy_from_information
-from ...estimation.pcrb import pcrb_along_run
 from ...ocp.protocol import ControlStats, Controller
-from .plant import Plant
-from . import compiled_step as _compiled
-from . import three_d as _3d
+from .flight import FLIGHTS, PlanarFlight, flight_for
 from .watch import PlantWatch, RunAborted, truncate_arrays
 from ..results.provenance import environment_info, invocation_info
 from ..results.run_result import RunResult
-from ..results.schema import allocate
 from ..results.summary import run_summary
 from ..config.limits import seed_problem
 from ..config.model_scenario import ModelScenario
@@ -44,9 +39,6 @@ from ..planners.registry import known_controllers, make_controller
 def build_controller(scenario: Scenario, name: str | None = None) -> Controller:
     """The controller ``name`` (default: the scenario's), built from what it may know of ``scenario``."""
     name = scenario.controller if name is None else name
-    if scenario.three_d is not None and name == "ipopt":   # the 3-D NMPC (the loader refuses other backends)
-        from ..planners.three_d import ThreeDNMPC
-        return ThreeDNMPC(scenario.planner_context(name), scenario.three_d)
     return make_controller(name, scenario.planner_context(name))
 
 
@@ -90,8 +82,9 @@ def simulate(scenario: Scenario | str | Path, controller: str | Controller | Non
 
 def make_filter(scenario: Scenario) -> ExtendedInformationFilter:
     """The EIF every controller's closed loop uses for ``scenario``."""
-    sensors = scenario.sensors if scenario.three_d is None else _3d.slant_sensors(scenario)
-    return ExtendedInformationFilter(scenario.target_model, sensors, gate_probability=scenario.gate_probability)
+    flight = FLIGHTS.get(scenario.vehicle_models[0].model_name, PlanarFlight)
+    return ExtendedInformationFilter(scenario.target_model, flight.filter_sensors(scenario),
+                                     gate_probability=scenario.gate_probability)
 
 
 @interruptible
@@ -130,45 +123,18 @@ def run_closed_loop(scenario: Scenario, controller: Controller, *, seed: int | N
     n = scenario.n_uavs
     Ts = scenario.Ts
     lower, upper = scenario.control_lower, scenario.control_upper
-    cruise = np.array([u.params.cruise_control for u in scenario.uavs])
-
-    three_d = scenario.three_d is not None
-    eif = make_filter(scenario)
-    fast = None
-    if three_d:
-        plant = _3d.Plant3D(scenario, seed)
-    elif compiled_step and _compiled.applies(scenario):
-        functions = _compiled.step_functions(scenario)
-        plant, fast = _compiled.CompiledPlant(scenario, seed, functions), _compiled.CompiledFilter(eif, functions)
-    else:
-        plant = Plant(scenario, seed)
-    plans_altitude = three_d and getattr(controller, "plans_altitude", False)
+    flight = flight_for(scenario, seed, compiled_step)
     watch = PlantWatch(scenario)
     aborted: tuple[int, str] | None = None   # (steps flown, why) if the watch stopped the run
 
-    arr = allocate(K, n)
-    if three_d:
-        arr.update(_3d.allocate_three_d(K, n))
+    arr = flight.allocate(K)
     arr["t"][:] = np.arange(K + 1) * Ts
     extras: dict[str, np.ndarray] = {}
 
+    plant = flight.plant
     est = InformationEstimate.from_moments(plant.initial_estimate, scenario.prior_covariance)
-
-    def record_estimate(k: int, z: np.ndarray, status: np.ndarray, entropy: float | None = None) -> None:
-        arr["uav_state"][k] = plant.uav_state
-        arr["target_state"][k] = plant.target_state
-        arr["target_estimate"][k] = est.x if est.x is not None else est.mean
-        arr["target_covariance"][k] = est.covariance_view
-        arr["target_information"][k] = est.Y
-        arr["entropy"][k] = gaussian_entropy_from_information(est.Y) if entropy is None else entropy
-        arr["measurement"][k] = z[:, :2]
-        arr["measurement_status"][k] = status
-        if three_d:
-            _3d.record_three_d(arr, k, plant, z, status)
-
-    z = plant.measure()
-    est, status = eif.update(est, z, plant.uav_positions)
-    record_estimate(0, z, status)
+    est, z, status, entropy = flight.first_estimate(est)
+    flight.record(arr, 0, est, z, status, entropy)
     lost = LostTargetWatch()
     lost.observe(0, status, position_nees_scalar(arr["target_state"][0], arr["target_estimate"][0],
                                                  arr["target_covariance"][0]))
@@ -180,7 +146,7 @@ def run_closed_loop(scenario: Scenario, controller: Controller, *, seed: int | N
     try:
         for k in range(K):
             t0 = time.perf_counter()
-            x_now = plant.full_state if plans_altitude else plant.uav_state.copy()
+            x_now = flight.controller_state(controller)
             try:
                 u_cmd, stats = controller.compute(k * Ts, x_now, est.mean, est.Y.copy())
             except ControllerGaveUp as err:   # a contained plug-in that fails every step
@@ -188,48 +154,23 @@ def run_closed_loop(scenario: Scenario, controller: Controller, *, seed: int | N
                 break
             wall = time.perf_counter() - t0
             raise_if_interrupted()   # a solver that turned Ctrl-C into a failed solve: stop, record nothing
-            u_cmd = np.asarray(u_cmd, dtype=float)
-            if three_d:
-                u_cmd, climb_cmd = _3d.split_command(u_cmd, n)
-            if u_cmd.shape != (n, 2) or not np.all(np.isfinite(u_cmd)):
-                # A controller bug must never reach the plant: fly cruise and say so.
+            command = flight.accept(u_cmd)
+            if command is None:
+                # A controller bug must never reach the plant: fly the fallback and say so.
                 stats = ControlStats(solve_time=stats.solve_time, iterations=stats.iterations,
                                      status="invalid_command", success=False, fallback=True,
                                      objective=math.nan, extra=stats.extra)
-                u_cmd = cruise.copy()
-                climb_cmd = np.zeros(n)
-            arr["control_cmd"][k] = u_cmd
-            if three_d:
-                climb_cmd = np.where(np.isfinite(climb_cmd), climb_cmd, 0.0)
-                arr["control"][k] = plant.step(u_cmd, climb_cmd)
-                arr["climb_cmd"][k], arr["climb"][k] = climb_cmd, plant.last_climb
-            else:
-                arr["control"][k] = plant.step(u_cmd)
+                command = flight.fallback_command()
+            flight.apply(arr, k, command)
             if not watch.plant_ok(plant.uav_state, plant.target_state):
                 aborted = (k, watch.plant_problem(k + 1, plant.uav_state, plant.target_state))
                 break
             if prepare is not None:
                 prepare()
-            arr["solve_time"][k] = wall
-            arr["solver_time"][k] = stats.solve_time
-            arr["solver_iterations"][k] = stats.iterations
-            arr["solver_status"][k] = stats.status[:32]
-            arr["solver_success"][k] = stats.success
-            arr["fallback"][k] = stats.fallback
-            arr["objective"][k] = stats.objective
-            for key, value in stats.extra.items():
-                if key not in extras:
-                    extras[key] = np.full(K, np.nan)
-                extras[key][k] = value
-
+            _record_stats(arr, extras, k, K, wall, stats)
             try:
-                z = plant.measure()
-                if fast is not None:
-                    est, status, entropy = fast.step(est, z, plant.uav_positions)
-                else:
-                    est, status = eif.update(eif.predict(est), z, plant.uav_positions)
-                    entropy = None
-                record_estimate(k + 1, z, status, entropy)
+                est, z, status, entropy = flight.next_estimate(est)
+                flight.record(arr, k + 1, est, z, status, entropy)
             except (ValueError, ArithmeticError, np.linalg.LinAlgError) as err:
                 aborted = (k, watch.filter_problem(k + 1, est.mean, est.Y, math.nan, error=err))
                 break
@@ -260,9 +201,7 @@ def run_closed_loop(scenario: Scenario, controller: Controller, *, seed: int | N
     for key, values in extras.items():
         arr[f"stat_{key}"] = values
     try:   # the floor of the estimation error along the trajectories flown
-        bound = (_3d.pcrb_three_d(arr, scenario) if three_d else
-                 pcrb_along_run(arr["target_state"], arr["uav_state"], scenario.sensors, scenario.target_model,
-                                scenario.prior_covariance, arr["measurement_status"]))
+        bound = flight.pcrb(arr)
         arr["pcrb_information"][:] = bound.information
         arr["pcrb_position_sigma"][:] = bound.position_sigma
     except (ValueError, np.linalg.LinAlgError):
@@ -283,7 +222,7 @@ def run_closed_loop(scenario: Scenario, controller: Controller, *, seed: int | N
         "fallbacks": int(np.sum(arr["fallback"])),
         "consistency": {"lost_at_s": None if lost.lost_at is None else lost.lost_at * Ts,
                         "on_divergence": scenario.filter.on_divergence},
-        "loop_step": {"compiled": fast is not None, "numpy_filter_steps": fast.numpy_steps if fast is not None else 0},
+        "loop_step": flight.loop_step(),
         "summary": run_summary(arr, timing=False),
         "environment": environment_info(),
         "invocation": invocation_info(),
@@ -294,6 +233,21 @@ def run_closed_loop(scenario: Scenario, controller: Controller, *, seed: int | N
         meta["aborted"] = aborted[1]
         raise RunAborted(aborted[1], RunResult(arrays=arr, meta=meta) if K >= 1 else None, K)
     return RunResult(arrays=arr, meta=meta)
+
+
+def _record_stats(arr: dict, extras: dict[str, np.ndarray], k: int, K: int, wall: float, stats: ControlStats) -> None:
+    """Store step k's controller statistics (``extras``: the controller's own, one array each)."""
+    arr["solve_time"][k] = wall
+    arr["solver_time"][k] = stats.solve_time
+    arr["solver_iterations"][k] = stats.iterations
+    arr["solver_status"][k] = stats.status[:32]
+    arr["solver_success"][k] = stats.success
+    arr["fallback"][k] = stats.fallback
+    arr["objective"][k] = stats.objective
+    for key, value in stats.extra.items():
+        if key not in extras:
+            extras[key] = np.full(K, np.nan)
+        extras[key][k] = value
 
 
 def _progress_bar(total: int, progress: bool | None, desc: str):

@@ -38,14 +38,21 @@ from .faults import FaultSchedule, build_schedule
 from .limits import limits_problems, planner_size_problems
 from .tables import (ControllerTable, FaultTable, FilterTable, FleetTable, RunTable,
                                         TargetTable, ThreeDTable, UAVStart)
-from ..planners.registry import PlannerContext, controller_entry, known_controllers, known_sections
+from ..planners.registry import (PlannerContext, controller_entry, known_controllers, known_sections,
+                                 vehicle_problem)
 
 # Tables every scenario may hold, by key; planner tables ([nmpc], [lvfg], plug-ins') come from the registry.
 _TABLES: dict[str, type[Settings]] = {"target": TargetTable, "filter": FilterTable, "sensor": SensorModel,
                                       "fleet": FleetTable, "controller": ControllerTable}
 FAULT_KINDS = ("dropout", "outlier")
-THREE_D_CONTROLLERS = ("ipopt", "lvfg", "cruise")
-"""Controllers that fly a 3-D scenario ([three_d]): the 3-D NMPC on ipopt, and the baselines at constant altitude."""
+
+
+def _vehicle_models(params: tuple[UAVParams, ...], three_d: ThreeDTable | None) -> tuple[Any, ...]:
+    from ...ocp.models.vehicles import UnicycleLag, UnicycleLag3D
+    if three_d is None:
+        return tuple(UnicycleLag.from_params(p) for p in params)
+    altitude = {k: getattr(three_d, k) for k in ("climb_max", "tau_h", "h_min", "h_max")}
+    return tuple(UnicycleLag3D(**UnicycleLag.from_params(p).to_table(), **altitude) for p in params)
 
 
 class _FaultList(Settings):
@@ -168,12 +175,20 @@ class Scenario:
         entry = known_sections().get(name)
         return entry.model() if entry is not None else None
 
+    @property
+    def vehicle_models(self) -> tuple[Any, ...]:
+        """Each UAV's vehicle model: :class:`~uavtrack.ocp.models.vehicles.UnicycleLag` (eq. (1)-(3)) with
+        its ``[fleet]``/``[[uav]]`` performance, or :class:`~uavtrack.ocp.models.vehicles.UnicycleLag3D`
+        with the ``[three_d]`` altitude channel."""
+        return _vehicle_models(self.uav_params, self.three_d)
+
     def planner_context(self, controller: str | None = None) -> PlannerContext:
         """What controller ``controller`` (default: the scenario's) may know: no true target."""
         entry = controller_entry(self.controller if controller is None else controller)
         return PlannerContext(Ts=self.Ts, uav_params=self.uav_params, sensors=self.sensors,
                               target_model=self.target_model, duration=self.duration,
-                              settings=self.section(entry.section) if entry.section else None)
+                              settings=self.section(entry.section) if entry.section else None,
+                              vehicles=self.vehicle_models, three_d=self.three_d)
 
     # ------------------------------------------------------------- data
     def to_dict(self, sections: str = "all") -> dict[str, Any]:
@@ -409,9 +424,10 @@ def _parse(raw: dict, source: str) -> Scenario:
         if len(three_d.initial_altitude) != len(uavs):
             bad.lines.append(f"[three_d] initial_altitude = {three_d.initial_altitude!r}: needs one altitude per "
                              f"[[uav]] ({len(uavs)})")
-        if controller not in THREE_D_CONTROLLERS:
-            bad.lines.append(f"[controller] name = {controller!r}: 3-D flight ([three_d]) is flown only by "
-                             f"{', '.join(THREE_D_CONTROLLERS)}")
+    if controller in known_controllers() and uavs:    # the controller must fly the team's vehicle model
+        problem = vehicle_problem(controller, _vehicle_models((uavs[0].params,), three_d)[0].model_name)
+        if problem:
+            bad.lines.append(problem)
     bad.raise_if_any()
     scenario = Scenario(run=run, target=target, filter=parsed["filter"], sensor=sensor, fleet=fleet,
                         uavs=tuple(uavs), controller=controller, sections=MappingProxyType(planner_tables),

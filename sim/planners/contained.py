@@ -4,10 +4,10 @@ The registry wraps every controller that does not come with the toolkit in a
 :class:`ContainedController`. At each step it calls the plug-in and checks what it returns:
 
 * the call raises, or does not return ``(commands, ControlStats)``, or the commands are not a
-  real, finite ``(n, 2)`` array of numbers (a string, ``None``, a complex array): the step flies
-  cruise ``[v0, 0]``, the documented fallback, and is recorded ``success = False``,
+  real, finite ``(n, nu)`` array of numbers (a string, ``None``, a complex array): the step flies
+  cruise ``[v0, 0]`` (and a climb rate of 0 with an altitude channel), the documented fallback, and is recorded ``success = False``,
   ``fallback = True``, status ``invalid_command: <why>``;
-* a command outside the bounds of eq. (2) (beyond a tolerance of 1e-9 of the range): the step
+* a command outside the bounds (eq. (2), and ``|u_h| <= climb_max``; beyond a tolerance of 1e-9 of the range): the step
   flies the command clipped to the bounds, as the plant would saturate it, and is recorded
   ``success = False``, ``fallback = True``, status ``bound_violation: <which>``;
 * :data:`GIVE_UP_AFTER` such steps in a row: :class:`ControllerGaveUp`, which ends the run as
@@ -37,11 +37,14 @@ class ControllerGaveUp(RuntimeError):
 class ContainedController:
     """``inner`` with every step checked (see the module docstring).
 
-    lower, upper : (n, 2) command bounds of eq. (2); cruise : (n, 2) cruise commands.
+    lower, upper : (n, nu) command bounds (eq. (2) for the planar unicycle); cruise : (n, nu) the
+    commands flown in place of an invalid one; names : the nu command names, for the messages.
     """
 
-    def __init__(self, inner: Any, lower: np.ndarray, upper: np.ndarray, cruise: np.ndarray):
+    def __init__(self, inner: Any, lower: np.ndarray, upper: np.ndarray, cruise: np.ndarray,
+                 names: tuple[str, ...] = ("u_v", "u_omega")):
         self.inner = inner
+        self._names = tuple(names)
         self._lower, self._upper = np.asarray(lower, dtype=float), np.asarray(upper, dtype=float)
         self._cruise = np.asarray(cruise, dtype=float)
         self._tol = BOUND_TOLERANCE * np.maximum(self._upper - self._lower, 1.0)
@@ -82,7 +85,7 @@ class ContainedController:
         low, high = u < self._lower - self._tol, u > self._upper + self._tol
         if np.any(low) or np.any(high):
             i, j = np.argwhere(low | high)[0]
-            which = "u_v" if j == 0 else "u_omega"
+            which = self._names[j] if j < len(self._names) else f"u[{j}]"
             word = "below" if low[i, j] else "above"
             bound = self._lower[i, j] if low[i, j] else self._upper[i, j]
             reason = f"bound_violation: UAV {i + 1} {which} = {u[i, j]:.6g} {word} {bound:.6g}"

@@ -35,4 +35,4 @@ def make_cruise(context: PlannerContext) -> CruiseController:
     return CruiseController(context.cruise_controls)
 
 
-register_controller("cruise", make_cruise)
+register_controller("cruise", make_cruise, vehicle_models=("unicycle_lag", "unicycle_lag_3d"))

@@ -330,7 +330,7 @@ def make_lvfg(context: PlannerContext) -> LVFGController:
 
 
 register_section(SECTION, LVFGSettings, check_speeds)
-register_controller(SECTION, make_lvfg, section=SECTION)
+register_controller(SECTION, make_lvfg, section=SECTION, vehicle_models=("unicycle_lag", "unicycle_lag_3d"))
 
 __all__ = ["LVFGSettings", "LVFGController", "check_speeds", "guidance_field", "field_heading",
            "field_heading_rate", "paper_heading_rate", "moving_frame_heading", "phase_gaps"]

@@ -14,7 +14,8 @@ from ...core.errors import ConfigError
 from ...ocp.backends import available_backends, backend_class, backends_supporting, make_backend
 from ...ocp.nmpc_controller import NMPCController
 from ...ocp.problem import NMPCSettings, TrackingProblem
-from .registry import PlannerContext, register_controller, register_provider, register_section
+from .registry import PLANAR_VEHICLE, PlannerContext, register_controller, register_provider, register_section
+from .three_d import THREE_D_VEHICLE, ModelTeamNMPC, ThreeDNMPC
 
 SECTION = "nmpc"
 log = logging.getLogger("uavtrack.nmpc")
@@ -42,8 +43,15 @@ def nmpc_work(backend: str, settings: NMPCSettings | None, n_uavs: int) -> Work:
                 advice="shorten the look-ahead")
 
 
+THREE_D_BUILDERS = {"ipopt": lambda context: ThreeDNMPC(context, context.three_d),
+                    "rti": lambda context: ModelTeamNMPC(context, "rti")}
+"""The backends that fly the 3-D vehicle model, and how each is built (sim/planners/three_d.py)."""
+
+
 def _factory(backend: str):
-    def build(context: PlannerContext) -> NMPCController:
+    def build(context: PlannerContext):
+        if context.vehicle_model == THREE_D_VEHICLE:
+            return THREE_D_BUILDERS[backend](context)
         problem = build_problem(context)
         unset = context.settings is None or context.settings.min_standoff is None
         default_standoff = unset and problem.settings.min_standoff > 0      # a bearing-only fleet's rule
@@ -71,8 +79,9 @@ def _register_backends() -> None:
         if name not in _registered:
             _registered.add(name)
             doc = (backend_class(name).__doc__ or "").strip().splitlines()
+            vehicles = (PLANAR_VEHICLE, THREE_D_VEHICLE) if name in THREE_D_BUILDERS else (PLANAR_VEHICLE,)
             register_controller(name, _factory(name), f"NMPC, backend {name}: {doc[0] if doc else ''}",
-                                section=SECTION)
+                                section=SECTION, vehicle_models=vehicles)
 
 
 _registered: set[str] = set()

@@ -43,6 +43,8 @@ from ...ocp.protocol import Controller
 from ...ocp.uav_model import UAVParams, fleet_bounds
 
 ENTRY_POINT_GROUP = "uavtrack.controllers"
+PLANAR_VEHICLE = "unicycle_lag"
+"""The vehicle model a controller flies unless it declares others (``vehicle_models``)."""
 log = logging.getLogger("uavtrack.plugins")
 
 
@@ -57,6 +59,9 @@ class PlannerContext:
     settings : the planner family's parsed table (e.g. :class:`~uavtrack.ocp.problem.NMPCSettings`),
         or None if the family has none.
     duration : the run's simulated time (s), if known (a deadline must lie within it).
+    vehicles : per-UAV vehicle models (:mod:`uavtrack.ocp.models.vehicles`): the unicycle with
+        lags of ``uav_params``, with an altitude channel in a 3-D scenario (empty: planar).
+    three_d : the scenario's ``[three_d]`` table, or None for a planar scenario.
     """
 
     Ts: float
@@ -65,10 +70,18 @@ class PlannerContext:
     target_model: TargetModel
     settings: Settings | None = None
     duration: float | None = None
+    vehicles: tuple[Any, ...] = ()
+    three_d: Any = None
 
     @property
     def n_uavs(self) -> int:
         return len(self.uav_params)
+
+    @property
+    def vehicle_model(self) -> str:
+        """The name of the team's vehicle model (``"unicycle_lag"`` when :attr:`vehicles` is empty)."""
+        names = {v.model_name for v in self.vehicles} or {PLANAR_VEHICLE}
+        return names.pop() if len(names) == 1 else "+".join(sorted(names))
 
     @property
     def control_lower(self) -> np.ndarray:
@@ -85,6 +98,24 @@ class PlannerContext:
         """(n, 2) cruise commands ``[v0, 0]``."""
         return np.array([p.cruise_control for p in self.uav_params])
 
+    def command_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(n, nu) lower and upper command bounds of the vehicle models (eq. (2), and ``|u_h| <= climb_max``
+        with an altitude channel); the planar (n, 2) bounds when :attr:`vehicles` is empty."""
+        if not self.vehicles:
+            return self.control_lower, self.control_upper
+        bounds = [v.control_bounds() for v in self.vehicles]
+        return np.array([b[0] for b in bounds], dtype=float), np.array([b[1] for b in bounds], dtype=float)
+
+    def hold_commands(self) -> np.ndarray:
+        """(n, nu) commands that hold cruise: ``[v0, 0]``, with a climb rate of 0 under an altitude channel."""
+        if not self.vehicles:
+            return self.cruise_controls
+        return np.array([np.asarray(v.hold_control(None), dtype=float) for v in self.vehicles])
+
+    def command_names(self) -> tuple[str, ...]:
+        """The names of the command components (``u_v``, ``u_omega`` [, ``u_h``])."""
+        return tuple(self.vehicles[0].control_names) if self.vehicles else ("u_v", "u_omega")
+
 
 ControllerFactory = Callable[[PlannerContext], Controller]
 SectionCheck = Callable[[Any, PlannerContext], Iterable[str]]
@@ -99,6 +130,11 @@ class ControllerEntry:
     description: str
     section: str | None
     trusted: bool = False     # comes with the toolkit: built without containment (contained.py)
+    vehicle_models: tuple[str, ...] = (PLANAR_VEHICLE,)   # the vehicle models it can fly
+
+    def flies(self, vehicle_model: str) -> bool:
+        """True if this controller can fly a team of ``vehicle_model`` vehicles."""
+        return vehicle_model in self.vehicle_models
 
 
 @dataclass(frozen=True)
@@ -132,11 +168,15 @@ def register_section(name: str, model: type[Settings], check: SectionCheck | Non
 
 
 def register_controller(name: str, factory: ControllerFactory, description: str = "", *,
-                        section: str | None = None, settings: type[Settings] | None = None) -> None:
+                        section: str | None = None, settings: type[Settings] | None = None,
+                        vehicle_models: Iterable[str] | None = None) -> None:
     """Make ``factory`` available as controller ``name``.
 
     ``settings``: the model of its scenario table, registered as ``[section]`` (default: ``[name]``).
     ``section`` alone names an already registered table it reads (e.g. ``"nmpc"``).
+    ``vehicle_models``: the names of the vehicle models it flies (default: the factory's
+    ``vehicle_models`` attribute, else the planar unicycle with lags only); a scenario of another
+    model is refused at load, naming the controller and the model.
     """
     if not isinstance(name, str) or not name.isidentifier():
         raise ValueError(f"controller name {name!r}: must be an identifier (letters, digits, _)")
@@ -151,7 +191,13 @@ def register_controller(name: str, factory: ControllerFactory, description: str 
     if settings is not None:
         section = section or name
         register_section(section, settings)
-    _CONTROLLERS[name] = ControllerEntry(name, factory, description or _first_doc_line(factory), section, trusted)
+    if vehicle_models is None:
+        vehicle_models = getattr(factory, "vehicle_models", (PLANAR_VEHICLE,))
+    vehicles = tuple(vehicle_models) if not isinstance(vehicle_models, str) else (vehicle_models,)
+    if not vehicles or not all(isinstance(v, str) and v for v in vehicles):
+        raise ValueError(f"controller {name!r}: vehicle_models = {vehicle_models!r}: must be non-empty model names")
+    _CONTROLLERS[name] = ControllerEntry(name, factory, description or _first_doc_line(factory), section, trusted,
+                                         vehicles)
 
 
 def _origin(factory: Any) -> str:
@@ -219,6 +265,20 @@ def controller_entry(name: str) -> ControllerEntry:
     return _CONTROLLERS[name]
 
 
+def controllers_flying(vehicle_model: str) -> list[str]:
+    """The registered controllers that can fly a team of ``vehicle_model`` vehicles, sorted."""
+    load_plugins()
+    return sorted(k for k, v in _CONTROLLERS.items() if v.flies(vehicle_model))
+
+
+def vehicle_problem(name: str, vehicle_model: str) -> str | None:
+    """One line if controller ``name`` cannot fly ``vehicle_model`` vehicles, else None."""
+    if controller_entry(name).flies(vehicle_model):
+        return None
+    return (f"[controller] name = {name!r}: cannot fly the vehicle model {vehicle_model!r}; controllers that can: "
+            f"{', '.join(controllers_flying(vehicle_model))}")
+
+
 def known_sections() -> dict[str, SectionEntry]:
     """The scenario tables planners declare, by name."""
     load_plugins()
@@ -234,6 +294,9 @@ def make_controller(name: str, context: PlannerContext) -> Controller:
     one that raises gives a ConfigError of one line.
     """
     entry = controller_entry(name)
+    problem = vehicle_problem(name, context.vehicle_model)
+    if problem:
+        raise ConfigError(problem)
     estimate = getattr(entry.factory, "size_estimate", None)
     if estimate is not None:
         tables = {entry.section: context.settings} if entry.section and context.settings is not None else {}
@@ -252,6 +315,7 @@ def make_controller(name: str, context: PlannerContext) -> Controller:
         text = (str(err).strip().splitlines() or [""])[0]
         raise ConfigError(f"controller {name!r}: its factory failed: {type(err).__name__}"
                           f"{': ' + text if text else ''}") from None
-    contained: Controller = ContainedController(controller, context.control_lower, context.control_upper,  # type: ignore[assignment]
-                                                context.cruise_controls)
+    lower, upper = context.command_bounds()
+    contained: Controller = ContainedController(controller, lower, upper, context.hold_commands(),  # type: ignore[assignment]
+                                                names=context.command_names())
     return contained

@@ -1,7 +1,15 @@
-"""The 3-D NMPC planner: the information NMPC with altitude, on ipopt (docs/three_d.md).
+"""The 3-D NMPC planners: the information NMPC with altitude (docs/three_d.md).
 
-Built by the closed loop for ``[controller] name = "ipopt"`` when a scenario has a ``[three_d]``
-table. It receives the UAV states ``[x, y, psi, v, omega, h, h_dot]`` (n, 7) and returns the
+A scenario with a ``[three_d]`` table flies the vehicle model
+:class:`~uavtrack.ocp.models.vehicles.UnicycleLag3D`. Two NMPC backends fly it:
+
+* ``ipopt``: :class:`ThreeDNMPC`, the single-shooting 3-D transcription
+  (:mod:`uavtrack.ocp.backends.casadi.three_d`);
+* ``rti``: :class:`ModelTeamNMPC`, the model NMPC (:mod:`uavtrack.ocp.model_nmpc`) on the team's
+  vehicle models and the slant radar model
+  (:class:`~uavtrack.ocp.models.sensors.SlantRadar`), one real-time iteration per sample.
+
+:class:`ThreeDNMPC` receives the UAV states ``[x, y, psi, v, omega, h, h_dot]`` (n, 7) and returns the
 commands ``[u_v, u_omega, u_h]`` (n, 3) (:attr:`plans_altitude`). The problem settings come from
 ``[nmpc]`` (horizon, stage span, objective, scale, smoothing); the altitude channel, the sensor
 geometry and the visibility weight from ``[three_d]``. ``min_standoff``, ``min_separation``,
@@ -14,13 +22,20 @@ from typing import Any
 
 import numpy as np
 
+from ...core.errors import ConfigError
 from ...estimation.linalg import spd_inverse
 from ...estimation.slant_sensor import SlantSensor
 from ...ocp.backends.casadi.three_d import ThreeDTranscription
+from ...ocp.model_nmpc import ModelNMPC
+from ...ocp.models.sensors import SlantRadar
+from ...ocp.models.targets import ConstantVelocity
 from ...ocp.problem import NMPCSettings, TrackingProblem
 from ...ocp.protocol import ControlStats
 from ...ocp.uav_model_3d import NX3, AltitudeParams
 from .registry import PlannerContext
+
+THREE_D_VEHICLE = "unicycle_lag_3d"
+"""The vehicle model of a scenario with a ``[three_d]`` table."""
 
 
 class ThreeDNMPC:
@@ -98,3 +113,56 @@ class ThreeDNMPC:
                 "nmpc": s.described(),
                 "three_d": {"plan_altitude": self.plan_altitude, "visibility_width": self.visibility_width,
                             **self.altitude.to_table()}}
+
+
+def slant_radar_models(context: PlannerContext) -> tuple[SlantRadar, ...]:
+    """The team's sensors as :class:`~uavtrack.ocp.models.sensors.SlantRadar` models: each UAV's
+    ``[sensor]`` seen from altitude with the ``[three_d]`` table's elevation and horizon settings.
+
+    ConfigError, one line, for what the slant radar model does not describe: a range-only or
+    bearing-only sensor, and a target reflection height above the sea.
+    """
+    table = context.three_d
+    if table.target_height != 0.0:
+        raise ConfigError(f"[three_d] target_height = {table.target_height!r}: the model NMPC (controller 'rti') "
+                          "puts the target's reflection at sea level; set target_height = 0 or fly ipopt")
+    out = []
+    for i, s in enumerate(context.sensors):
+        if s.kind != "range_bearing":
+            raise ConfigError(f"[uav.{i + 1}] kind = {s.kind!r}: the model NMPC (controller 'rti') flies 3-D "
+                              "scenarios with range_bearing sensors only; fly ipopt for this sensor")
+        sigma_e = table.sigma_elevation_deg if table.sigma_elevation_deg is not None else s.sigma_bearing_deg
+        out.append(SlantRadar(sigma_range=s.sigma_range, sigma_bearing_deg=s.sigma_bearing_deg, min_range=s.min_range,
+                              elevation=table.elevation, sigma_elevation_deg=sigma_e, horizon=table.horizon,
+                              horizon_width=table.visibility_width))
+    return tuple(out)
+
+
+class ModelTeamNMPC:
+    """The model NMPC (:class:`~uavtrack.ocp.model_nmpc.ModelNMPC`) behind the closed loop's
+    controller protocol: it takes the (n, nx) vehicle states and the information matrix Y (4, 4)
+    and returns the (n, nu) commands. Built for a 3-D scenario with ``method = "rti"``."""
+
+    plans_altitude = True
+
+    def __init__(self, context: PlannerContext, method: str):
+        settings = context.settings if isinstance(context.settings, NMPCSettings) else NMPCSettings()
+        if not context.three_d.plan_altitude:
+            raise ConfigError(f"[three_d] plan_altitude = false: controller {method!r} plans the altitude with the "
+                              "other commands; fly ipopt to hold it")
+        self.name = method
+        self.nmpc = ModelNMPC(context.vehicles, slant_radar_models(context),
+                              ConstantVelocity(q=context.target_model.q), context.Ts, settings, method=method)
+
+    def reset(self) -> None:
+        self.nmpc.reset()
+
+    def describe(self) -> dict[str, Any]:
+        return self.nmpc.describe()
+
+    def compute(self, t: float, uav_state: np.ndarray, target_mean: np.ndarray,
+                target_information: np.ndarray) -> tuple[np.ndarray, ControlStats]:
+        x = np.asarray(uav_state, dtype=float)
+        commands, stats = self.nmpc.compute(t, list(x), np.asarray(target_mean, dtype=float),
+                                            spd_inverse(np.asarray(target_information, dtype=float)))
+        return np.vstack(commands), stats

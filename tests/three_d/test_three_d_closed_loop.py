@@ -115,8 +115,8 @@ def test_bad_three_d_input_gets_one_line(change, where):
 def test_backends_without_a_3d_model_are_refused_with_one_line():
     with pytest.raises(ConfigError) as err:
         Scenario.from_dict(three_d_raw([3000.0, 500.0], controller="fatrop"))
-    assert err.value.problems == ["[controller] name = 'fatrop': 3-D flight ([three_d]) is flown only by "
-                                  "ipopt, lvfg, cruise"]
+    assert err.value.problems == ["[controller] name = 'fatrop': cannot fly the vehicle model 'unicycle_lag_3d'; "
+                                  "controllers that can: cruise, ipopt, lvfg, rti"]
 
 
 def test_plot_adds_altitude_and_3d_trajectory_figures(tmp_path):
