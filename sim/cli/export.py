@@ -6,7 +6,7 @@ import argparse
 
 def _cmd_export(args: argparse.Namespace) -> int:
     from .main import UserError
-    from ..results.interop import EXPORT_FORMATS, export_run
+    from ..results.export import EXPORT_FORMATS, export_run
 
     if args.format not in EXPORT_FORMATS:
         raise UserError(f"--format {args.format}: unknown export format; allowed: {', '.join(EXPORT_FORMATS)}")

@@ -10,7 +10,7 @@
   attributes.
 * :func:`time_columns` and :func:`uav_columns` give the same data as flat columns (one row per
   sample time, or per sample time and UAV); :func:`to_dataframe` wraps them in a
-  ``pandas.DataFrame``, :func:`export_run` writes them as CSV.
+  ``pandas.DataFrame``, :func:`~uavtrack.sim.results.export.export_run` writes them as CSV.
 
 xarray and pandas are optional (``pip install 'uavtrack[data]'``); CSV export needs neither.
 """
@@ -27,11 +27,11 @@ import numpy as np
 from ...core.optional import require
 from ...estimation.metrics import position_error
 from ...estimation.target_model import POSITION_INDEX
-from .io import strict_json, write_files
+from .io import strict_json
 from .schema import LABELS, spec_of
 
 EXPORT_FORMATS = ("csv", "netcdf")
-"""Formats of :func:`export_run`."""
+"""Formats of :func:`~uavtrack.sim.results.export.export_run`."""
 
 TIME_CSV = "timeseries.csv"
 UAV_CSV = "uav_timeseries.csv"
@@ -275,7 +275,7 @@ def columns_csv(cols: Mapping[str, np.ndarray]) -> str:
     return buf.getvalue()
 
 
-def _netcdf_bytes(result, path: Path) -> bytes:
+def netcdf_bytes(result, path: Path) -> bytes:
     """The dataset as netCDF, written by xarray to a temporary file (any installed engine)."""
     ds = to_xarray(result)
     for name, var in list(ds.data_vars.items()):
@@ -295,47 +295,3 @@ def _netcdf_bytes(result, path: Path) -> bytes:
         f = Path(tmp) / path.name
         ds.to_netcdf(f, engine=engine)
         return f.read_bytes()
-
-
-def export_run(directory: str | Path, fmt: str, out: str | Path | None = None) -> list[Path]:
-    """Write a saved run as CSV or netCDF.
-
-    Parameters
-    ----------
-    directory : a results directory (see :meth:`RunResult.save`).
-    fmt : ``"csv"``: ``timeseries.csv`` (one row per sample time, :func:`time_columns`) and
-        ``uav_timeseries.csv`` (one row per sample time and UAV, :func:`uav_columns`);
-        ``"netcdf"``: ``run.nc`` (:func:`to_xarray`; netCDF4 through netCDF4 or h5netcdf if
-        installed, else netCDF 3 through scipy).
-    out : where to write (created if needed); default: ``directory``.
-
-    Returns
-    -------
-    list of Path
-        the written files.
-
-    Raises
-    ------
-    ResultsError
-        the run cannot be read, or ``out`` cannot be written (one line).
-    ValueError
-        ``fmt`` is unknown (the message names the allowed formats).
-    MissingDependency
-        xarray is needed for netCDF and is not installed.
-
-    Nothing is written when one of these is raised.
-    """
-    from .run_result import ResultsError, RunResult
-
-    if fmt not in EXPORT_FORMATS:
-        raise ValueError(f"format {fmt!r} is unknown; allowed: {', '.join(EXPORT_FORMATS)}")
-    result = RunResult.load(directory)
-    dest = Path(out) if out is not None else Path(directory)
-    if dest.exists() and not dest.is_dir():
-        raise ResultsError(f"{dest}: exists and is not a directory")
-    if fmt == "csv":
-        files = {TIME_CSV: columns_csv(time_columns(result)).encode(),
-                 UAV_CSV: columns_csv(uav_columns(result)).encode()}
-    else:
-        files = {NETCDF_FILE: _netcdf_bytes(result, dest / NETCDF_FILE)}
-    return write_files(dest, files, "the export")

@@ -13,7 +13,7 @@ from uavtrack.core.optional import MissingDependency
 from uavtrack.estimation.metrics import position_error
 from uavtrack.sim.cli.main import main as cli_main
 from uavtrack.sim.closed_loop.runner import simulate
-from uavtrack.sim.results.interop import NETCDF_FILE, TIME_CSV, UAV_CSV, export_run
+from uavtrack.sim.results.export import NETCDF_FILE, TIME_CSV, UAV_CSV, export_run
 from uavtrack.sim.results.run_result import RESULTS_FILE, RunResult
 from uavtrack.sim.results.schema import SCHEMA
 

@@ -150,3 +150,23 @@ def test_the_import_graph_ties_ocp_estimation_and_sim_together():
                     edges.add((top, parts[1]))
     assert {("ocp", "estimation"), ("sim", "ocp"), ("sim", "estimation"), ("ocp", "core")} <= edges
     assert ("estimation", "sim") not in edges and ("ocp", "sim") not in edges    # and they point down
+
+
+def _module_of_file(path: Path) -> str:
+    parts = list(path.relative_to(REPO).with_suffix("").parts)
+    if parts[0] == "uavtrack":
+        parts = parts[1:]
+    if parts[-1] == "__init__":
+        parts = parts[:-1]
+    return ".".join(["uavtrack"] + parts)
+
+
+def test_no_two_modules_import_each_other():
+    """No two-file import cycle, lazy imports inside functions included."""
+    graph: dict[str, set[str]] = {}
+    for top in ("core", "estimation", "ocp", "sim"):
+        for path in sorted((REPO / top).rglob("*.py")):
+            graph[_module_of_file(path)] = set(imports(path))
+    cycles = sorted(f"{a} <-> {b}" for a, targets in graph.items() for b in targets
+                    if a < b and b in graph and a in graph[b])
+    assert not cycles, "modules that import each other:\n" + "\n".join(cycles)

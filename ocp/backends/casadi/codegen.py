@@ -54,16 +54,29 @@ def problem_structure(problem) -> dict:
 
 
 def plain_settings(obj) -> dict:
-    """Field values of a dataclass or pydantic model (with derived SI values where they exist)."""
+    """The declared fields of a settings object (a pydantic model or a dataclass), as plain data.
+
+    Only declared fields enter: every derived value (``sigma_bearing`` from ``sigma_bearing_deg``,
+    ...) is a function of them, so a setting added to a model's declaration is part of the key
+    without any list here to update.
+    """
     import dataclasses
 
-    if dataclasses.is_dataclass(obj):
-        out = dataclasses.asdict(obj)
-    elif hasattr(obj, "model_dump"):
-        out = obj.model_dump()
+    if hasattr(obj, "model_dump"):
+        out = {"model": type(obj).__qualname__, **obj.model_dump()}
+    elif dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        out = {"model": type(obj).__qualname__,
+               **{f.name: _plain_value(getattr(obj, f.name)) for f in dataclasses.fields(obj)}}
     else:
-        out = dict(vars(obj))
-    for name in ("sigma_bearing", "sigma_range", "min_range", "kind", "v0", "dv_max", "w_max", "tau_v", "tau_w"):
-        if hasattr(obj, name) and name not in out:
-            out[name] = getattr(obj, name)
-    return {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in out.items()}
+        raise TypeError(f"{type(obj).__qualname__}: not a declared settings object (a pydantic model or a dataclass)")
+    return {k: _plain_value(v) for k, v in out.items()}
+
+
+def _plain_value(value):
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if hasattr(value, "model_dump") or (hasattr(value, "__dataclass_fields__") and not isinstance(value, type)):
+        return plain_settings(value)
+    if isinstance(value, (list, tuple)):
+        return [_plain_value(v) for v in value]
+    return value
