@@ -49,8 +49,8 @@ FAULT_KINDS = ("dropout", "outlier")
 
 def _vehicle_models(params: tuple[UAVParams, ...], three_d: ThreeDTable | None) -> tuple[Any, ...]:
     from ...ocp.models.vehicles import UnicycleLag, UnicycleLag3D
-    if three_d is None:
-        return tuple(UnicycleLag.from_params(p) for p in params)
+    if three_d is None:      # the [fleet] table's parameters are the unicycle model (FleetTable.params)
+        return tuple(p if isinstance(p, UnicycleLag) else UnicycleLag.from_params(p) for p in params)
     altitude = {k: getattr(three_d, k) for k in ("climb_max", "tau_h", "h_min", "h_max")}
     return tuple(UnicycleLag3D(**UnicycleLag.from_params(p).to_table(), **altitude) for p in params)
 

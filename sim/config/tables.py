@@ -18,6 +18,7 @@ from pydantic import Field, field_validator, model_validator
 from ...core.settings import Matrix, Settings, Vector, invalid
 from ...estimation.linalg import is_spd
 from ...estimation.slant_sensor import SlantSettings
+from ...ocp.models.vehicles import UnicycleLag
 from ...ocp.uav_model import UAVParams
 from ...ocp.uav_model_3d import AltitudeParams
 from . import limits
@@ -130,8 +131,9 @@ class FleetTable(UAVParams):
 
     @property
     def params(self) -> UAVParams:
-        """The performance part (without the dropout probability)."""
-        return UAVParams(**{k: getattr(self, k) for k in UAVParams.model_fields})
+        """The performance part (without the dropout probability), as the vehicle model it describes:
+        :class:`~uavtrack.ocp.models.vehicles.UnicycleLag`, the unicycle with lags of eq. (1)-(3)."""
+        return UnicycleLag(**{k: getattr(self, k) for k in UAVParams.model_fields})
 
 
 class UAVStart(Settings):
