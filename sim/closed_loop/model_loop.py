@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from ...core.errors import ConfigError
 from ...core.interrupts import interruptible, raise_if_interrupted
 from ...core.progress import Progress
 from ...estimation.innovations import MeasurementStatus
@@ -27,7 +28,8 @@ from ...estimation.metrics import gaussian_entropy
 from ...estimation.model_filter import ModelEIF, model_pcrb
 from ...ocp.model_nmpc import ModelNMPC
 from ...ocp.protocol import ControlStats
-from ..config.model_scenario import ModelScenario
+from ..config.model_scenario import ModelScenario, lvfg_problem
+from ..planners.lvfg import LVFGController, LVFGSettings
 from ..results.model_result import MODEL_RUN_KIND, ModelRunResult
 from ..results.provenance import environment_info, invocation_info
 
@@ -50,11 +52,42 @@ class HoldController:
         return [v.hold_control(x) for v, x in zip(self.vehicles, states)], ControlStats(status="hold")
 
 
+class ModelLVFG:
+    """LVFG standoff guidance (:class:`~uavtrack.sim.planners.lvfg.LVFGController`, eq. (38)-(40)) for
+    unicycle vehicle models: it steers ``[u_v, u_omega]`` from the first five state components
+    ``[x, y, psi, v, omega]`` and the estimate's ``[x, vx, y, vy]``, and holds the climb rate at 0 for a
+    vehicle with an altitude channel. ``settings``: the ``[lvfg]`` table (default values)."""
+
+    name = "lvfg"
+
+    def __init__(self, vehicles, settings: LVFGSettings | None = None):
+        self.vehicles = tuple(vehicles)
+        lower = np.array([v.control_lower for v in self.vehicles])
+        upper = np.array([v.control_upper for v in self.vehicles])
+        self.law = LVFGController(settings or LVFGSettings(), lower, upper, np.array([v.v0 for v in self.vehicles]))
+
+    def reset(self) -> None:
+        self.law.reset()
+
+    def describe(self) -> dict[str, Any]:
+        return self.law.describe()
+
+    def compute(self, t, states, mean, covariance):
+        x = np.array([np.asarray(s, dtype=float)[:5] for s in states])
+        u, stats = self.law.compute(t, x, np.asarray(mean, dtype=float)[:4], np.eye(4))
+        return [np.concatenate([u[i], np.zeros(v.nu - 2)]) for i, v in enumerate(self.vehicles)], stats
+
+
 def build_model_controller(scenario: ModelScenario, name: str | None = None):
     """The controller ``name`` (default the scenario's) for a model scenario."""
     name = scenario.controller if name is None else name
     if name == "cruise":
         return HoldController(scenario.vehicles)
+    if name == "lvfg":
+        problem = lvfg_problem(scenario.vehicles, scenario.filter_model)
+        if problem:
+            raise ConfigError(problem)
+        return ModelLVFG(scenario.vehicles)
     return ModelNMPC(scenario.vehicles, scenario.sensors, scenario.filter_model, scenario.Ts, scenario.nmpc,
                      method=name)
 

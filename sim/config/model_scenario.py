@@ -50,9 +50,11 @@ from ...ocp.models.loading import build_model, check_finite_jacobians
 from ...ocp.problem import NMPCSettings
 from . import limits
 
-MODEL_CONTROLLERS = ("ipopt", "rti", "cruise")
-"""The controllers that fly any models: the model NMPC solved by IPOPT or by one SQP iteration
-per sample, and holding every command."""
+MODEL_CONTROLLERS = ("ipopt", "rti", "lvfg", "cruise")
+"""The controllers of model scenarios: the model NMPC solved by IPOPT or by one SQP iteration per
+sample, and holding every command, for any models; LVFG standoff guidance (default ``[lvfg]``
+settings) where its geometry applies: unicycle vehicles (:class:`~uavtrack.ocp.models.vehicles.UnicycleLag`
+and its 3-D form) and a filter model whose state begins ``[x, vx, y, vy]``."""
 
 _PLACEMENT = ("position", "speed", "heading_deg")
 
@@ -160,6 +162,10 @@ class ModelScenario:
         if self.controller not in MODEL_CONTROLLERS:
             raise ConfigError(f"[controller] name = {self.controller!r} cannot fly a scenario of its own models; "
                               f"allowed: {', '.join(MODEL_CONTROLLERS)}")
+        if self.controller == "lvfg":
+            problem = lvfg_problem(self.vehicles, self.filter_model)
+            if problem:
+                raise ConfigError(problem)
         for i, (v, s, x) in enumerate(zip(self.vehicles, self.sensors, self.initial_states), start=1):
             where = f"[uav.{i}]"
             if x.shape != (v.nx,) or not np.all(np.isfinite(x)):
@@ -353,6 +359,21 @@ def model_scenario_from_dict(raw: Mapping[str, Any], source: str = "") -> ModelS
 _PAPER_SENSORS = {"range_bearing": ("RangeBearing", ("sigma_range", "sigma_bearing_deg", "min_range")),
                   "range": ("Range", ("sigma_range", "min_range")),
                   "bearing": ("Bearing", ("sigma_bearing_deg", "min_range"))}
+
+
+def lvfg_problem(vehicles, target) -> str | None:
+    """One line if LVFG's geometry does not apply to these models (see :data:`MODEL_CONTROLLERS`), else None."""
+    from ...estimation.target_model import TARGET_STATE_LABELS
+    from ...ocp.models.vehicles import UnicycleLag
+
+    for i, v in enumerate(vehicles, start=1):
+        if not isinstance(v, UnicycleLag):
+            return (f"[controller] name = 'lvfg': [uav.{i}] vehicle model {v.describe()['model']!r} is not a unicycle; "
+                    "LVFG steers speed and yaw rate (unicycle_lag, unicycle_lag_3d); fly ipopt, rti or cruise")
+    if tuple(target.state_names[:4]) != TARGET_STATE_LABELS:
+        return (f"[controller] name = 'lvfg': the filter's target model {target.describe()['model']!r} has the state "
+                f"{list(target.state_names)}; LVFG needs one that begins {list(TARGET_STATE_LABELS)}")
+    return None
 
 
 def paper_scenario_as_models(scenario, controller: str = "cruise") -> ModelScenario:

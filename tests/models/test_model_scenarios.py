@@ -188,7 +188,7 @@ class NotAModel:
 
 def test_a_controller_that_cannot_fly_models_is_refused_by_name():
     with pytest.raises(ConfigError, match=r"\[controller\] name = 'fatrop' cannot fly a scenario of its own models; "
-                                          r"allowed: ipopt, rti, cruise"):
+                                          r"allowed: ipopt, rti, lvfg, cruise"):
         _team(controller="fatrop")
 
 
@@ -271,3 +271,46 @@ def test_the_cli_plots_a_model_run_and_prints_json(tmp_path, capsys):
     assert code == 0 and summary["steps"] == 6 and summary["controller"] == "cruise"
     assert sorted(p.name for p in out.glob("*.png")) == ["errors.png", "tracks.png"]
     assert summary["figures"] == [str(out / "tracks.png"), str(out / "errors.png")]
+
+
+def test_model_lvfg_gives_the_paper_lvfg_commands():
+    """The adapter feeds LVFG the unicycle part of each state and the estimate's [x, vx, y, vy], and
+    appends a zero climb rate for a vehicle with an altitude channel."""
+    from uavtrack.sim.closed_loop.model_loop import ModelLVFG
+    from uavtrack.sim.planners.lvfg import LVFGController, LVFGSettings
+
+    vehicles = [V.UnicycleLag(), V.UnicycleLag3D(h_min=300.0, h_max=3000.0)]
+    states = [np.array([-3000.0, 200.0, 0.3, 101.0, 0.01]), np.array([2500.0, -900.0, 2.0, 99.0, -0.02, 900.0, 0.5])]
+    mean = np.array([400.0, 3.0, -250.0, 1.0, 0.004])          # a CT estimate: [x, vx, y, vy, omega]
+    u, stats = ModelLVFG(vehicles).compute(0.0, states, mean, np.eye(5))
+    ref, _ = LVFGController(LVFGSettings(), np.array([v.control_lower for v in vehicles]),
+                            np.array([v.control_upper for v in vehicles]),
+                            np.array([v.v0 for v in vehicles])).compute(0.0, np.array([x[:5] for x in states]),
+                                                                       mean[:4], np.eye(4))
+    np.testing.assert_array_equal(u[0], ref[0])
+    np.testing.assert_array_equal(u[1], np.append(ref[1], 0.0))
+    assert stats.status == "ok"
+
+
+@pytest.mark.slow
+def test_lvfg_flies_unicycle_models_and_gains_on_cruise():
+    """LVFG where its geometry applies: the turning ship (unicycles, CT filter) for 300 s (measured
+    final entropy 1.06 against cruise's 1.12, seed 0)."""
+    scenario = load_any_scenario(EXAMPLES / "turning_ship.toml").replace(controller="lvfg", duration=300.0)
+    lvfg = run_model_loop(scenario, seed=0)
+    hold = run_model_loop(scenario.replace(controller="cruise"), seed=0)
+    lo = np.array([v.control_lower for v in scenario.vehicles])
+    hi = np.array([v.control_upper for v in scenario.vehicles])
+    u = lvfg.arrays["control"][:, :, :2]
+    assert np.all(u >= lo - 1e-12) and np.all(u <= hi + 1e-12)
+    assert lvfg.meta["controller"]["name"] == "lvfg"
+    assert lvfg.summary()["entropy_final"] < hold.summary()["entropy_final"]
+
+
+def test_lvfg_refuses_what_its_geometry_does_not_cover():
+    multirotor = load_any_scenario(EXAMPLES / "multirotor_two_uavs.toml")
+    with pytest.raises(ConfigError, match=r"\[controller\] name = 'lvfg': \[uav.1\] vehicle model "
+                                          r"'double_integrator' is not a unicycle"):
+        multirotor.replace(controller="lvfg")
+    turning = load_any_scenario(EXAMPLES / "turning_ship.toml")
+    assert turning.replace(controller="lvfg").controller == "lvfg"     # [x, vx, y, vy, omega] begins right
