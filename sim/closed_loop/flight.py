@@ -1,7 +1,7 @@
 """What a run flies: the plant, the filter and the arrays they fill, chosen from the vehicle model.
 
 The closed loop (:func:`~uavtrack.sim.closed_loop.runner.run_closed_loop`) is the same for every
-team; a :class:`Flight` holds what depends on the team's vehicle model:
+team; a flight object holds what depends on the team's vehicle model:
 
 * :class:`PlanarFlight`: the paper's unicycle with lags (``"unicycle_lag"``), range/bearing
   sensors, eq. (1)-(6); the plant and filter as compiled functions where
@@ -38,7 +38,7 @@ class PlanarFlight:
         self.n = scenario.n_uavs
         self.eif = ExtendedInformationFilter(scenario.target_model, self.filter_sensors(scenario),
                                              gate_probability=scenario.gate_probability)
-        self.fast = None
+        self.fast: _compiled.CompiledFilter | None = None
         self.cruise = np.array([u.params.cruise_control for u in scenario.uavs])
         self.plant = self._plant(scenario, seed, compiled_step)
 

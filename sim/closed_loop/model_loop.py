@@ -64,7 +64,7 @@ class ModelLVFG:
         self.vehicles = tuple(vehicles)
         lower = np.array([v.control_lower for v in self.vehicles])
         upper = np.array([v.control_upper for v in self.vehicles])
-        self.law = LVFGController(settings or LVFGSettings(), lower, upper, np.array([v.v0 for v in self.vehicles]))
+        self.law = LVFGController(settings or LVFGSettings.model_validate({}), lower, upper, np.array([v.v0 for v in self.vehicles]))
 
     def reset(self) -> None:
         self.law.reset()

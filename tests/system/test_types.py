@@ -17,7 +17,7 @@ REPO = Path(__file__).resolve().parents[2]
 
 NOT_YET_CLEAN = frozenset({
     "estimation/eif_graph.py", "estimation/pcrb.py",
-    "ocp/backends/base.py", "ocp/backends/casadi/codegen.py", "ocp/backends/casadi/condensed.py",
+    "ocp/backends/base.py", "ocp/backends/casadi/condensed.py",
     "ocp/backends/casadi/option_types.py", "ocp/backends/casadi/rti.py", "ocp/backends/casadi/solvers.py",
     "ocp/backends/casadi/stage_model.py", "ocp/backends/gradient/costate.py", "ocp/backends/gradient/solver.py",
     "ocp/backends/worker.py", "ocp/deadline.py", "ocp/nmpc_controller.py", "ocp/problem.py", "ocp/reference.py",
