@@ -43,8 +43,12 @@ Options (``[nmpc.options.rti]``):
 ``codegen`` : evaluate compiled C code, built once per problem structure (default true).
 ``verbose`` : show the QP solver's output.
 
-A QP that fails, or a non-finite linearization, returns ``success = False``
-(the controller then flies its fallback and counts the step).
+A QP that fails, a QP step outside the QP's own bounds ``-1 - U <= du <= 1 - U`` by more than
+``QP_BOX_TOL`` (a solver that returns without an error but not at a feasible point), or a
+non-finite linearization returns ``success = False`` (the controller then flies its fallback and
+counts the step). The largest excess of the step over its bounds, scaled commands, is reported in
+``extra["qp_bound_violation"]`` (0 inside them); excesses up to ``QP_BOX_TOL`` are round-off of the
+QP solver and are removed by the clip of the plan.
 """
 from __future__ import annotations
 
@@ -75,6 +79,12 @@ _LM = 1e-6            # Levenberg-Marquardt term of the gauss-newton Hessian, re
 _REG = 1e-10          # absolute floor added to every QP Hessian's diagonal (Phi units)
 _ARMIJO = 1e-4
 _BACKTRACKS = 4       # step sizes 1, 1/2, 1/4, 1/8, 1/16
+QP_BOX_TOL = 1e-6
+"""Largest excess of a QP step over its bounds accepted as the QP solver's round-off (scaled
+commands, whose range is 2; daqp and osqp leave up to about 3e-9, qrqp and qpOASES about 1e-14)."""
+_FRESH_BUFFER = ("hpipm",)
+"""QP solvers evaluated through a new CasADi buffer for every QP: hpipm, called again through the
+same buffer on a QP with other data, returns steps up to a whole range outside their bounds."""
 
 
 _JOINT_QP = ("qrqp", "osqp", "proxqp", "hpipm")      # one block-diagonal QP; the others: one QP per UAV
@@ -249,13 +259,19 @@ class RTIBackend(Backend):
         self.lam0 = np.zeros(n * m)
         parts = [slice(0, n * m)] if joint else [slice(i * m, (i + 1) * m) for i in range(n)]
         self._qps = []
+        self._qp_buffers: list[tuple[ca.Function, list[np.ndarray], list[np.ndarray]]] = []
+        self._fresh_buffers = plugin in _FRESH_BUFFER
+        self._qp_excess = np.zeros(n * m)
+        self.qp_bound_violation = 0.0
         with _silenced(not o.verbose):     # qpOASES prints a banner when its memory is created
             for sl in parts:
                 cols = self.H[:, sl] if not joint else self.H
                 ins = {"h": cols, "g": self.g[sl], "lbx": self.lbx[sl], "ubx": self.ubx[sl], "lam_x0": self.lam0[sl]}
                 outs = {"x": self.du[sl], "lam_x": self.lam[sl]}
-                self._qps.append(BufferedCall(qp, [ins.get(k, np.zeros(qp.nnz_in(k))) for k in qp.name_in()],
-                                              [outs.get(k, np.zeros(qp.nnz_out(k))) for k in qp.name_out()]))
+                buffers = (qp, [ins.get(k, np.zeros(qp.nnz_in(k))) for k in qp.name_in()],
+                           [outs.get(k, np.zeros(qp.nnz_out(k))) for k in qp.name_out()])
+                self._qp_buffers.append(buffers)
+                self._qps.append(BufferedCall(*buffers))
 
     # ------------------------------------------------------------ numerics
     def _set_instance(self, instance: PlanningInstance) -> None:
@@ -331,7 +347,8 @@ class RTIBackend(Backend):
                                status="rti", iterations=it, solve_time=time.perf_counter() - t0,
                                warm=self.lam.copy(),
                                extra={"step_size": alpha, "J_hold": float(self.c_used[0]),
-                                      "sigma": 1.0 / float(self.c_used[1])})
+                                      "sigma": 1.0 / float(self.c_used[1]),
+                                      "qp_bound_violation": self.qp_bound_violation})
 
     # ------------------------------------------------- preparation / feedback
     def prepare(self, instance: PlanningInstance | None, warm: WarmStart | None) -> None:
@@ -373,7 +390,8 @@ class RTIBackend(Backend):
                                success=True, status="rti (prepared)", iterations=1,
                                solve_time=time.perf_counter() - t0, warm=self.lam.copy(),
                                extra={"step_size": 1.0, "J_hold": float(self.c_used[0]),
-                                      "sigma": 1.0 / float(self.c_used[1]), "prepared": 1.0})
+                                      "sigma": 1.0 / float(self.c_used[1]), "prepared": 1.0,
+                                      "qp_bound_violation": self.qp_bound_violation})
 
     def _fill_instance(self, instance: PlanningInstance) -> None:
         r, k = self.r, 5 * self.n
@@ -430,14 +448,28 @@ class RTIBackend(Backend):
         return np.einsum("kia,kl,lib->iab", G, W, G, optimize=True)
 
     def _solve_qps(self) -> str | None:
-        """The QP(s) in the step, ``-1 - U <= du <= 1 - U``; an error text, or None."""
+        """The QP(s) in the step, ``-1 - U <= du <= 1 - U``; an error text, or None.
+
+        The step is checked against those bounds: its largest excess over them is kept in
+        ``qp_bound_violation``, and one beyond :data:`QP_BOX_TOL` is an error (the solver
+        returned a point that is not feasible for its QP)."""
+        calls = [BufferedCall(*b) for b in self._qp_buffers] if self._fresh_buffers else self._qps
         try:
-            for call in self._qps:
+            for call in calls:
                 call()
         except RuntimeError as err:
             return _first_line(err)
         if not np.isfinite(self.du).all():
             return "non-finite QP solution"
+        excess = self._qp_excess
+        np.subtract(self.du, self.ubx, out=excess)
+        over = float(excess.max())
+        np.subtract(self.lbx, self.du, out=excess)
+        over = max(over, float(excess.max()), 0.0)
+        self.qp_bound_violation = over
+        if over > QP_BOX_TOL:
+            return (f"the QP solver {self.settings.qpsol!r} returned a step {over:.3g} outside its bounds "
+                    f"(scaled commands, tolerance {QP_BOX_TOL:g})")
         return None
 
     def _step(self) -> tuple[float, float]:
