@@ -17,7 +17,7 @@ its fall-backs and errors, on the same inputs.
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from typing import Any, Sequence
 
 import casadi as ca
 import numpy as np
@@ -48,7 +48,7 @@ def cholesky(A: ca.SX) -> tuple[list[list], ca.SX]:
     """Lower Cholesky factor of the symmetric (n, n) ``A`` (its lower triangle is read), as rows of
     expressions, and a flag that is 1 when every pivot is positive (0 for NaN or a failure)."""
     n = A.shape[0]
-    L = [[0.0] * n for _ in range(n)]
+    L: list[list[Any]] = [[0.0] * n for _ in range(n)]
     ok = ca.SX(1)
     for j in range(n):
         d = A[j, j]

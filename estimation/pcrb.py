@@ -41,7 +41,7 @@ measurements are accounted for exactly as the filter saw them.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Mapping, NamedTuple, Sequence
+from typing import Any, Mapping, NamedTuple, Sequence
 
 import numpy as np
 from scipy.linalg.lapack import dpotrf, dpotrs
@@ -126,7 +126,7 @@ def _inverse_4(A: np.ndarray) -> np.ndarray:
     return spd_inverse(A)
 
 
-def _check_truth(target_state: np.ndarray, where: str = "run") -> np.ndarray:
+def _check_truth(target_state: np.ndarray | None, where: str = "run") -> np.ndarray:
     if target_state is None:
         raise ValueError(f"{where} has no truth (target_state): a PCRB needs the true target track, "
                          "which only simulated runs have")
@@ -306,7 +306,7 @@ def pcrb_monte_carlo(target_states: np.ndarray, uav_states: np.ndarray,
                         conditional_rms_sigma=np.sqrt(np.mean(sig_cond**2, axis=0)))
 
 
-def pcrb_for_runs(runs: Sequence[Mapping[str, np.ndarray] | object], sensors: Sequence[SensorModel],
+def pcrb_for_runs(runs: Sequence[Mapping[str, np.ndarray] | Any], sensors: Sequence[SensorModel],
                   target_model: TargetModel, P0: np.ndarray, *,
                   use_status: bool = True) -> CampaignPCRB:
     """:func:`pcrb_monte_carlo` on run records (arrays ``target_state``,

@@ -35,6 +35,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -161,7 +162,7 @@ class LongRangePlanner:
         k = dsub / self.Ts                  # measurements per fusion
         P = P0
         pos = [p0[i, :] for i in range(n)]
-        excess = 0
+        excess: Any = 0                  # a CasADi expression from the first leg on
         sig2 = [sig02]
         soft = 0.05 * acc2
         j = 0
@@ -214,7 +215,7 @@ class LongRangePlanner:
         par = np.concatenate([np.asarray(uav_pos, float).ravel(order="F"), np.asarray(target_mean, float),
                               np.asarray(target_cov, float).ravel(order="F"), [float(horizon)],
                               [(accuracy or 1.0) ** 2, 1.0 if terminal else 0.0, 1.0 if accuracy else 0.0]])
-        best = None
+        best: Any = None                 # (w, f, ok, status) of the best start
         t0 = time.perf_counter()
         iterations = 0
         for g in guesses:

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -71,7 +71,7 @@ class NMPCController:
         self._last: tuple | None = None        # (instance, plan) of the last successful solve
         self._prepare_time: float | None = None
         if self._prepares:
-            self.backend.prepare(None, None)   # discard a preparation of an earlier run
+            cast(Any, self.backend).prepare(None, None)   # discard a preparation of an earlier run
 
     def prepare(self) -> None:
         """The preparation phase of a real-time iteration, called between two sample times.
@@ -92,8 +92,9 @@ class NMPCController:
         self._age += 1
         guess, data = self._next_guess()
         self._age -= 1
-        self.backend.prepare(PlanningInstance(x1, m1, Y1),
-                             WarmStart(plan=np.clip(guess, self._lower, self._upper), data=data))
+        assert guess is not None                   # a plan was stored with _last
+        cast(Any, self.backend).prepare(PlanningInstance(x1, m1, Y1),
+                                        WarmStart(plan=np.clip(guess, self._lower, self._upper), data=data))
         self._prepare_time = time.perf_counter() - t0
 
     # ----------------------------------------------------------- helpers

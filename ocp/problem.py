@@ -62,7 +62,7 @@ MIN_OBJECTIVE_SCALE = 1e-8
 solvers (measured on examples/two_uavs.toml: every ipopt solve fails from 1e-30 down, most rti QPs
 from 1e-12 down; 1e-8 solves everywhere; docs/reliability.md)."""
 
-SOLVE_TIME_ONLY = {"solve_time_only": True}
+SOLVE_TIME_ONLY: dict[str, Any] = {"solve_time_only": True}
 """Marks an ``[nmpc]`` field that acts only when solving (a time limit, options): it does not shape
 the NLP, so it stays out of the compiled-code cache key. Every other field is in the key."""
 
@@ -104,7 +104,7 @@ class NMPCSettings(Settings):
         """Every declared setting that shapes the NLP (all but those marked :data:`SOLVE_TIME_ONLY`):
         the part of a compiled-code cache key that comes from ``[nmpc]``."""
         return {k: getattr(self, k) for k, f in type(self).model_fields.items()
-                if not (f.json_schema_extra or {}).get("solve_time_only")}
+                if not (isinstance(f.json_schema_extra, dict) and f.json_schema_extra.get("solve_time_only"))}
 
     def described(self) -> dict[str, Any]:
         """Every declared setting but the backend option tables (each backend describes its own)."""

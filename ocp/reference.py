@@ -44,6 +44,8 @@ def lbfgsb_reference(problem: TrackingProblem, instance: PlanningInstance,
                      options={"ftol": 1e-15, "gtol": 1e-12, "maxiter": 3000})
         if r.fun < best:
             best, best_plan = float(r.fun), r.x.reshape(shape)
+    if best_plan is None:
+        raise ValueError("lbfgsb_reference: no start gave a finite objective")
     phi = normalized_objective(problem, instance.uav_state, best_plan, instance.target_mean,
                                instance.target_information, ev.norm)
     return phi, best_plan

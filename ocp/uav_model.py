@@ -7,11 +7,16 @@ same code steps the numpy plant and builds the CasADi prediction.
 """
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from pydantic import Field, model_validator
 
 from ..core.settings import Settings, invalid
 from ..estimation.mathns import components, namespace
+
+Values = Any
+"""Floats or numpy arrays, or CasADi symbols: the model is written once for both (:mod:`estimation.mathns`)."""
 
 UAV_STATE_LABELS = ("x", "y", "psi", "v", "omega")
 UAV_STATE_UNITS = ("m", "m", "rad", "m/s", "rad/s")
@@ -58,7 +63,7 @@ def fleet_bounds(uavs) -> tuple[np.ndarray, np.ndarray]:
     return np.array([u.control_lower for u in uavs]), np.array([u.control_upper for u in uavs])
 
 
-def continuous_dynamics(state, control, tau_v: float, tau_w: float):
+def continuous_dynamics(state: Values, control: Values, tau_v: Values, tau_w: Values) -> Values:
     """Right-hand side f(x, u) of eq. (1).
 
     numpy: state (..., 5), control (..., 2) -> (..., 5). CasADi: column vectors.
@@ -70,7 +75,7 @@ def continuous_dynamics(state, control, tau_v: float, tau_w: float):
                      (uv - v) / tau_v, (uw - w) / tau_w])
 
 
-def euler_step(state, control, Ts: float, tau_v: float, tau_w: float):
+def euler_step(state: Values, control: Values, Ts: Values, tau_v: Values, tau_w: Values) -> Values:
     """One Euler step x_{k+1} = x_k + Ts f(x_k, u_k), eq. (3)."""
     return state + Ts * continuous_dynamics(state, control, tau_v, tau_w)
 
@@ -84,7 +89,7 @@ heading that sample 3's position is stepped with (psi_2 = psi_1 + Ts omega_1). P
 constraints of the NMPC (standoff, separation) start here."""
 
 
-def state_jacobian(state, Ts: float, tau_v: float, tau_w: float) -> np.ndarray:
+def state_jacobian(state: np.ndarray, Ts: float, tau_v: float | np.ndarray, tau_w: float | np.ndarray) -> np.ndarray:
     """d f_d / d x of the Euler step (the matrix after eq. 33), shape (..., 5, 5)."""
     _, _, psi, v, _ = components(state, NX)
     ns = namespace(state)

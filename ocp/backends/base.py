@@ -169,7 +169,7 @@ def requested_constraints(problem: TrackingProblem) -> set[str]:
     """The optional hard constraints a problem switches on."""
     s = problem.settings
     out = set()
-    if s.min_standoff > 0:
+    if s.min_standoff is not None and s.min_standoff > 0:
         out.add("min_standoff")
     if s.min_separation > 0:
         out.add("min_separation")

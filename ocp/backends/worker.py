@@ -35,6 +35,8 @@ import signal
 import sys
 import time
 import weakref
+from multiprocessing.connection import Connection
+from multiprocessing.process import BaseProcess
 from typing import Any
 
 import numpy as np
@@ -107,16 +109,16 @@ class SolverProcess(Backend):
         self.problem = inner.problem
         self.options = inner.options
         self.settings = inner.settings
-        self.name = inner.name
-        self.hard_bounds = inner.hard_bounds
-        self.supported_constraints = inner.supported_constraints
+        self.name = inner.name                                   # type: ignore[misc]  # the inner one's, per instance
+        self.hard_bounds = inner.hard_bounds                     # type: ignore[misc]
+        self.supported_constraints = inner.supported_constraints  # type: ignore[misc]
         self.normalizes_in_solve = bool(getattr(inner, "normalizes_in_solve", False))
         self.time_limit = float(time_limit)
         self.hang_limit = float(hang_limit)
         self.restarts = 0
         self._ctx = mp.get_context("fork")
-        self._proc = None
-        self._conn = None
+        self._proc: BaseProcess | None = None
+        self._conn: Connection | None = None
         _LIVE.add(self)
         self._start()          # forked now, so that no step pays for it
 
@@ -140,7 +142,7 @@ class SolverProcess(Backend):
         proc, conn = self._proc, self._conn
         self._proc = self._conn = None
         if proc is not None:
-            if proc.is_alive():
+            if proc.is_alive() and proc.pid is not None:       # alive: started, so it has a pid
                 try:
                     os.kill(proc.pid, signal.SIGKILL)
                 except ProcessLookupError:
@@ -200,11 +202,13 @@ class SolverProcess(Backend):
             if self._proc is None or not self._proc.is_alive():
                 self._kill()
                 self._start()
-            self._conn.send((instance, WarmStart(plan=plan, data=warm.data), self.inner.solve_cache()))
-            while not self._conn.poll(min(POLL, max(deadline - time.perf_counter(), 0.0))):
+            conn = self._conn
+            assert conn is not None                   # _start made it
+            conn.send((instance, WarmStart(plan=plan, data=warm.data), self.inner.solve_cache()))
+            while not conn.poll(min(POLL, max(deadline - time.perf_counter(), 0.0))):
                 if time.perf_counter() >= deadline:
                     return self._stopped(plan, why, t0)
-            reply = self._conn.recv()
+            reply = conn.recv()
         except (EOFError, OSError):                   # the child died (killed from outside)
             raise_if_interrupted()
             return self._stopped(plan, "solver process died", t0)

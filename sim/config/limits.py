@@ -95,7 +95,7 @@ def limits_problems(run, fleet, uav_tables, source: str = "") -> list[str]:
     """
     from pathlib import Path
 
-    lines = []
+    lines: list[str] = []
     if run is None:
         return lines
     if fleet is not None:

@@ -198,7 +198,9 @@ class Scenario:
         else:
             raise ValueError(f"sections = {sections!r}: allowed: 'all', 'flown'")
         for name in names:
-            out[name] = self.section(name).to_table()
+            table = self.section(name)
+            assert table is not None                  # the names are the scenario's or a controller's sections
+            out[name] = table.to_table()
         if self.fault_tables:
             out["fault"] = [f.to_table() for f in self.fault_tables]
         if self.three_d is not None:
@@ -368,7 +370,7 @@ def _parse(raw: dict, source: str) -> Scenario:
             continue
         uavs.append(UAVSpec(initial_state=np.array(start.initial_state, dtype=float), params=uav_fleet.params,
                             sensor=uav_sensor, dropout_probability=uav_fleet.dropout_probability))
-        record = {"initial_state": list(start.initial_state)}
+        record: dict[str, Any] = {"initial_state": list(start.initial_state)}
         record.update({k: v for k, v in uav_fleet.to_table().items() if v != getattr(fleet, k)})
         sensor_diff = {k: v for k, v in uav_sensor.to_table().items() if v != getattr(sensor, k)}
         if sensor_diff:

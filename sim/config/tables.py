@@ -10,7 +10,7 @@ used (``[sensor]`` is :class:`~uavtrack.estimation.sensors.SensorModel`, ``[flee
 from __future__ import annotations
 
 import math
-from typing import Annotated, Any, Literal, Union
+from typing import TYPE_CHECKING, Annotated, Any, Literal, Union
 
 import numpy as np
 from pydantic import Field, field_validator, model_validator
@@ -21,6 +21,14 @@ from ...estimation.slant_sensor import SlantSettings
 from ...ocp.uav_model import UAVParams
 from ...ocp.uav_model_3d import AltitudeParams
 from . import limits
+
+if TYPE_CHECKING:          # what the type checker sees; pydantic validates the shapes below
+    Vector2 = list[float]
+    Vector4 = list[float]
+    Vector5 = list[float]
+    Matrix4 = list[list[float]]
+else:
+    Vector2, Vector4, Vector5, Matrix4 = Vector(2), Vector(4), Vector(5), Matrix(4)
 
 
 class RunTable(Settings):
@@ -57,7 +65,7 @@ class RunTable(Settings):
 class TargetTable(Settings):
     """``[target]``: the true target at t = 0 and its motion model (eq. 4-5)."""
 
-    position: Vector(2) = Field(description="m, initial position [x, y]")
+    position: Vector2 = Field(description="m, initial position [x, y]")
     speed: float = Field(ge=0, description="m/s, initial speed")
     heading_deg: float = Field(0.0, description="deg, initial course, counter-clockwise from +x (east)")
     process_noise_q: float = Field(0.01, gt=0, le=limits.MAX_PROCESS_NOISE_Q,
@@ -81,9 +89,9 @@ class TargetTable(Settings):
 class FilterTable(Settings):
     """``[filter]``: the EIF's prior and its innovation gate."""
 
-    P0_diag: Vector(4) | None = Field(None, description="m^2, (m/s)^2: diagonal of the prior covariance "
+    P0_diag: Vector4 | None = Field(None, description="m^2, (m/s)^2: diagonal of the prior covariance "
                                                         "(default [100, 50, 100, 50], Table 3)")
-    P0: Matrix(4) | None = Field(None, description="full 4x4 prior covariance, instead of P0_diag")
+    P0: Matrix4 | None = Field(None, description="full 4x4 prior covariance, instead of P0_diag")
     initial_estimate: Literal["sampled", "truth"] = Field(
         "sampled", description="prior mean: a draw from N(truth, P0) with the run's seed, or the truth")
     gating: bool = Field(True, description="reject measurements by a chi-square innovation gate")
@@ -137,7 +145,7 @@ class FleetTable(UAVParams):
 class UAVStart(Settings):
     """The one key a ``[[uav]]`` table must have."""
 
-    initial_state: Vector(5) = Field(description="[x (m), y (m), psi (rad), v (m/s), omega (rad/s)] at t = 0")
+    initial_state: Vector5 = Field(description="[x (m), y (m), psi (rad), v (m/s), omega (rad/s)] at t = 0")
 
     @model_validator(mode="after")
     def _flying(self):

@@ -33,7 +33,7 @@ from __future__ import annotations
 import math
 
 import time
-from typing import Any, Literal
+from typing import Any, Literal, cast
 
 import numpy as np
 from pydantic import Field
@@ -324,7 +324,8 @@ class LVFGController:
 
 def make_lvfg(context: PlannerContext) -> LVFGController:
     """Lyapunov vector-field standoff guidance, eq. (38)-(40) (options: [lvfg])"""
-    settings = context.settings if context.settings is not None else LVFGSettings()
+    settings = cast(LVFGSettings, context.settings if context.settings is not None
+                    else LVFGSettings.model_validate({}))      # the [lvfg] table, or its defaults
     return LVFGController(settings, context.control_lower, context.control_upper,
                           np.array([p.v0 for p in context.uav_params]))
 

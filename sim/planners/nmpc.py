@@ -8,6 +8,7 @@ point becomes a controller of the same name.
 from __future__ import annotations
 
 import logging
+from typing import cast
 
 from ...core.budget import Work
 from ...core.errors import ConfigError
@@ -22,7 +23,7 @@ log = logging.getLogger("uavtrack.nmpc")
 
 def build_problem(context: PlannerContext) -> TrackingProblem:
     """The frozen NMPC problem a planner context describes (``context.settings``: the ``[nmpc]`` table)."""
-    settings = context.settings if context.settings is not None else NMPCSettings()
+    settings = cast(NMPCSettings, context.settings) if context.settings is not None else NMPCSettings()
     return TrackingProblem.build(context.Ts, context.uav_params, context.sensors, context.target_model, settings)
 
 
@@ -45,8 +46,9 @@ def nmpc_work(backend: str, settings: NMPCSettings | None, n_uavs: int) -> Work:
 def _factory(backend: str):
     def build(context: PlannerContext) -> NMPCController:
         problem = build_problem(context)
-        unset = context.settings is None or context.settings.min_standoff is None
-        default_standoff = unset and problem.settings.min_standoff > 0      # a bearing-only fleet's rule
+        table = cast("NMPCSettings | None", context.settings)
+        unset = table is None or table.min_standoff is None
+        default_standoff = unset and (problem.settings.min_standoff or 0.0) > 0      # a bearing-only fleet's rule
         if default_standoff and "min_standoff" not in backend_class(backend).supported_constraints:
             able = backends_supporting("min_standoff")
             raise ConfigError(f"controller {backend!r} cannot keep the default standoff of a bearing-only sensor "
@@ -61,7 +63,7 @@ def _factory(backend: str):
     def work(tables, n_uavs: int) -> list[Work]:
         return [nmpc_work(backend, tables.get(SECTION), n_uavs)]
 
-    build.size_estimate = work
+    build.size_estimate = work          # type: ignore[attr-defined]  # read by the registry
     return build
 
 

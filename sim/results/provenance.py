@@ -147,7 +147,7 @@ def solver_versions() -> dict[str, str | None]:
                 best = v if best is None or len(v) > len(best) else best
         return ".".join(map(str, best)) if best else None
 
-    cv = casadi.__version__
+    cv = getattr(casadi, "__version__")          # not in CasADi's type stubs
     return {"ipopt": version_of("libipopt"), "fatrop": version_of("libfatrop"),
             "mumps": version_of("libcoinmumps"), "sqpmethod": f"casadi {cv}", "qrqp": f"casadi {cv}"}
 

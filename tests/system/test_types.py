@@ -1,7 +1,8 @@
 """The type checker on the library: mypy over the package ``uavtrack`` (its examples excluded).
 
-Every module type-checks cleanly except those in NOT_YET_CLEAN, which still have errors (mostly
-numpy and CasADi values that mypy cannot follow). The list only shrinks: a module that becomes
+Every module type-checks cleanly except those in NOT_YET_CLEAN, which still have errors. mypy runs
+with pydantic's plugin (``[tool.mypy]`` in pyproject.toml), which reads the Settings models' fields
+and defaults. The list only shrinks: a module that becomes
 clean must leave it, and a module outside it that gains an error fails the test. The package
 ships ``py.typed`` and its public names are visible to the checker."""
 from __future__ import annotations
@@ -15,17 +16,7 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[2]
 
-NOT_YET_CLEAN = frozenset({
-    "estimation/eif_graph.py", "estimation/pcrb.py",
-    "ocp/backends/base.py", "ocp/backends/casadi/codegen.py", "ocp/backends/casadi/condensed.py",
-    "ocp/backends/casadi/option_types.py", "ocp/backends/casadi/rti.py", "ocp/backends/casadi/solvers.py",
-    "ocp/backends/casadi/stage_model.py", "ocp/backends/gradient/costate.py", "ocp/backends/gradient/solver.py",
-    "ocp/backends/worker.py", "ocp/deadline.py", "ocp/nmpc_controller.py", "ocp/problem.py", "ocp/reference.py",
-    "sim/closed_loop/compiled_step.py", "sim/closed_loop/plant.py", "sim/closed_loop/runner.py",
-    "sim/config/limits.py", "sim/config/scenario.py", "sim/config/tables.py",
-    "sim/planners/deadline.py", "sim/planners/lvfg.py", "sim/planners/nmpc.py", "sim/planners/three_d.py",
-    "sim/results/provenance.py",
-})
+NOT_YET_CLEAN = frozenset({"sim/closed_loop/runner.py", "sim/planners/deadline.py"})
 """Modules (relative to the package) that mypy does not pass yet."""
 
 

@@ -58,7 +58,7 @@ def plain_settings(obj) -> dict:
     import dataclasses
 
     if dataclasses.is_dataclass(obj):
-        out = dataclasses.asdict(obj)
+        out = dataclasses.asdict(obj)          # type: ignore[arg-type]  # an instance, as documented
     elif hasattr(obj, "model_dump"):
         out = obj.model_dump()
     else:

@@ -44,6 +44,7 @@ quantities themselves (a Cholesky factorization of Y in closed form).
 from __future__ import annotations
 
 import json
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -57,13 +58,13 @@ HESSIAN_BLOCKS = ("projected", "exact", "none")
 def _cholesky_inverse(Y: list) -> list:
     """P = Y^-1 of a symmetric positive-definite 4x4 (nested list of SX) by a closed-form Cholesky factor."""
     n = 4
-    L = [[0] * n for _ in range(n)]
+    L: list[list[Any]] = [[0] * n for _ in range(n)]
     for j in range(n):
         s = Y[j][j] - sum(L[j][k] * L[j][k] for k in range(j))
         L[j][j] = ca.sqrt(s)
         for i in range(j + 1, n):
             L[i][j] = (Y[i][j] - sum(L[i][k] * L[j][k] for k in range(j))) / L[j][j]
-    M = [[0] * n for _ in range(n)]          # M = L^-1 (lower triangular)
+    M: list[list[Any]] = [[0] * n for _ in range(n)]          # M = L^-1 (lower triangular)
     for i in range(n):
         M[i][i] = 1 / L[i][i]
         for j in range(i):
@@ -229,12 +230,12 @@ class CondensedModel:
             return ca.dot(lam[3 * (j - 1):3 * j], ca.vertcat(*self._scaled_info(i, [z[0], z[1]], x, mean, d, j)))
         # costates: mu_S = grad phi_S(x_S), mu_l = grad phi_l(x_l) + f_x(x_l, u_l)^T mu_{l+1}
         fx = ca.jacobian(f, zx)
-        mu = [None] * (S + 1)
+        mu: list[Any] = [None] * (S + 1)
         mu[S] = ca.substitute(ca.gradient(phi(zx, S), zx), zx, X[S])
         for l in range(S - 1, 0, -1):
             mu[l] = (ca.substitute(ca.gradient(phi(zx, l), zx), zx, X[l])
                      + ca.mtimes(ca.substitute(fx, ca.vertcat(zx, zu), ca.vertcat(X[l], Uc[l])).T, mu[l + 1]))
-        H = [[0] * m for _ in range(m)]                  # upper triangle, accumulated
+        H: list[list[Any]] = [[0] * m for _ in range(m)]                  # upper triangle, accumulated
         z = ca.vertcat(zx, zu)
         for l in range(1, S + 1):                        # l = 0: only u_0 varies and f is linear in u
             if l < S:
@@ -451,7 +452,7 @@ def _coupled_blocks(sp: ca.Sparsity) -> list[list[int]]:
     """Index groups of a symmetric sparsity pattern that are coupled (connected components), skipping empty rows."""
     n = sp.size1()
     rows, cols = sp.get_triplet()
-    adj = {i: set() for i in range(n)}
+    adj: dict[int, set[int]] = {i: set() for i in range(n)}
     for r, c in zip(rows, cols):
         adj[r].add(c)
         adj[c].add(r)

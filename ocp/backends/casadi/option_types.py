@@ -75,7 +75,7 @@ def ipopt_option_types() -> dict[str, tuple[str, tuple[str, ...] | None]]:
     ``print_options_documentation`` (its output caught in a scratch file); about 0.1 s, once.
     """
     x = ca.SX.sym("x")
-    opts = {"ipopt.print_options_documentation": "yes", "ipopt.print_options_mode": "doxygen",
+    opts: dict[str, Any] = {"ipopt.print_options_documentation": "yes", "ipopt.print_options_mode": "doxygen",
             "ipopt.print_advanced_options": "yes", "ipopt.print_level": 5, "ipopt.sb": "yes",
             "ipopt.max_iter": 0, "print_time": False}
     # IPOPT writes through CasADi, which writes to sys.stdout or to file descriptor 1

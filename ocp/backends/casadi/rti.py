@@ -54,7 +54,7 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Any, Literal, Mapping
+from typing import Any, Literal, Mapping, get_args
 
 import casadi as ca
 import numpy as np
@@ -71,10 +71,12 @@ from .stage_model import NP_, SYM_INDEX
 from ....core.errors import ConfigError
 from ....core.settings import Settings
 from ...prediction import Normalization
-from ...problem import TrackingProblem
+from ...problem import NMPCSettings, TrackingProblem
 
-QP_SOLVERS = ("qrqp", "daqp", "qpoases", "hpipm", "osqp", "proxqp")
-HESSIANS = ("projected", "clipped", "gauss-newton")
+QpSolver = Literal["qrqp", "daqp", "qpoases", "hpipm", "osqp", "proxqp"]
+HessianModel = Literal["projected", "clipped", "gauss-newton"]
+QP_SOLVERS: tuple[str, ...] = get_args(QpSolver)
+HESSIANS: tuple[str, ...] = get_args(HessianModel)
 _LM = 1e-6            # Levenberg-Marquardt term of the gauss-newton Hessian, relative to its largest diagonal
 _REG = 1e-10          # absolute floor added to every QP Hessian's diagonal (Phi units)
 _ARMIJO = 1e-4
@@ -111,9 +113,9 @@ def _qp_defaults(plugin: str, verbose: bool, blocks: int, m: int) -> dict:
 class RTIOptions(Settings):
     """Options of the real-time iteration backend (``[nmpc.options.rti]``, docs/nmpc.md)."""
 
-    qpsol: Literal[QP_SOLVERS] = Field("qrqp", description="QP solver shipped with CasADi")
+    qpsol: QpSolver = Field("qrqp", description="QP solver shipped with CasADi")
     qpsol_options: dict[str, Any] = Field(default_factory=dict, description="options passed to the QP solver")
-    hessian: Literal[HESSIANS] = Field("projected", description="convex model of the curvature: exact blocks "
+    hessian: HessianModel = Field("projected", description="convex model of the curvature: exact blocks "
                                        "projected onto PSD, clipped, or generalized Gauss-Newton")
     entropy_curvature: bool = Field(False, description="add the convex -log det Y curvature of the lifted "
                                     "information (objective logdet or trace only)")
@@ -147,6 +149,7 @@ class RTIBackend(Backend):
     supported_constraints = frozenset()
     options_model = RTIOptions
     hard_bounds = True
+    settings: RTIOptions
 
     # Measured builds of the condensed functions (uncompiled, 2 and 4 UAVs, horizon x stage_span
     # S = 9 .. 400 samples): time 6.5 s x (S / 100)^2, peak memory 90 MB + 28 MB x (S / 100)^1.8,
@@ -155,7 +158,8 @@ class RTIBackend(Backend):
     _BASE_MEMORY_GB, _MEMORY_AT_100_GB, _MEMORY_EXPONENT = 0.09, 0.028, 1.8
 
     @classmethod
-    def size_estimate(cls, n_uavs: int, settings, options: Mapping[str, Any] | None = None) -> SizeEstimate:
+    def size_estimate(cls, n_uavs: int, settings: NMPCSettings,
+                      options: Mapping[str, Any] | None = None) -> SizeEstimate:
         """The condensed model's graphs grow with the square of the look-ahead ``horizon x stage_span``."""
         scale = settings.horizon * settings.stage_span / 100.0
         return SizeEstimate(memory_gb=cls._BASE_MEMORY_GB + cls._MEMORY_AT_100_GB * scale ** cls._MEMORY_EXPONENT,
@@ -364,6 +368,7 @@ class RTIBackend(Backend):
         self._prepared = None
         if instance is None or not self.prepares:
             return
+        assert warm is not None, "prepare: an instance needs its warm start"
         self._fill_instance(instance)
         self.c.fill(0.0)
         self.plan_in[:] = warm.plan.reshape(-1)

@@ -36,7 +36,7 @@ import os
 from pathlib import Path
 import tempfile
 import time
-from typing import Any, ClassVar, Mapping
+from typing import IO, Any, ClassVar, Mapping
 
 import casadi as ca
 import numpy as np
@@ -113,12 +113,11 @@ class CasadiNLPBackend(Backend):
             solver_opts.update({"jit": True, "compiler": "shell",
                                 "jit_options": {"flags": ["-O1"], "verbose": False}})
         self.compiled = False
-        self.solver = self._compiled_solver(solver_opts) if (self.codegen and not self.jit) else None
-        if self.solver is None:
-            self.solver = self._nlpsol(self.tr.nlp, solver_opts)
-        self._probe_cache = None
-        self._sink = None
-        self._nlp = None
+        solver = self._compiled_solver(solver_opts) if (self.codegen and not self.jit) else None
+        self.solver: ca.Function = solver if solver is not None else self._nlpsol(self.tr.nlp, solver_opts)
+        self._probe_cache: tuple[Any, tuple[np.ndarray, np.ndarray | None, np.ndarray]] | None = None
+        self._sink: IO[bytes] | None = None
+        self._nlp: BufferedCall | None = None
         with _silenced(not self.verbose):
             self._check_options_by_dry_run()
 
@@ -302,9 +301,11 @@ class CasadiNLPBackend(Backend):
             # where the solver's C-level output goes; closed with the backend
             self._sink = tempfile.TemporaryFile(mode="w+b")
             weakref.finalize(self, self._sink.close)
+        nlp = self._nlp
+        assert nlp is not None                           # built above
         with _silenced(not self.verbose, self._sink):
             try:
-                self._nlp()
+                nlp()
                 error = None
             except (RuntimeError, SystemError) as err:      # e.g. NaN in a function evaluation
                 raise_if_interrupted()
@@ -315,7 +316,7 @@ class CasadiNLPBackend(Backend):
         # request to stop, never a solver failure
         raise_if_interrupted()
         try:
-            stats = self._nlp.stats()
+            stats = nlp.stats()
         except RuntimeError:
             stats = {}
         iterations = int(stats.get("iter_count", 0) or 0)

@@ -17,6 +17,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from typing import Any
+
 import casadi as ca
 import numpy as np
 
@@ -60,7 +62,7 @@ def _det4(P) -> ca.SX:
     # expansion along rows (0,1) x (2,3)
     pairs = [(0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)]
     sign = {(0, 1): 1, (0, 2): -1, (0, 3): 1, (1, 2): 1, (1, 3): -1, (2, 3): 1}
-    out = 0
+    out: Any = 0
     for c in pairs:
         rest = tuple(x for x in range(4) if x not in c)
         out = out + sign[c] * m2(0, 1, c[0], c[1]) * m2(2, 3, rest[0], rest[1])
@@ -77,8 +79,8 @@ class ScaledTarget:
 
     Ft: list
     Qt: list
-    log_scale: object
-    det_scale: object
+    log_scale: Any
+    det_scale: Any
     d2: list
 
     @classmethod

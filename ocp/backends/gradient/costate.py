@@ -148,6 +148,7 @@ class CostateModel:
         P = np.empty(batch + (S + 1, 4, 4))
         P[..., 0, :, :] = ctx.P0
         Ypj = ctx.Y1_pred                                          # plan-independent first prediction
+        Pj: np.ndarray
         for j in range(S):
             if j > 0:
                 Ypj = np.linalg.inv(F @ Pj @ FT + Q)                   # eq. (7)

@@ -200,6 +200,7 @@ class GradientBackend(Backend):
     name = "gradient"
     supported_constraints = frozenset()
     options_model = GradientOptions
+    settings: GradientOptions
     hard_bounds = False
 
     def __init__(self, problem: TrackingProblem, options: Mapping[str, Any] | None = None):
