@@ -14,7 +14,10 @@ from typing import ClassVar
 import numpy as np
 from pydantic import Field, model_validator
 
+from typing import Literal
+
 from ...core.settings import invalid
+from ...estimation.earth import STANDARD_REFRACTION, effective_radius, elevation, slant_range
 from ...estimation.horizon import horizon_distance, visibility_weight
 from ...estimation.mathns import components, namespace
 from ...estimation.sensors import PLANNING_RANGE_FLOOR, RANGE_FLOOR
@@ -31,13 +34,14 @@ def _geometry(p, pose):
 
 
 COMPONENTS = {
-    "range": lambda ns, dx, dy, rho2, uh: ns.sqrt(rho2),                    # m, eq. (6)
-    "slant_range": lambda ns, dx, dy, rho2, uh: ns.sqrt(rho2 + uh * uh),    # m
-    "bearing": lambda ns, dx, dy, rho2, uh: ns.atan2(dy, dx),               # rad, eq. (6)
-    "elevation": lambda ns, dx, dy, rho2, uh: ns.atan2(-uh, ns.sqrt(rho2)),  # rad, <= 0: a depression
+    "range": lambda ns, dx, dy, rho2, uh, radius: ns.sqrt(rho2),                 # m, eq. (6)
+    "slant_range": lambda ns, dx, dy, rho2, uh, radius: slant_range(rho2, uh, radius),  # m
+    "bearing": lambda ns, dx, dy, rho2, uh, radius: ns.atan2(dy, dx),            # rad, eq. (6)
+    "elevation": lambda ns, dx, dy, rho2, uh, radius: elevation(rho2, uh, radius),  # rad, <= 0: a depression
 }
 """The measurement components a built-in sensor is made of, from the ground offsets
-``dx, dy`` (target minus vehicle, m), ``rho2 = dx^2 + dy^2`` and the vehicle's height ``uh``."""
+``dx, dy`` (target minus vehicle, m), ``rho2 = dx^2 + dy^2``, the vehicle's height ``uh`` and the
+radius of the Earth the slant geometry uses (:mod:`uavtrack.estimation.earth`; None: flat)."""
 
 
 class _GeometricSensor(SensorModel):
@@ -49,15 +53,22 @@ class _GeometricSensor(SensorModel):
     def _sigmas(self) -> tuple[float, ...]:
         """The standard deviations of the components, in the order of ``measurement_names``."""
 
+    def earth_radius(self) -> float | None:
+        """m, the radius of the sphere the slant components are computed on (None: a flat Earth)."""
+        return None
+
     def measure(self, p, pose):
         ns, dx, dy, rho2, uh, _ = _geometry(p, pose)
-        return ns.stack([COMPONENTS[n](ns, dx, dy, rho2, uh) for n in self.measurement_names])
+        radius = self.earth_radius()
+        return ns.stack([COMPONENTS[n](ns, dx, dy, rho2, uh, radius) for n in self.measurement_names])
 
     def noise_covariance(self) -> np.ndarray:
         return np.diag(np.square(self._sigmas()))
 
     def _distance(self, dx, dy, uh):
-        return np.sqrt(dx * dx + dy * dy + (uh * uh if self.needs_altitude else 0.0))
+        if not self.needs_altitude:
+            return np.sqrt(dx * dx + dy * dy)
+        return slant_range(dx * dx + dy * dy, uh, self.earth_radius())
 
     def valid(self, p, pose):
         _, dx, dy, _, uh, _ = _geometry(np.asarray(p, dtype=float), np.asarray(pose, dtype=float))
@@ -111,8 +122,9 @@ class Bearing(_GeometricSensor):
 
 
 class SlantRadar(_GeometricSensor):
-    """A radar seen from altitude: slant range (m), azimuth (rad) and, if asked, elevation (rad),
-    nothing beyond the 4/3-Earth radar horizon (:mod:`uavtrack.estimation.horizon`)."""
+    """A radar seen from altitude: slant range (m), azimuth (rad) and, if asked, elevation (rad) on
+    the curved Earth of radius k R (:mod:`uavtrack.estimation.earth`; ``earth = "flat"`` as an
+    option), nothing beyond that sphere's radar horizon (:mod:`uavtrack.estimation.horizon`)."""
 
     model_name: ClassVar[str] = "slant_radar"
     measurement_units: ClassVar[tuple[str, ...]] = ("m", "rad", "rad")
@@ -124,6 +136,20 @@ class SlantRadar(_GeometricSensor):
     sigma_elevation_deg: float = Field(0.3, gt=1e-6, lt=90, description="deg, standard deviation of the elevation noise")
     horizon: bool = Field(True, description="nothing beyond the radar horizon")
     horizon_width: float = Field(2000.0, gt=0, description="m, width of the planner's smooth horizon weight")
+    earth: Literal["curved", "flat"] = Field("curved", description="geometry of slant range and elevation: a "
+                                                                   "sphere of radius k R, or a plane")
+    refraction_k: float = Field(STANDARD_REFRACTION, description="refraction factor k > 0 (the sea is a sphere "
+                                                                 "of radius k x 6371 km)")
+
+    @model_validator(mode="after")
+    def _refraction_factor_is_positive(self):
+        if not (math.isfinite(self.refraction_k) and self.refraction_k > 0):
+            raise invalid("refraction_k", self.refraction_k,
+                          "must be a finite number > 0 (4/3 for the standard atmosphere, 1 for no refraction)")
+        return self
+
+    def earth_radius(self) -> float | None:
+        return effective_radius(self.refraction_k, self.earth)
 
     @property
     def measurement_names(self) -> tuple[str, ...]:   # type: ignore[override]
@@ -142,13 +168,14 @@ class SlantRadar(_GeometricSensor):
         if not self.horizon:
             return ok
         _, dx, dy, _, uh, _ = _geometry(np.asarray(p, dtype=float), np.asarray(pose, dtype=float))
-        return ok & (np.hypot(dx, dy) <= horizon_distance(uh))
+        return ok & (np.hypot(dx, dy) <= horizon_distance(uh, 0.0, effective_radius(self.refraction_k)))
 
     def visibility(self, p, pose):
         if not self.horizon:
             return 1.0
         ns, dx, dy, rho2, uh, _ = _geometry(p, pose)
-        return visibility_weight(ns.sqrt(ns.fmax(rho2, self.planning_floor() ** 2)), uh, 0.0, self.horizon_width)
+        return visibility_weight(ns.sqrt(ns.fmax(rho2, self.planning_floor() ** 2)), uh, 0.0, self.horizon_width,
+                                 effective_radius(self.refraction_k))
 
 
 class Camera(_GeometricSensor):

@@ -36,6 +36,7 @@ from matplotlib.ticker import FuncFormatter
 if TYPE_CHECKING:
     from ..results.run_result import RunResult
 
+from ...estimation.earth import STANDARD_REFRACTION
 from ...estimation.metrics import position_error
 from ...estimation.target_model import POSITION_INDEX
 from ...estimation.geometry import line_of_sight_bearings, los_angles_to_first
@@ -560,16 +561,19 @@ def trajectories_3d_figure(uav_xyh: np.ndarray, target_xy: np.ndarray, *,
     return fig
 
 
-def three_d_figures(result, band: tuple[float, float] | None = None) -> dict[str, Figure]:
-    """The figures of :data:`THREE_D_FIGURE_NAMES` of a 3-D run (arrays ``uav_altitude``, ``climb``)."""
-    from ...estimation.horizon import HORIZON_M_PER_SQRT_M
+def three_d_figures(result, band: tuple[float, float] | None = None,
+                    refraction_k: float = STANDARD_REFRACTION) -> dict[str, Figure]:
+    """The figures of :data:`THREE_D_FIGURE_NAMES` of a 3-D run (arrays ``uav_altitude``, ``climb``);
+    ``refraction_k`` sets the sphere whose horizon the altitude figure draws."""
+    from ...estimation.earth import EARTH_RADIUS_M
+    from ...estimation.horizon import horizon_height
 
     t = np.asarray(result["t"])
     h = np.asarray(result["uav_altitude"])[..., 0]
     uav_xy = np.asarray(result["uav_state"])[..., :2]
     target_xy = np.asarray(result["target_state"])[:, list(POSITION_INDEX)]
     ground = np.hypot(*(uav_xy - target_xy[:, None, :]).transpose(2, 0, 1))
-    needed = (ground / HORIZON_M_PER_SQRT_M) ** 2          # d_max(h) = ground range, target height 0
+    needed = horizon_height(ground, refraction_k * EARTH_RADIUS_M)   # d_max(h) = ground range, target height 0
     return {"altitude": altitude_figure(t, h, result["climb"] if "climb" in result else None, band=band,
                                         horizon_altitude=needed),
             "trajectories_3d": trajectories_3d_figure(np.concatenate([uav_xy, h[..., None]], axis=-1), target_xy)}
@@ -605,7 +609,8 @@ def run_figures(result, control_lower: np.ndarray, control_upper: np.ndarray) ->
                                               predicted_error=sigma),
     }
     if "uav_altitude" in result:
-        out.update(three_d_figures(result, _band_of(result)))
+        three_d = getattr(result, "meta", {}).get("scenario", {}).get("three_d") or {}
+        out.update(three_d_figures(result, _band_of(result), three_d.get("refraction_k", STANDARD_REFRACTION)))
     return out
 
 

@@ -19,7 +19,7 @@ def slant(**kw) -> SlantSensor:
 
 
 def test_the_min_range_is_along_the_slant_for_each_uav_of_a_batch():
-    s = slant()
+    s = slant(earth="flat")
     uavs = np.array([[TARGET[0] - 30.0, TARGET[1] + 40.0, 0.0],       # 50 m on the ground: on the limit
                      [TARGET[0] + 6.0, TARGET[1] - 8.0, 48.0],        # sqrt(100 + 2304) = 49.03 m
                      [TARGET[0] + 6.0, TARGET[1] - 8.0, 49.0],        # sqrt(100 + 2401) = 50.01 m
@@ -74,8 +74,9 @@ def test_a_uav_position_without_a_height_is_at_sea_level():
 
 def test_the_planners_information_floors_the_ground_range_at_the_planning_floor():
     """A UAV 2 m over the ground from the target at 300 m height, floor 10 m: range, azimuth and
-    elevation information of eq. (9) with rho^2 = 100 m^2 and s^2 = 100 + 300^2, written out."""
-    s = slant(min_range=10.0, elevation=True, sigma_elevation=0.004)
+    elevation information of eq. (9) with rho^2 = 100 m^2 and s^2 = 100 + 300^2, written out (flat
+    Earth; 10 m from the target the curved one differs by 1e-10 relative)."""
+    s = slant(min_range=10.0, elevation=True, sigma_elevation=0.004, earth="flat")
     dx, dy, h = 1.2, -1.6, 300.0
     rho2, s2 = 100.0, 100.0 + h * h
     sr2, sb2, se2 = 400.0, math.radians(0.3) ** 2, 0.004 ** 2
@@ -84,6 +85,9 @@ def test_the_planners_information_floors_the_ground_range_at_the_planning_floor(
                 a * dy * dy + b * dx * dx + c * dy * dy)
     got = s.position_information(TARGET[0] + dx, TARGET[1] + dy, TARGET[0], TARGET[1], h)
     np.testing.assert_allclose(got, expected, rtol=1e-12)
+    curved = slant(min_range=10.0, elevation=True, sigma_elevation=0.004)
+    np.testing.assert_allclose(curved.position_information(TARGET[0] + dx, TARGET[1] + dy, TARGET[0], TARGET[1], h),
+                               expected, rtol=1e-8)
 
 
 def test_the_visibility_weight_of_the_planner_uses_the_floored_ground_range():

@@ -158,6 +158,8 @@ initial_state = {state}
     ("", "", 'model = "camera"\nfov_deg = 0.0', "[0.0, 0.0, 0.0, 100.0, 0.0]",
      r"^\[uav.1\] sensor fov_deg = 0.0: must be in \(0, 360\]"),
     ("", "", 'model = "camera"\nfov_deg = 400.0', "[0.0, 0.0, 0.0, 100.0, 0.0]", r"fov_deg = 400.0"),
+    ("", "", 'model = "slant_radar"\nrefraction_k = 0.0', "[0.0, 0.0, 0.0, 100.0, 0.0]",
+     r"^\[uav.1\] sensor refraction_k = 0.0: must be a finite number > 0"),
     ('model = "uavtrack.ocp.models.sensors:Camera"', "", "", "[0.0, 0.0, 0.0, 100.0, 0.0]",
      r"^\[target\] model = 'uavtrack.ocp.models.sensors:Camera': .* is not a target model"),
     ("", 'model = "double_integrator"', "", "[0.0, 0.0, 0.0, 100.0, 0.0]",

@@ -129,7 +129,9 @@ def test_camera_sees_only_inside_its_field_of_view():
 def test_slant_radar_stops_at_the_radar_horizon():
     radar = S.SlantRadar()
     pose = np.array([0.0, 0.0, 900.0, 0.0])
-    d = 4120.0 * math.sqrt(900.0)
+    R = 4.0 / 3.0 * 6_371_000.0                       # the standard 4/3 Earth: the grazing distance of 900 m
+    d = R * math.atan(math.sqrt(900.0 * (2.0 * R + 900.0)) / R)
+    assert d == pytest.approx(4121.8 * math.sqrt(900.0), rel=1e-4)
     assert bool(radar.valid(np.array([d - 1.0, 0.0]), pose)) and not bool(radar.valid(np.array([d + 1.0, 0.0]), pose))
     assert bool(S.SlantRadar(horizon=False).valid(np.array([d + 1.0, 0.0]), pose))
 

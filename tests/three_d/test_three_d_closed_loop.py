@@ -105,6 +105,9 @@ def test_planar_runs_hold_no_3d_arrays():
     ({"initial_altitude": [3000.0, 200.0]}, "[three_d] initial_altitude[1] = 200.0: must be within the altitude band"),
     ({"sigma_elevation_deg": 0.3}, "[three_d] sigma_elevation_deg = 0.3: given without the elevation component"),
     ({"initial_altitude": [3000.0]}, "[three_d] initial_altitude = [3000.0]: needs one altitude per [[uav]] (2)"),
+    ({"refraction_k": 0.0}, "[three_d] refraction_k = 0.0: must be a finite number > 0"),
+    ({"refraction_k": -1.5}, "[three_d] refraction_k = -1.5: must be a finite number > 0"),
+    ({"earth": "round"}, "[three_d] earth = 'round': unknown; allowed: curved, flat"),
 ])
 def test_bad_three_d_input_gets_one_line(change, where):
     with pytest.raises(ConfigError) as err:

@@ -94,23 +94,33 @@ def test_position_information_is_HtRinvH(sensor):
 
 
 def test_slant_sensor_at_zero_altitude_is_the_planar_sensor():
+    """Exactly on the flat Earth. On the curved one the slant range is the chord, shorter than the ground
+    arc by rho^3 / (24 R_e^2) (0.07 m at 58 km), and it meets the sea at the angle theta / 2, so its
+    information is the planar one times cos^2(theta / 2)."""
     planar = SensorModel()
-    slant = SlantSensor(planar)
     t, u = np.array([5e4, 3e4]), np.array([1e3, 2e3])
+    slant = SlantSensor(planar, earth="flat")
     assert np.allclose(slant.measure(t, np.append(u, 0.0)), planar.measure(t, u), rtol=1e-15)
     assert np.allclose(slant.information(t, np.append(u, 0.0)), planar.information(t, u), rtol=1e-15)
+    curved = SlantSensor(planar)
+    rho = float(np.hypot(*(t - u)))
+    chord = curved.measure(t, np.append(u, 0.0))[0]
+    assert rho - chord == pytest.approx(rho**3 / (24.0 * curved.radius**2), rel=1e-3)
+    scale = np.cos(0.5 * rho / curved.radius) ** 2
+    info_range = SlantSensor(SensorModel(kind="range")).information(t, np.append(u, 0.0))
+    np.testing.assert_allclose(info_range, scale * SensorModel(kind="range").information(t, u), rtol=1e-12)
 
 
 def test_slant_range_information_about_ground_position_scales_with_ground_over_slant_squared():
-    slant = SlantSensor(SensorModel(kind="range"))
+    slant = SlantSensor(SensorModel(kind="range"), earth="flat")
     t = np.array([1e4, 0.0])
     low, high = slant.information(t, [0.0, 0.0, 0.0]), slant.information(t, [0.0, 0.0, 5000.0])
     assert high[0, 0] / low[0, 0] == pytest.approx(1e8 / (1e8 + 25e6), rel=1e-12)
 
 
 def test_horizon_distance_follows_the_four_thirds_earth_rule():
-    assert horizon_distance(750.0) == pytest.approx(112_830.0, rel=1e-4)    # 113 km needs about 750 m
-    assert horizon_distance(500.0, 25.0) == pytest.approx(4120.0 * (math.sqrt(500) + 5.0))
+    assert horizon_distance(750.0) == pytest.approx(112_880.0, rel=1e-4)    # 113 km needs about 750 m
+    assert horizon_distance(500.0, 25.0) == pytest.approx(4121.8 * (math.sqrt(500) + 5.0), rel=1e-4)
     assert not beyond_horizon(horizon_distance(3000.0), 3000.0)
     assert beyond_horizon(np.nextafter(horizon_distance(3000.0), np.inf), 3000.0)
 
