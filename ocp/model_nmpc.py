@@ -74,7 +74,7 @@ class ModelNMPC:
         s = self.settings
         if s.objective not in ("logdet", "det", "trace"):
             raise ConfigError(f"[nmpc] objective = {s.objective!r}: allowed: logdet, det, trace")
-        self.N, self.span = s.horizon, s.stage_span
+        self.N, self.span = s.horizon, s.span
         self._lo = [v.control_bounds()[0] for v in self.vehicles]
         self._hi = [v.control_bounds()[1] for v in self.vehicles]
         self._plan: list[np.ndarray] | None = None

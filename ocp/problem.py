@@ -48,6 +48,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Literal, Sequence, get_args
 
+import math
+
 import numpy as np
 from pydantic import Field
 
@@ -76,7 +78,10 @@ class NMPCSettings(Settings):
     """
 
     horizon: int = Field(9, ge=1, le=200, description="prediction stages N (paper: Np = 9)")
-    stage_span: int = Field(1, ge=1, le=100, description="sample times per stage (1: the paper)")
+    stage_span: int | None = Field(
+        None, ge=1, le=100, description="sample times per stage (1: the paper); unset: 1, or with a bearing-only "
+                                        "sensor on a standoff enough stages to look one radian of the standoff "
+                                        "circle ahead (ocp.problem.close_range_stage_span)")
     objective: Literal["logdet", "det", "trace"] = Field(
         "logdet", description="stage cost: -log det Y (entropy, eq. 17), -det Y (eq. 18-19) or trace Y^-1")
     objective_scale: float = Field(1e-2, ge=MIN_OBJECTIVE_SCALE,
@@ -95,6 +100,12 @@ class NMPCSettings(Settings):
                               json_schema_extra=SOLVE_TIME_ONLY)
     options: dict[str, dict[str, Any]] = Field(default_factory=dict, json_schema_extra=SOLVE_TIME_ONLY,
                                                description="per-backend option tables [nmpc.options.<backend>]")
+
+    @property
+    def span(self) -> int:
+        """``stage_span``, with 1 where it is unset (before :meth:`TrackingProblem.build` resolves it;
+        for size estimates made without the sensors)."""
+        return self.stage_span if self.stage_span is not None else 1
 
     def backend_options(self, backend: str) -> dict[str, Any]:
         """The option table for ``backend`` (a copy; {} if none)."""
@@ -143,6 +154,30 @@ def close_range_standoff(uavs: Sequence[UAVParams], sensors: Sequence[SensorMode
     return float(max(values, default=0.0))
 
 
+def close_range_stage_span(uavs: Sequence[UAVParams], sensors: Sequence[SensorModel], standoff: float,
+                           horizon: int, Ts: float) -> int:
+    """The default ``stage_span`` of a fleet: enough to look one radian of the standoff circle ahead.
+
+    A bearing-only UAV on its standoff ``r`` keeps its line of sight at 90 degrees from its partner's
+    only by circling in step with it, and what holds the step is a second-order term of the
+    determinant (flat at 90 degrees). Over a look-ahead much shorter than the time it takes to fly
+    one radian of the circle, ``r / (v0 + dv_max)`` (8.6 s for the paper's UAVs on 942.9 m), the
+    plan cannot see that term, and the UAVs lock in step short of 90 degrees. The default therefore
+    spans ``ceil(r / (v0 + dv_max) / (horizon * Ts))`` sample times per stage (2 for the paper's
+    UAVs, a look-ahead of 9 s; the slowest bearing-only UAV of the fleet sets it); without a
+    bearing-only sensor, or without a standoff, it is 1 (the paper). The runs behind the rule are in
+    docs/reproduction.md, "Sensor kinds".
+
+    uavs, sensors : the n UAVs and their sensors; standoff : m, the ``min_standoff`` in force;
+    horizon : stages N; Ts : s, the sample time.
+    """
+    speeds = [u.v0 + u.dv_max for u, s in zip(uavs, sensors) if s.kind in CLOSE_RANGE_KINDS]
+    if standoff <= 0 or not speeds:
+        return 1
+    one_radian = standoff / min(speeds)
+    return int(min(100, max(1, math.ceil(one_radian / (horizon * Ts) - 1e-9))))
+
+
 @dataclass(frozen=True)
 class TrackingProblem:
     """Everything a backend needs to build its solver, frozen once built.
@@ -163,9 +198,9 @@ class TrackingProblem:
     settings: NMPCSettings
 
     def __post_init__(self):
-        if self.settings.min_standoff is None:
-            raise ConfigError("min_standoff is unset; build the problem with TrackingProblem.build, which "
-                              "applies the sensors' close-range rule")
+        if self.settings.min_standoff is None or self.settings.stage_span is None:
+            raise ConfigError("min_standoff or stage_span is unset; build the problem with TrackingProblem.build, "
+                              "which applies the sensors' close-range rules")
         if not (np.isfinite(self.Ts) and self.Ts > 0):
             raise ConfigError(f"Ts = {self.Ts!r}: must be a finite number > 0")
         if len(self.uavs) == 0 or len(self.uavs) != len(self.sensors):
@@ -186,10 +221,14 @@ class TrackingProblem:
     @classmethod
     def build(cls, Ts: float, uavs: Sequence[UAVParams], sensors: Sequence[SensorModel],
               target_model: TargetModel, settings: NMPCSettings | None = None) -> "TrackingProblem":
-        """The problem; an unset ``min_standoff`` becomes :func:`close_range_standoff` of the fleet."""
+        """The problem; an unset ``min_standoff`` becomes :func:`close_range_standoff` of the fleet, an
+        unset ``stage_span`` :func:`close_range_stage_span`."""
         settings = settings or NMPCSettings()
         if settings.min_standoff is None:
             settings = settings.model_copy(update={"min_standoff": close_range_standoff(uavs, sensors)})
+        if settings.stage_span is None:
+            span = close_range_stage_span(uavs, sensors, settings.min_standoff, settings.horizon, float(Ts))
+            settings = settings.model_copy(update={"stage_span": span})
         return cls(Ts=float(Ts), uavs=tuple(uavs), sensors=tuple(sensors), target_model=target_model,
                    settings=settings)
 

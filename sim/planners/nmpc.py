@@ -13,7 +13,7 @@ from ...core.budget import Work
 from ...core.errors import ConfigError
 from ...ocp.backends import available_backends, backend_class, backends_supporting, make_backend
 from ...ocp.nmpc_controller import NMPCController
-from ...ocp.problem import NMPCSettings, TrackingProblem
+from ...ocp.problem import NMPCSettings, TrackingProblem, close_range_stage_span
 from .registry import PlannerContext, register_controller, register_provider, register_section
 
 SECTION = "nmpc"
@@ -36,7 +36,7 @@ def _check_options(settings: NMPCSettings, context: PlannerContext):
 def nmpc_work(backend: str, settings: NMPCSettings | None, n_uavs: int) -> Work:
     """The build of ``backend`` for the ``[nmpc]`` problem of ``n_uavs`` UAVs, with its estimate."""
     s = settings if settings is not None else NMPCSettings()
-    return Work(where=f"[nmpc] horizon = {s.horizon}, stage_span = {s.stage_span}",
+    return Work(where=f"[nmpc] horizon = {s.horizon}, stage_span = {s.span}",
                 what=f"with {n_uavs} UAV(s) building the {backend} problem",
                 estimate=backend_class(backend).size_estimate(n_uavs, s, s.backend_options(backend)),
                 advice="shorten the look-ahead")
@@ -52,10 +52,12 @@ def _factory(backend: str):
             raise ConfigError(f"controller {backend!r} cannot keep the default standoff of a bearing-only sensor "
                               f"(nmpc.min_standoff = {problem.settings.min_standoff:.1f} m); "
                               f"use {' or '.join(able)}, or set nmpc.min_standoff = 0 to fly without it")
-        if default_standoff and problem.settings.stage_span == 1:
-            log.warning("uavtrack: bearing-only sensors on the default standoff (%.1f m) with nmpc.stage_span = 1: "
-                        "the UAVs can lock short of 90 degrees apart; nmpc.stage_span = 2 avoids it "
-                        "(docs/reproduction.md, \"Sensor kinds\")", problem.settings.min_standoff)
+        s = problem.settings
+        needed = close_range_stage_span(problem.uavs, problem.sensors, s.min_standoff, s.horizon, problem.Ts)
+        if s.stage_span < needed:                  # only an explicit stage_span can fall short of the rule
+            log.warning("uavtrack: bearing-only sensors on a standoff of %.1f m with nmpc.stage_span = %d: the "
+                        "UAVs can lock short of 90 degrees apart; the default (stage_span unset) is %d "
+                        "(docs/reproduction.md, \"Sensor kinds\")", s.min_standoff, s.stage_span, needed)
         return NMPCController(problem, make_backend(backend, problem, problem.settings.backend_options(backend)))
 
     def work(tables, n_uavs: int) -> list[Work]:

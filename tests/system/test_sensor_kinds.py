@@ -10,7 +10,7 @@ import pytest
 from uavtrack.core.errors import ConfigError
 from uavtrack.estimation.geometry import pairwise_los_angles
 from uavtrack.estimation.sensors import SensorModel
-from uavtrack.ocp.problem import NMPCSettings, TrackingProblem, close_range_standoff
+from uavtrack.ocp.problem import NMPCSettings, TrackingProblem, close_range_stage_span, close_range_standoff
 from uavtrack.ocp.uav_model import UAVParams
 from uavtrack.sim.closed_loop.runner import build_controller, run_closed_loop
 from uavtrack.sim.config.scenario import load_scenario
@@ -56,23 +56,46 @@ def test_the_default_standoff_is_the_circle_flown_on_a_third_of_the_turn_rate_fo
 def test_an_explicit_standoff_overrides_the_rule_either_way():
     assert _problem(["bearing"] * 2, NMPCSettings(min_standoff=0.0)).settings.min_standoff == 0.0
     assert _problem(["range_bearing"] * 2, NMPCSettings(min_standoff=500.0)).settings.min_standoff == 500.0
-    with pytest.raises(ConfigError, match="min_standoff is unset"):
+    with pytest.raises(ConfigError, match="min_standoff or stage_span is unset"):
         from uavtrack.estimation.target_model import TargetModel
         TrackingProblem(Ts=0.5, uavs=(UAVParams(),), sensors=(SensorModel(),), target_model=TargetModel(0.5, 0.01),
                         settings=NMPCSettings())
 
 
-def test_a_bearing_only_default_standoff_with_the_short_look_ahead_gets_one_warning_line(caplog):
+@pytest.mark.parametrize("standoff, span", [(942.857, 2), (2000.0, 5)])
+def test_the_bearing_only_default_look_ahead_covers_one_radian_of_the_standoff_circle(standoff, span):
+    """r / (v0 + dv_max) = 8.57 s on the default 942.9 m: two stages of 4.5 s; 18.2 s on 2000 m: five."""
+    settings = None if standoff == 942.857 else NMPCSettings(min_standoff=standoff)
+    p = _problem(["bearing", "bearing"], settings)
+    assert p.settings.min_standoff == pytest.approx(standoff, abs=1e-3)
+    assert p.settings.stage_span == span
+    one_radian = standoff / 110.0
+    assert (span - 1) * 9 * 0.5 < one_radian <= span * 9 * 0.5 == p.lookahead
+    # range and range-bearing sensors keep the paper's 1, with or without a standoff; so does no standoff
+    assert _problem(["range_bearing"] * 2, settings).settings.stage_span == 1
+    assert _problem(["range"] * 2).settings.stage_span == 1
+    assert _problem(["bearing"] * 2, NMPCSettings(min_standoff=0.0)).settings.stage_span == 1
+    # an explicit stage_span wins
+    assert _problem(["bearing"] * 2, NMPCSettings(stage_span=3, min_standoff=standoff)).settings.stage_span == 3
+    # the slowest bearing-only UAV sets it; a longer horizon needs fewer samples per stage
+    slow = UAVParams(v0=50.0, dv_max=5.0)
+    assert close_range_stage_span([UAVParams(), slow], [SensorModel(kind="bearing")] * 2, standoff, 9, 0.5) == \
+        int(np.ceil(standoff / 55.0 / 4.5))
+    assert close_range_stage_span([UAVParams()], [SensorModel(kind="bearing")], standoff, 40, 0.5) == 1
+
+
+def test_a_bearing_only_fleet_with_a_short_explicit_look_ahead_gets_one_warning_line(caplog):
     scenario = load_scenario(ROOT / "examples" / "bearing_only.toml")
     with caplog.at_level("WARNING", logger="uavtrack.nmpc"):
-        build_controller(scenario, "ipopt")                                  # stage_span = 2: silent
-        assert not caplog.records
-        build_controller(scenario.replace({"nmpc.min_standoff": 942.86, "nmpc.stage_span": 1}), "ipopt")
-        assert not caplog.records                                           # an explicit standoff: silent
+        controller = build_controller(scenario, "ipopt")                     # stage_span unset: 2, silent
+        assert not caplog.records and controller.problem.settings.stage_span == 2
+        build_controller(scenario.replace({"nmpc.min_standoff": 0.0, "nmpc.stage_span": 1}), "ipopt")
+        assert not caplog.records                                           # no standoff: nothing to lock on
         build_controller(scenario.replace({"nmpc.stage_span": 1}), "ipopt")
     assert len(caplog.records) == 1
     text = caplog.records[0].getMessage()
-    assert "stage_span = 1" in text and "942.9 m" in text and "stage_span = 2" in text and "\n" not in text
+    assert "stage_span = 1" in text and "942.9 m" in text and "default (stage_span unset) is 2" in text
+    assert "\n" not in text
 
 
 def test_the_papers_scenario_keeps_no_standoff(two_uavs):

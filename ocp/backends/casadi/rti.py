@@ -147,7 +147,7 @@ class RTIBackend(Backend):
     @classmethod
     def size_estimate(cls, n_uavs: int, settings, options: Mapping[str, Any] | None = None) -> SizeEstimate:
         """The condensed model's graphs grow with the square of the look-ahead ``horizon x stage_span``."""
-        scale = settings.horizon * settings.stage_span / 100.0
+        scale = settings.horizon * settings.span / 100.0
         return SizeEstimate(memory_gb=cls._BASE_MEMORY_GB + cls._MEMORY_AT_100_GB * scale ** cls._MEMORY_EXPONENT,
                             seconds=cls._SECONDS_AT_100 * scale ** cls._TIME_EXPONENT,
                             basis="horizon x stage_span")

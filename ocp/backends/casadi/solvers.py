@@ -84,7 +84,7 @@ class CasadiNLPBackend(Backend):
     @classmethod
     def size_estimate(cls, n_uavs: int, settings, options: Mapping[str, Any] | None = None) -> SizeEstimate:
         """The lifted NLP with its exact Hessian grows with ``horizon x stage_span x n`` (the fit above)."""
-        span = settings.stage_span
+        span = settings.span
         samples = settings.horizon * span
         nodes = samples * (cls._NODES_A + cls._NODES_B * n_uavs) * span / (span + cls._NODES_C)
         return SizeEstimate(memory_gb=cls._BASE_MEMORY_GB + nodes * cls._BYTES_PER_NODE / 2**30,
