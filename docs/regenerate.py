@@ -56,22 +56,34 @@ READINGS_CAMPAIGNS = tuple(
 READINGS_REPORTS = tuple(f"nice -n 10 {{python}} -m uavtrack report {{work}}/readings/{n}_uavs_q{q} -q"
                          for n in ("two", "three", "four", "five") for q in ("1e-2", "1e-4"))
 
+READINGS_TEAM_REPORTS = tuple(
+    f"nice -n 10 {{python}} -m uavtrack report {{work}}/readings/two_uavs_q{q} {{work}}/readings/three_uavs_q{q} "
+    f"{{work}}/readings/four_uavs_q{q} {{work}}/readings/five_uavs_q{q} --out {{work}}/readings/teams_q{q} -q"
+    for q in ("1e-2", "1e-4"))
+_REPORT_FIGURES = {"two_uavs": ("position_rmse", "entropy", "pcrb", "nees"), "teams": ("position_rmse", "entropy")}
+READINGS_COPIES = tuple(
+    f"cp {{work}}/readings/{'two_uavs' if kind == 'two_uavs' else 'teams'}_q{q}/"
+    f"{'report/' if kind == 'two_uavs' else ''}{fig}.png docs/figures/reproduction/{kind}_q{q}_{fig}.png"
+    for q in ("1e-2", "1e-4") for kind, figs in _REPORT_FIGURES.items() for fig in figs)
+READINGS_FIGURES = tuple(f"docs/figures/reproduction/{kind}_q{q}_{fig}.png"
+                         for q in ("1e-2", "1e-4") for kind, figs in _REPORT_FIGURES.items() for fig in figs)
+
 ENTRIES: list[Entry] = [
     Entry("readme_run",
           ("{python} -m uavtrack run two_uavs --out {work}/readme_run --plot --force -q",
            "cp {work}/readme_run/trajectories.png docs/img/two_uavs_rti_trajectories.png",
            "{python} -m uavtrack animate {work}/readme_run --max-frames 60 --fps 5 "
-           "--out docs/img/two_uavs_rti_animation.gif"),
-          ("docs/img/two_uavs_rti_trajectories.png", "docs/img/two_uavs_rti_animation.gif"),
-          ("README.md", "docs/plots.md")),
+           "--out docs/img/two_uavs_rti_animation.gif --force"),
+          ("docs/figures/readme_run.txt", "docs/img/two_uavs_rti_trajectories.png", "docs/img/two_uavs_rti_animation.gif"),
+          ("README.md", "docs/plots.md"), stdout={0: "docs/figures/readme_run.txt"}),
     Entry("earth_table",
           ("{python} benchmarks/earth_table.py --out docs/figures/three_d/earth_table.json",),
           ("docs/figures/three_d/earth_table.json",), ("docs/three_d.md",)),
     Entry("readings",
-          READINGS_CAMPAIGNS + READINGS_REPORTS
+          READINGS_CAMPAIGNS + READINGS_REPORTS + READINGS_TEAM_REPORTS + READINGS_COPIES
           + ("{python} benchmarks/readings.py --campaigns {work}/readings --out docs/figures/reproduction",),
           ("docs/figures/reproduction/readings.json", "docs/figures/reproduction/readings_two_uavs_rmse.png",
-           "docs/figures/reproduction/readings_team_size.png"),
+           "docs/figures/reproduction/readings_team_size.png") + READINGS_FIGURES,
           ("docs/reproduction.md",), heavy=True),
     Entry("bearing_default",
           ("nice -n 10 {python} -m uavtrack mc examples/bearing_only.toml --runs 10 --first-seed 0 "
@@ -79,6 +91,11 @@ ENTRIES: list[Entry] = [
            "{python} benchmarks/bearing_default.py {work}/bearing_default "
            "--out docs/figures/reproduction/bearing_default.json"),
           ("docs/figures/reproduction/bearing_default.json",), ("docs/reproduction.md",), heavy=True),
+    Entry("three_d",
+          ("nice -n 10 {python} -m uavtrack.sim.report.three_d_stats examples/three_d_two_uavs.toml "
+           "--seeds 0 1 2 3 4 5 6 7 8 9 --duration 1500",),
+          ("docs/figures/three_d/comparison_1500s.md",), ("docs/three_d.md",), heavy=True,
+          stdout={0: "docs/figures/three_d/comparison_1500s.md"}),
     Entry("front",
           ("nice -n 10 {python} -m uavtrack bench --uavs 2 --steps 60 --optimality "
            "--out benchmarks/results/front_settings_2uav.json --backends rti,rti:iterations=2,rti:iterations=3,"
