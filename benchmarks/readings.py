@@ -31,7 +31,8 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "benchmarks"))
 
-from rmse_definitions import definitions, nats_to_paper  # noqa: E402
+from rmse_definitions import definitions, nats_to_paper, paper_to_nats  # noqa: E402
+from uavtrack.estimation.metrics import gaussian_entropy  # noqa: E402
 from uavtrack.sim.campaign.manifest import load_verified_run, manifest_tasks, read_manifest  # noqa: E402
 from uavtrack.sim.results.run_result import ResultsError  # noqa: E402
 
@@ -49,7 +50,7 @@ def campaign_numbers(d: Path) -> dict[str, dict]:
     summary = json.loads((d / "report" / "summary.json").read_text())
     out = {}
     for name in manifest["controllers"]:
-        errors, h300, h1500, seeds, t = [], [], [], [], None
+        errors, h300, h1500, seeds, covs, t = [], [], [], [], [], None
         for task in manifest_tasks(manifest):
             if task.controller != name:
                 continue
@@ -62,10 +63,15 @@ def campaign_numbers(d: Path) -> dict[str, dict]:
             h = np.asarray(r["entropy"])
             h300.append(float(h[int(np.argmin(np.abs(t - 300.0)))]))
             h1500.append(float(h[-1]))
+            covs.append(np.asarray(r["target_covariance"][-1]))
             seeds.append(task.seed)
         e = np.asarray(errors)
         rmse_t = np.sqrt(np.mean(np.sum(e**2, axis=-1), axis=0))
         rep = summary["controllers"][name]
+        P = np.mean(covs, axis=0)
+        role = "lvfg" if name == "lvfg" else "nmpc"
+        # a consistent filter with P's shape and the paper's final entropy: P scaled by c, 2 ln c = H_paper - H(P)
+        c = math.exp((paper_to_nats(PAPER["entropy_1500"][role]) - gaussian_entropy(P)) / 2.0)
         out[name] = {
             "runs": len(errors), "seeds": [min(seeds), max(seeds)],
             "time_averaged_error_m": definitions(e, t),
@@ -78,7 +84,21 @@ def campaign_numbers(d: Path) -> dict[str, dict]:
                               "std": rep["final_line_of_sight_angles_deg"]["std"]},
             "pcrb_m": {"time_average": rep["pcrb"]["conditional_rms_sigma_m"]["time_average"],
                        "final": rep["pcrb"]["conditional_rms_sigma_m"]["final"]},
+            "final_position_sigma_m": float(math.sqrt(P[0, 0] + P[2, 2])),
+            "paper_entropy_implied_final_sigma_m": float(math.sqrt(c * (P[0, 0] + P[2, 2]))),
             "solver": rep["solver"],
+            "consistency": {"position_anees": rep["consistency"]["position_nees"]["time_average"],
+                            "position_band": rep["consistency"]["position_nees"]["band"],
+                            "position_inside": rep["consistency"]["position_nees"]["fraction_inside"],
+                            "state_anees": rep["consistency"]["state_nees"]["time_average"],
+                            "state_band": rep["consistency"]["state_nees"]["band"],
+                            "state_inside": rep["consistency"]["state_nees"]["fraction_inside"],
+                            "gated": rep["consistency"]["gate"]["gated"],
+                            "gate_tests": rep["consistency"]["gate"]["gate_tests"],
+                            "gated_expected": rep["consistency"]["gate"]["expected"],
+                            "gated_bounds_95": rep["consistency"]["gate"]["bounds_95"]},
+            "controller_time_ms": rep["timing"]["controller_time_ms"],
+            "paired": summary.get("planner_comparison"),
             "_rmse_t": rmse_t.tolist(), "_t": t.tolist(),
         }
     return out
@@ -136,6 +156,19 @@ def tables(numbers: dict) -> str:
                          f"{c['rmse_at_1500s_m']:.2f} | {c['pcrb_m']['time_average']:.2f} / {c['pcrb_m']['final']:.2f} | "
                          f"{c['entropy_nats']['1500']:.3f} | {c['entropy_paper_units']['1500']:.3f} | {drop} | "
                          f"{PAPER['drop_percent'].get(n, '')} | {pairs} |")
+    lines += ["", "| team | reading | controller | ANEES position (band) | inside the band | ANEES state (band) "
+              "| inside | gated (expected, 95 % bounds) | step time median / p95 / max (ms) | solver failures / fallbacks |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
+    for n in TEAMS:
+        for q in READINGS:
+            for ctrl, c in (numbers[q].get(str(n)) or {}).items():
+                k, tm, sv = c["consistency"], c["controller_time_ms"], c["solver"]
+                lines.append(f"| {n} UAVs | q = {q} | {ctrl} | {k['position_anees']:.2f} ({k['position_band'][0]:.2f}-"
+                             f"{k['position_band'][1]:.2f}) | {100 * k['position_inside']:.1f} % | {k['state_anees']:.2f} "
+                             f"({k['state_band'][0]:.2f}-{k['state_band'][1]:.2f}) | {100 * k['state_inside']:.1f} % | "
+                             f"{k['gated']} of {k['gate_tests']} ({k['gated_expected']:.1f}, {k['gated_bounds_95'][0]}-"
+                             f"{k['gated_bounds_95'][1]}) | {tm['median']:.2f} / {tm['p95']:.1f} / {tm['max']:.0f} | "
+                             f"{sv['failures']} / {sv['fallbacks']} |")
     return "\n".join(lines) + "\n"
 
 

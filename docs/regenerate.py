@@ -91,6 +91,9 @@ ENTRIES: list[Entry] = [
            "{python} benchmarks/bearing_default.py {work}/bearing_default "
            "--out docs/figures/reproduction/bearing_default.json"),
           ("docs/figures/reproduction/bearing_default.json",), ("docs/reproduction.md",), heavy=True),
+    Entry("reproduction_page",
+          ("{python} benchmarks/reproduction_page.py",),
+          ("docs/reproduction.md",), ("docs/reproduction.md",)),
     Entry("three_d",
           ("nice -n 10 {python} -m uavtrack.sim.report.three_d_stats examples/three_d_two_uavs.toml "
            "--seeds 0 1 2 3 4 5 6 7 8 9 --duration 1500",),
