@@ -26,7 +26,7 @@ def main() -> int:
     md = r["tables_markdown"].split("\n\n")
     two = {q: num[q]["2"] for q in ("1e-2", "1e-4")}
     teams_done = {q: sorted(int(n) for n in num[q]) for q in ("1e-2", "1e-4")}
-    rec = manifest.get("readings", {})
+    rec = manifest.get("readings_2", {})
     when = (f"at commit {rec['commit']} on {rec['date'][:10]} (load average {rec['load_average_before'][0]:g} when it "
             f"started, on a 2-core machine shared with other jobs)") if rec.get("status") == "done" else \
         "(its manifest record, docs/figures/manifest.json, names the commit, the date and the load)"
@@ -57,7 +57,8 @@ def main() -> int:
       "paper's section 4 under both, each with the same 100 paired seeds (0-99: every planner and every "
       "reading of one seed sees the same initial estimate draw; the ship's track differs between the readings "
       "because its noise does):\n")
-    w("```bash\npython docs/regenerate.py --only readings\n```\n")
+    w("```bash\npython docs/regenerate.py --only readings_2 --only readings_3 --only readings_4 --only readings_5 \\\n"
+      "    --only readings_teams --only readings_summary --only reproduction_page\n```\n")
     w("runs, for `q` in `1e-2 1e-4` and the scenarios `benchmarks/readings/{two,three,four,five}_uavs_q$q.toml` (the "
       "examples `two_uavs.toml` ... `five_uavs.toml` with only `process_noise_q` changed):\n")
     w("```bash\nnice -n 10 python -m uavtrack mc benchmarks/readings/two_uavs_q$q.toml --runs 100 --first-seed 0 \\\n"
@@ -66,7 +67,7 @@ def main() -> int:
       "uavtrack report campaigns/readings/{two,three,four,five}_uavs_q$q --out campaigns/readings/teams_q$q\n"
       "python benchmarks/readings.py --campaigns campaigns/readings --out docs/figures/reproduction\n```\n")
     w(f"and this page is written from `docs/figures/reproduction/readings.json` by "
-      f"`python benchmarks/reproduction_page.py`. The numbers here were made {when}. The NMPC is the examples' "
+      f"`python benchmarks/reproduction_page.py`. The 2-UAV numbers were made {when}; each team's record in the manifest names its own. The NMPC is the examples' "
       f"default backend, `rti`; the other exact backends solve the same problem (docs/nmpc.md).")
     if missing_teams:
         w(f"\n**Not run by the time of writing:** {', '.join(missing_teams)}; the command above resumes the "

@@ -49,24 +49,33 @@ class Entry:
     stdout: dict[int, str] = field(default_factory=dict)   # command index -> file keeping its stdout
 
 
-READINGS_CAMPAIGNS = tuple(
-    f"nice -n 10 {{python}} -m uavtrack mc benchmarks/readings/{n}_uavs_q{q}.toml --runs 100 --first-seed 0 "
-    f"--controller rti{' --controller lvfg' if n == 'two' else ''} -q --out {{work}}/readings/{n}_uavs_q{q}"
-    for n in ("two", "three", "four", "five") for q in ("1e-2", "1e-4"))
-READINGS_REPORTS = tuple(f"nice -n 10 {{python}} -m uavtrack report {{work}}/readings/{n}_uavs_q{q} -q"
-                         for n in ("two", "three", "four", "five") for q in ("1e-2", "1e-4"))
+QS = ("1e-2", "1e-4")
+TEAM_WORDS = {2: "two", 3: "three", 4: "four", 5: "five"}
 
-READINGS_TEAM_REPORTS = tuple(
-    f"nice -n 10 {{python}} -m uavtrack report {{work}}/readings/two_uavs_q{q} {{work}}/readings/three_uavs_q{q} "
-    f"{{work}}/readings/four_uavs_q{q} {{work}}/readings/five_uavs_q{q} --out {{work}}/readings/teams_q{q} -q"
-    for q in ("1e-2", "1e-4"))
-_REPORT_FIGURES = {"two_uavs": ("position_rmse", "entropy", "pcrb", "nees"), "teams": ("position_rmse", "entropy")}
-READINGS_COPIES = tuple(
-    f"cp {{work}}/readings/{'two_uavs' if kind == 'two_uavs' else 'teams'}_q{q}/"
-    f"{'report/' if kind == 'two_uavs' else ''}{fig}.png docs/figures/reproduction/{kind}_q{q}_{fig}.png"
-    for q in ("1e-2", "1e-4") for kind, figs in _REPORT_FIGURES.items() for fig in figs)
-READINGS_FIGURES = tuple(f"docs/figures/reproduction/{kind}_q{q}_{fig}.png"
-                         for q in ("1e-2", "1e-4") for kind, figs in _REPORT_FIGURES.items() for fig in figs)
+
+def readings_campaign(n: int) -> Entry:
+    """The campaigns of n UAVs under both readings (docs/reproduction.md), their reports and figures."""
+    w = TEAM_WORDS[n]
+    runs = tuple(f"nice -n 10 {{python}} -m uavtrack mc benchmarks/readings/{w}_uavs_q{q}.toml --runs 100 "
+                 f"--first-seed 0 --controller rti{' --controller lvfg' if n == 2 else ''} -q "
+                 f"--out {{work}}/readings/{w}_uavs_q{q}" for q in QS)
+    reports = tuple(f"nice -n 10 {{python}} -m uavtrack report {{work}}/readings/{w}_uavs_q{q} -q" for q in QS)
+    figs = ("position_rmse", "entropy", "pcrb", "nees") if n == 2 else ()
+    copies = tuple(f"cp {{work}}/readings/{w}_uavs_q{q}/report/{f}.png docs/figures/reproduction/{w}_uavs_q{q}_{f}.png"
+                   for q in QS for f in figs)
+    outputs = tuple(f"docs/figures/reproduction/{w}_uavs_q{q}_{f}.png" for q in QS for f in figs)
+    return Entry(f"readings_{n}", runs + reports + copies, outputs, ("docs/reproduction.md",), heavy=True)
+
+
+READINGS_TEAMS = Entry(
+    "readings_teams",
+    tuple(f"nice -n 10 {{python}} -m uavtrack report "
+          + " ".join(f"{{work}}/readings/{w}_uavs_q{q}" for w in TEAM_WORDS.values())
+          + f" --out {{work}}/readings/teams_q{q} -q" for q in QS)
+    + tuple(f"cp {{work}}/readings/teams_q{q}/{f}.png docs/figures/reproduction/teams_q{q}_{f}.png"
+            for q in QS for f in ("position_rmse", "entropy")),
+    tuple(f"docs/figures/reproduction/teams_q{q}_{f}.png" for q in QS for f in ("position_rmse", "entropy")),
+    ("docs/reproduction.md",), heavy=True)
 
 ENTRIES: list[Entry] = [
     Entry("readme_run",
@@ -79,12 +88,12 @@ ENTRIES: list[Entry] = [
     Entry("earth_table",
           ("{python} benchmarks/earth_table.py --out docs/figures/three_d/earth_table.json",),
           ("docs/figures/three_d/earth_table.json",), ("docs/three_d.md",)),
-    Entry("readings",
-          READINGS_CAMPAIGNS + READINGS_REPORTS + READINGS_TEAM_REPORTS + READINGS_COPIES
-          + ("{python} benchmarks/readings.py --campaigns {work}/readings --out docs/figures/reproduction",),
+    *(readings_campaign(n) for n in TEAM_WORDS),
+    READINGS_TEAMS,
+    Entry("readings_summary",
+          ("{python} benchmarks/readings.py --campaigns {work}/readings --out docs/figures/reproduction",),
           ("docs/figures/reproduction/readings.json", "docs/figures/reproduction/readings_two_uavs_rmse.png",
-           "docs/figures/reproduction/readings_team_size.png") + READINGS_FIGURES,
-          ("docs/reproduction.md",), heavy=True),
+           "docs/figures/reproduction/readings_team_size.png"), ("docs/reproduction.md",)),
     Entry("bearing_default",
           ("nice -n 10 {python} -m uavtrack mc examples/bearing_only.toml --runs 10 --first-seed 0 "
            "--controller ipopt -q --out {work}/bearing_default",
