@@ -108,6 +108,10 @@ ENTRIES: list[Entry] = [
            "--seeds 0 1 2 3 4 5 6 7 8 9 --duration 1500",),
           ("docs/figures/three_d/comparison_1500s.md",), ("docs/three_d.md",), heavy=True,
           stdout={0: "docs/figures/three_d/comparison_1500s.md"}),
+    Entry("readme_bench",
+          ("nice -n 10 {python} -m uavtrack bench --backends rti,fatrop,ipopt --uavs 2,5 --steps 100 "
+           "--out benchmarks/results/readme_bench.json",),
+          ("benchmarks/results/readme_bench.json",), ("README.md",), heavy=True),
     Entry("front",
           ("nice -n 10 {python} -m uavtrack bench --uavs 2 --steps 60 --optimality "
            "--out benchmarks/results/front_settings_2uav.json --backends rti,rti:iterations=2,rti:iterations=3,"
