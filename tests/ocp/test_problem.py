@@ -27,7 +27,7 @@ def problem(n=2, Ts=TS, sensors=None, target_Ts=None, **settings) -> TrackingPro
 # ------------------------------------------------------------------ settings
 def test_the_settings_defaults_are_the_papers_problem():
     s = NMPCSettings()
-    assert (s.horizon, s.stage_span, s.objective) == (9, 1, "logdet")
+    assert (s.horizon, s.stage_span, s.span, s.objective) == (9, None, 1, "logdet")     # unset: the sensors' rule
     assert (s.objective_scale, s.smoothing) == (1e-2, 1e-4)
     assert (s.min_standoff, s.min_separation, s.state_bounds, s.time_limit) == (None, 0.0, False, 0.0)
     assert s.options == {} and s.backend_options("ipopt") == {}
@@ -89,9 +89,14 @@ def test_the_problem_is_frozen():
 
 
 def test_an_unset_standoff_is_refused_by_the_constructor():
-    with pytest.raises(ConfigError, match="min_standoff is unset"):
+    with pytest.raises(ConfigError, match="min_standoff or stage_span is unset"):
         TrackingProblem(Ts=TS, uavs=(UAVParams(),), sensors=(RB,), target_model=TargetModel(Ts=TS, q=0.01),
                         settings=NMPCSettings())
+    with pytest.raises(ConfigError, match="min_standoff or stage_span is unset"):
+        TrackingProblem(Ts=TS, uavs=(UAVParams(),), sensors=(RB,), target_model=TargetModel(Ts=TS, q=0.01),
+                        settings=NMPCSettings(min_standoff=0.0))
+    built = TrackingProblem.build(TS, (UAVParams(),), (RB,), TargetModel(Ts=TS, q=0.01))
+    assert (built.settings.min_standoff, built.settings.stage_span) == (0.0, 1)
 
 
 @pytest.mark.parametrize("Ts", [0.0, -0.5, float("inf"), float("nan")])
