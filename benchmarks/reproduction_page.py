@@ -83,6 +83,8 @@ def main() -> int:
       "`median_run_rms`, the median over runs of each run's RMS over time "
       "(`benchmarks/rmse_definitions.py`).\n")
     w(md[0] + "\n")
+    w("The figures: `python benchmarks/readings.py --campaigns campaigns/readings --out docs/figures/reproduction` "
+      "(both readings in one) and `uavtrack report campaigns/readings/two_uavs_q$q` (5-95 % bands over the runs).\n")
     w("![Position RMSE of NMPC (rti) and LVFG under both readings, 100 paired runs each]"
       "(figures/reproduction/readings_two_uavs_rmse.png)\n")
     for q in ("1e-2", "1e-4"):
@@ -137,6 +139,8 @@ def main() -> int:
       "units, as a difference and as a percentage of the smaller team's value (the paper gives only "
       "percentages).\n")
     w(md[1] + "\n")
+    w("The figures: `python benchmarks/readings.py --campaigns campaigns/readings --out docs/figures/reproduction` and "
+      "`uavtrack report campaigns/readings/{two,three,four,five}_uavs_q$q --out campaigns/readings/teams_q$q`.\n")
     w("![RMSE and PCRB at 1500 s, and the final entropy, against the team size under both readings]"
       "(figures/reproduction/readings_team_size.png)\n")
     for q in ("1e-2", "1e-4"):
