@@ -4,8 +4,9 @@ Reads a campaign of examples/bearing_only.toml (its [nmpc] leaves stage_span uns
 looks one radian of the standoff circle ahead, docs/reproduction.md "Sensor kinds") and prints,
 per seed: the stage span the controller used, the angle between the two lines of sight at
 1500 s and its range over 1450-1500 s, the closest approach to the ship against the standoff,
-the entropy at 1500 s, the solver failures and fallbacks, and whether the run *locked* (both UAVs
-in step more than 5 degrees short of, or past, 90 degrees over the last 50 s).
+the entropy at 1500 s, the solver failures and fallbacks, whether the run *locked* (both UAVs
+in step more than 5 degrees short of, or past, 90 degrees over the last 50 s) and whether the angle
+*sweeps* (through more than 90 degrees over the last 50 s: the two UAVs do not circle in step).
 
     python benchmarks/bearing_default.py CAMPAIGN_DIR --out docs/figures/reproduction/bearing_default.json
 """
@@ -54,22 +55,24 @@ def main(argv=None) -> int:
                      "final_los_deg": final, "los_last_50s_deg": [lo, hi],
                      "within_5_deg_of_90": abs(final - 90.0) <= TOLERANCE_DEG,
                      "locked": bool(hi < 90.0 - TOLERANCE_DEG or lo > 90.0 + TOLERANCE_DEG),
+                     "sweeps": bool(hi - lo > 90.0),
                      "closest_approach_m": float(ranges[t > 0].min()),
                      "entropy_final_nats": float(r["entropy"][-1]),
                      "solver_failures": int(meta.get("solver_failures", 0)), "fallbacks": int(meta.get("fallbacks", 0))})
     rows.sort(key=lambda x: x["seed"])
     lines = ["| seed | stage span | standoff (m) | LOS at 1500 s (deg) | LOS over 1450-1500 s (deg) | locked "
              "| closest approach (m) | entropy at 1500 s (nats) | failures / fallbacks |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for x in rows:
         lines.append(f"| {x['seed']} | {x['stage_span']} | {x['min_standoff_m']:.1f} | {x['final_los_deg']:.1f} | "
                      f"{x['los_last_50s_deg'][0]:.1f}-{x['los_last_50s_deg'][1]:.1f} | {'yes' if x['locked'] else 'no'} | "
+                     f"{'yes' if x['sweeps'] else 'no'} | "
                      f"{x['closest_approach_m']:.1f} | {x['entropy_final_nats']:.2f} | "
                      f"{x['solver_failures']} / {x['fallbacks']} |")
     md = "\n".join(lines) + "\n"
     print(md)
     print(f"{sum(x['within_5_deg_of_90'] for x in rows)} of {len(rows)} within {TOLERANCE_DEG:g} deg of 90; "
-          f"{sum(x['locked'] for x in rows)} locked")
+          f"{sum(x['locked'] for x in rows)} locked; {sum(x['sweeps'] for x in rows)} sweep")
     if args.out:
         Path(args.out).write_text(json.dumps({"command": "python benchmarks/bearing_default.py "
                                               + " ".join(argv if argv is not None else sys.argv[1:]),

@@ -219,7 +219,11 @@ def main() -> int:
           f"`python benchmarks/bearing_default.py`{bwhen}). *Locked* means both UAVs stayed more than 5 degrees on one "
           "side of 90 over the last 50 s:\n")
         w(b["table_markdown"])
-        w(f"{ok} of {len(runs)} runs end within 5 degrees of 90 and {locked} locked. "
+        sweep = [x["seed"] for x in runs if x["sweeps"]]
+        w(f"{ok} of {len(runs)} runs end within 5 degrees of 90 and {locked} locked"
+          + (f"; on seed{'s' if len(sweep) > 1 else ''} {', '.join(map(str, sweep))} both UAVs are on the standoff "
+             "circle at the end but the angle sweeps through most of 0-180 degrees over the last 50 s: they circle "
+             "out of step, which the default look-ahead does not prevent" if sweep else "") + ". "
           "`tests/system/test_sensor_kinds.py` checks the rule for two standoffs and flies the example in its slow set.\n")
     w("## Choices where the paper is silent\n")
     w("Each is one line to change in the scenario files:\n")
