@@ -70,8 +70,8 @@ def main() -> int:
       f"`python benchmarks/reproduction_page.py`. The 2-UAV numbers were made {when}; each team's record in the manifest names its own. The NMPC is the examples' "
       f"default backend, `rti`; the other exact backends solve the same problem (docs/nmpc.md).")
     if missing_teams:
-        w(f"\n**Not run by the time of writing:** {', '.join(missing_teams)}; the command above resumes the "
-          "campaigns and fills the tables.")
+        w(f"\n**Incomplete:** the campaigns of {', '.join(missing_teams)} have not been completed, so their rows "
+          "are empty; the command above resumes them and fills the tables.")
     w("\n")
     w("## Two UAVs (paper Figures 3 and 4)\n")
     w("Time-averaged position error under every definition used on this page (e is the position error of one run "
