@@ -118,7 +118,9 @@ class SlantSensor:
     @property
     def horizon_radius(self) -> float:
         """m, the radius of the sphere whose horizon bounds what is seen (``k R`` for either Earth)."""
-        return effective_radius(self.refraction_k, "curved")
+        radius = effective_radius(self.refraction_k, "curved")
+        assert radius is not None               # the curved Earth has a radius
+        return radius
 
     # ------------------------------------------------------------------ layout
     @property

@@ -227,7 +227,9 @@ class TrackingProblem:
         if settings.min_standoff is None:
             settings = settings.model_copy(update={"min_standoff": close_range_standoff(uavs, sensors)})
         if settings.stage_span is None:
-            span = close_range_stage_span(uavs, sensors, settings.min_standoff, settings.horizon, float(Ts))
+            standoff = settings.min_standoff
+            assert standoff is not None            # resolved just above
+            span = close_range_stage_span(uavs, sensors, standoff, settings.horizon, float(Ts))
             settings = settings.model_copy(update={"stage_span": span})
         return cls(Ts=float(Ts), uavs=tuple(uavs), sensors=tuple(sensors), target_model=target_model,
                    settings=settings)
@@ -244,12 +246,12 @@ class TrackingProblem:
 
     @property
     def stage_span(self) -> int:
-        return self.settings.stage_span
+        return self.settings.span          # resolved by build (the constructor refuses it unset)
 
     @property
     def n_samples(self) -> int:
         """Sample times in the look-ahead: ``horizon * stage_span``."""
-        return self.settings.horizon * self.settings.stage_span
+        return self.settings.horizon * self.settings.span
 
     @property
     def lookahead(self) -> float:

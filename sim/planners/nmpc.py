@@ -63,11 +63,11 @@ def _factory(backend: str):
                               f"(nmpc.min_standoff = {problem.settings.min_standoff:.1f} m); "
                               f"use {' or '.join(able)}, or set nmpc.min_standoff = 0 to fly without it")
         s = problem.settings
-        needed = close_range_stage_span(problem.uavs, problem.sensors, s.min_standoff, s.horizon, problem.Ts)
-        if s.stage_span < needed:                  # only an explicit stage_span can fall short of the rule
+        needed = close_range_stage_span(problem.uavs, problem.sensors, float(s.min_standoff or 0.0), s.horizon, problem.Ts)
+        if problem.stage_span < needed:                  # only an explicit stage_span can fall short of the rule
             log.warning("uavtrack: bearing-only sensors on a standoff of %.1f m with nmpc.stage_span = %d: the "
                         "UAVs can lock short of 90 degrees apart; the default (stage_span unset) is %d "
-                        "(docs/reproduction.md, \"Sensor kinds\")", s.min_standoff, s.stage_span, needed)
+                        "(docs/reproduction.md, \"Sensor kinds\")", float(s.min_standoff or 0.0), problem.stage_span, needed)
         return NMPCController(problem, make_backend(backend, problem, problem.settings.backend_options(backend)))
 
     def work(tables, n_uavs: int) -> list[Work]:

@@ -87,7 +87,7 @@ def _plain(**changes):
     ({"filter": {"P0_diag": [1.0, 2.0]}}, r"P0_diag: must be 4 positive variances"),
     ({"filter": {"P0_diag": [1e20] * 4}}, r"variances must be within"),
     ({"target": {"position": [1e9, 0.0], "speed": 5.0}}, r"position = .*within"),
-    ({"controller": {"name": "lvfg"}}, r"name = 'lvfg' cannot fly a scenario of its own models"),
+    ({"controller": {"name": "deadline"}}, r"name = 'deadline' cannot fly a scenario of its own models"),
     ({"name": "a/b"}, r"name = 'a/b'"),
 ])
 def test_model_scenario_tables_are_refused_in_one_line(changes, message):
