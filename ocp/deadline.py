@@ -6,7 +6,8 @@ as 1/r^2, eq. 9) is negligible over 4.5 s at 100 km, so the planner opens the an
 lines of sight first and approaches only slowly; in the paper's scenario the estimate levels off
 near 6.2 m and never reaches 5 m (docs/deadline.md).
 
-This module plans instead over the whole time left, ``T_h = T_f - t`` (a shrinking horizon), on
+This module plans instead over the whole time left, ``T_h = T_f - t`` (a shrinking horizon; with a
+hold time H, ``T_f + H - t``), on
 a coarse model: every UAV flies ``L`` straight legs, leg ``l`` with heading ``theta_{i,l}`` and
 speed ``v_{i,l}`` (decision variables; speed within eq. (2)), lasting ``d_l``. The legs lengthen
 geometrically toward the deadline (:meth:`LongRangePlanner.leg_durations`): the first ones are short, so the plan
@@ -21,11 +22,16 @@ and then gains ``k`` times every UAV's ``H^T R^-1 H`` (eq. 9, 12) at the part's 
 information of the ``k`` measurements taken there, fused by the Woodbury form of eq. (12) on the
 position block (a 2x2 inverse). The cost is
 
-* with a deadline: the position variance at the end, ``(P_xx + P_yy)(T_h) / sigma0^2`` (sigma0^2
-  the current one), i.e. the required ``sqrt(P_xx + P_yy)`` at T_f itself;
-* with a required accuracy ``a``: the time integral of the excess ``softplus(P_xx + P_yy - a^2)``
-  over the horizon divided by ``a^2``, which is smallest when the variance falls below ``a^2``
-  earliest; with both, the sum of the two.
+* with a required accuracy ``a``: the sum over the parts of the smooth excess of the predicted
+  variance over ``a^2`` (:func:`part_excess`), each part weighted (``part_weights``). With an
+  accuracy only, every part weighs 1: the cost is smallest when the variance falls below ``a^2``
+  earliest. With a deadline T and a hold time H (:func:`hold_weights`) the horizon runs to
+  ``T + H``; the parts in ``[T, T + H]`` weigh 10 and those before T 0.1: the estimate must be
+  accurate by T and stay so for H, and of two plans that hold, the earlier wins. In this mode a
+  leg's net speed may fall to 0 (``min_speed``): a UAV that circles in place at its turn radius
+  (v / omega_max, about 300 m) stands still on the coarse scale;
+* (``terminal``) the position variance at the end, ``(P_xx + P_yy)(T_h) / sigma0^2`` (sigma0^2 the
+  current one), alone or added to the above.
 
 The NLP is built once (CasADi SX, IPOPT); the instance (UAV positions, the estimate, the leg
 durations, a^2 and the weights) enters as parameters, so the shrinking horizon needs no rebuild.
@@ -80,6 +86,57 @@ def accumulated_noise(d, Ts: float, q: float):
     z = 0.0 * d
     rows = [[a, b, z, z], [b, c, z, z], [z, z, a, b], [z, z, b, c]]
     return ca.vertcat(*[ca.horzcat(*r) for r in rows]) if isinstance(d, (ca.SX, ca.MX)) else np.array(rows, float)
+
+
+SOFTNESS = 0.05
+"""Width of the softplus of :func:`part_excess`, as a share of a^2."""
+
+
+def part_excess(s2, acc2):
+    """The smooth excess of a part's position variance ``s2`` over ``acc2 = a^2`` (m^2), relative to a^2:
+    ``softplus((s2 - a^2) / w) * w / a^2`` with ``w = SOFTNESS a^2``; about ``(s2 - a^2) / a^2`` above
+    a^2 and about 0 below it. Floats or CasADi symbols."""
+    soft = SOFTNESS * acc2
+    x = (s2 - acc2) / soft                              # softplus, overflow-free
+    return soft * (ca.fmax(x, 0) + ca.log1p(ca.exp(-ca.fabs(x)))) / acc2
+
+
+def excess_cost(part_variances, accuracy: float, weights) -> float:
+    """The accuracy term of the long-range cost for predicted part variances (parts,) m^2:
+    ``sum_j w_j part_excess(s2_j, a^2) / parts`` (the NLP builds the same sum on its prediction)."""
+    s2 = np.asarray(part_variances, dtype=float)
+    w = np.asarray(weights, dtype=float)
+    return float(sum(wj * part_excess(float(v), accuracy**2) for v, wj in zip(s2, w)) / s2.size)
+
+
+def hold_weights(parts: int, horizon: float, deadline_in: float, hold: float, reach_weight: float = 0.1,
+                 hold_weight: float = 10.0) -> np.ndarray:
+    """Weights (parts,) of the parts' excess over a^2 for "reach a by T, keep it for ``hold`` s after".
+
+    The horizon (s) is cut into ``parts`` equal parts; the deadline lies ``deadline_in`` s ahead
+    (<= 0: passed). A part inside ``[T, T + hold]`` weighs ``hold_weight``, one before T
+    ``reach_weight`` (so that, of two plans that hold, the one that gets there earlier wins), one
+    straddling T the mix by the share of its time on each side.
+    """
+    edges = np.linspace(0.0, float(horizon), int(parts) + 1)
+    lo, hi = edges[:-1], edges[1:]
+    T0, T1 = float(deadline_in), float(deadline_in) + float(hold)
+    inside = np.clip(np.minimum(hi, T1) - np.maximum(lo, T0), 0.0, None)
+    before = np.clip(np.minimum(hi, T0) - lo, 0.0, None)
+    width = hi - lo
+    return (hold_weight * inside + reach_weight * before) / width
+
+
+def hold_fraction(t: np.ndarray, sigma: np.ndarray, accuracy: float, deadline: float, hold: float) -> float | None:
+    """Share (0-1) of the samples of ``[deadline, deadline + hold]`` (s) with ``sigma <= accuracy`` (m).
+
+    ``t`` (K+1,) s, ``sigma`` (K+1,) m. None if the run ends before ``deadline + hold``.
+    """
+    t, sigma = np.asarray(t, dtype=float), np.asarray(sigma, dtype=float)
+    if t[-1] < deadline + hold - 1e-9:
+        return None
+    inside = (t >= deadline - 1e-9) & (t <= deadline + hold + 1e-9)
+    return float(np.mean(sigma[inside] <= accuracy))
 
 
 @dataclass(frozen=True)
@@ -150,7 +207,7 @@ class LongRangePlanner:
         horizon = ca.SX.sym("T_h")          # s
         acc2 = ca.SX.sym("a2")              # required accuracy^2 (m^2)
         w_term = ca.SX.sym("w_term")
-        w_acc = ca.SX.sym("w_acc")
+        w_part = ca.SX.sym("w_part", self.parts)   # weight of each part's excess over a^2
         sig02 = P0[0, 0] + P0[2, 2]
         dpart = horizon / self.parts
         dsub = dpart / self.fusions
@@ -163,7 +220,6 @@ class LongRangePlanner:
         pos = [p0[i, :] for i in range(n)]
         excess = 0
         sig2 = [sig02]
-        soft = 0.05 * acc2
         j = 0
         for l in range(L):
             for _ in range(self.leg_parts[l]):
@@ -187,12 +243,11 @@ class LongRangePlanner:
                     P = 0.5 * (P + P.T)
                 s2 = P[0, 0] + P[2, 2]
                 sig2.append(s2)
-                x = (s2 - acc2) / soft                              # softplus, overflow-free
-                excess = excess + soft * (ca.fmax(x, 0) + ca.log1p(ca.exp(-ca.fabs(x)))) / acc2
+                excess = excess + w_part[j] * part_excess(s2, acc2)
                 j += 1
-        cost = w_term * (P[0, 0] + P[2, 2]) / sig02 + w_acc * excess / self.parts
+        cost = w_term * (P[0, 0] + P[2, 2]) / sig02 + excess / self.parts
         w = ca.veccat(th, sp)
-        par = ca.veccat(p0, m0, P0, horizon, acc2, w_term, w_acc)
+        par = ca.veccat(p0, m0, P0, horizon, acc2, w_term, w_part)
         self._sig2 = ca.Function("sig2", [w, par], [ca.vertcat(*sig2)])
         opts = {"ipopt.hessian_approximation": "limited-memory" if self.hessian == "lbfgs" else "exact",
                 "ipopt.print_level": 0, "print_time": False, "ipopt.max_iter": max_iter, "ipopt.sb": "yes",
@@ -205,21 +260,32 @@ class LongRangePlanner:
 
     def solve(self, uav_pos: np.ndarray, target_mean: np.ndarray, target_cov: np.ndarray,
               horizon: float, accuracy: float | None, terminal: bool,
-              guesses: list[np.ndarray]) -> LongRangeSolution:
+              guesses: list[np.ndarray], part_weights: np.ndarray | None = None,
+              min_speed: np.ndarray | None = None) -> LongRangeSolution:
         """Plan from UAV positions (n, 2) m, the estimate (4,), its covariance (4, 4) over
         ``horizon`` s. ``accuracy`` (m) or None; ``terminal``: weigh the variance at the end.
         ``guesses``: initial headings (L, n) rad, each tried (speeds start at the upper bound);
-        the best solution is returned."""
+        the best solution is returned. ``part_weights`` (parts,): the weight of each part's excess
+        over ``accuracy^2`` (default: 1 each with an accuracy, 0 without; :func:`hold_weights`).
+        ``min_speed`` (n,) m/s: the lowest net leg speed (default: the speed bound of eq. 2;
+        0 lets a leg stand for circling in place)."""
         n, L = self.n, self.L
+        if part_weights is None:
+            part_weights = np.full(self.parts, 1.0 if accuracy else 0.0)
+        part_weights = np.asarray(part_weights, dtype=float).reshape(self.parts)
         par = np.concatenate([np.asarray(uav_pos, float).ravel(order="F"), np.asarray(target_mean, float),
                               np.asarray(target_cov, float).ravel(order="F"), [float(horizon)],
-                              [(accuracy or 1.0) ** 2, 1.0 if terminal else 0.0, 1.0 if accuracy else 0.0]])
+                              [(accuracy or 1.0) ** 2, 1.0 if terminal else 0.0], part_weights])
+        lbw = self._lbw
+        if min_speed is not None:
+            lbw = self._lbw.copy()
+            lbw[L * n:] = np.repeat(np.asarray(min_speed, dtype=float).reshape(n), L)
         best = None
         t0 = time.perf_counter()
         iterations = 0
         for g in guesses:
             w0 = np.concatenate([np.asarray(g, float).ravel(order="F"), np.repeat(self.speed_bounds[:, 1], L)])
-            sol = self._solver(x0=w0, p=par, lbx=self._lbw, ubx=self._ubw)
+            sol = self._solver(x0=w0, p=par, lbx=lbw, ubx=self._ubw)
             st = self._solver.stats()
             iterations += int(st.get("iter_count", 0))
             f = float(sol["f"])

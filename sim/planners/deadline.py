@@ -1,20 +1,23 @@
-"""``deadline``: plan for the accuracy of the estimate at a deadline, or for the earliest time it is reached.
+"""``deadline``: reach a required accuracy by a deadline and keep it, or reach it as early as possible.
 
 The default NMPC minimizes the entropy over the next 4.5 s. This controller asks a different
-question: given a deadline ``T_f`` (``[deadline] deadline``, s) and/or a required accuracy
-(``accuracy``, m, on ``sqrt(P_xx + P_yy)``), where should the team fly *now* so that the estimate
-is as accurate as possible at ``T_f``, or reaches the accuracy as early as possible?
+question: given a required accuracy (``[deadline] accuracy``, m, on ``sqrt(P_xx + P_yy)``) and
+optionally a deadline ``T_f`` (``deadline``, s) with a hold time ``H`` (``hold``, s), where should
+the team fly *now* so that the estimate is that accurate by ``T_f`` and stays so until
+``T_f + H``, or, without a deadline, is that accurate as early as possible?
 
 Two phases:
 
 * **long range** (far from the target, before the deadline): every ``replan_interval`` s the
   shrinking-horizon problem of :mod:`uavtrack.ocp.deadline` is solved over all the time left,
-  ``T_f - t`` (with an accuracy only: a receding ``horizon`` s), on straight legs that lengthen
-  toward the deadline, with the position variance at ``T_f`` (or the time the variance spends
-  above ``accuracy^2``) as the cost. Each UAV then flies its first leg: speed command the
-  leg's speed, yaw-rate command ``heading_gain * wrap(theta - psi)`` clipped to eq. (2).
+  ``T_f + H - t`` (with an accuracy only: a receding ``horizon`` s), on straight legs that lengthen
+  toward the end, with the time the predicted variance spends above ``accuracy^2`` as the cost,
+  weighted 10 inside ``[T_f, T_f + H]`` and 0.1 before it (:func:`~uavtrack.ocp.deadline.hold_weights`).
+  Each UAV then flies its first leg: speed command the leg's speed, yaw-rate command
+  ``heading_gain * wrap(theta - psi)`` clipped to eq. (2); a leg slower than the slowest speed
+  command stands for circling in place (yaw-rate command at its bound).
 * **close range**: once every UAV is within ``handover_range`` of the estimated target, or the
-  deadline has passed, or the accuracy has been reached, the receding NMPC of the ``[nmpc]``
+  hold time has passed, or the accuracy has been reached, the receding NMPC of the ``[nmpc]``
   problem (backend ``backend``) flies the team for the rest of the run, as the default NMPC.
 
 The measurements behind the choice are in ``docs/deadline.md``.
@@ -33,22 +36,28 @@ from ...core.settings import Settings
 from ...estimation.geometry import wrap_angle
 from ...estimation.linalg import spd_inverse
 from ...ocp.backends import backend_class, backends_supporting, make_backend
-from ...ocp.deadline import LongRangePlanner
+from ...ocp.deadline import LongRangePlanner, hold_weights
 from ...ocp.nmpc_controller import NMPCController
 from ...ocp.problem import NMPCSettings, TrackingProblem
 from ...ocp.protocol import ControlStats
 from .registry import PlannerContext, register_controller, register_section
 
 SECTION = "deadline"
+DEFAULT_HOLD_S = 300.0
+"""s, the default hold time (docs/deadline.md, "The hold time")."""
 
 
 class DeadlineSettings(Settings):
     """The ``[deadline]`` table: the criterion and the long-range planner (docs/deadline.md)."""
 
-    deadline: float | None = Field(None, gt=0, description="s, T_f: plan for the estimate at this time "
-                                   "(after t = 0, within the run; default: the end of the run if no accuracy)")
-    accuracy: float | None = Field(None, gt=0, description="m, required position accuracy sqrt(Pxx + Pyy); "
-                                   "plan for the earliest time it is reached")
+    deadline: float | None = Field(None, gt=0, description="s, T_f: the accuracy must be reached by this time "
+                                   "and kept for hold s after it (deadline + hold within the run; "
+                                   "default: none, the accuracy as early as possible)")
+    accuracy: float | None = Field(None, gt=0, allow_inf_nan=False,
+                                   description="m, required position accuracy sqrt(Pxx + Pyy) (required)")
+    hold: float = Field(DEFAULT_HOLD_S, gt=0, allow_inf_nan=False,
+                        description="s, how long after the deadline the accuracy must be kept "
+                                    "(docs/deadline.md: long enough that a fly-over at T_f cannot pass)")
     horizon: float = Field(1500.0, gt=0, description="s, receding long-range horizon when only an accuracy is given")
     backend: str = Field("rti", description="NMPC backend of the close-range phase "
                          "(the default [nmpc] problem: the paper's)")
@@ -74,9 +83,16 @@ class DeadlineSettings(Settings):
 
 def _check(settings: DeadlineSettings, context: PlannerContext):
     duration = getattr(context, "duration", None)
-    if settings.deadline is not None and duration is not None and settings.deadline > duration + 1e-9:
+    if settings.deadline is not None and settings.accuracy is None:
+        yield (f"[deadline] deadline = {settings.deadline!r} needs an accuracy: the required sqrt(Pxx + Pyy) "
+               f"(m) to reach by then; allowed: accuracy > 0")
+    elif settings.deadline is not None and duration is not None and settings.deadline > duration + 1e-9:
         yield (f"[deadline] deadline = {settings.deadline!r}: longer than the run (duration = {duration:g} s); "
-               f"allowed: 0 < deadline <= {duration:g} s")
+               f"allowed: 0 < deadline <= {duration:g} s - hold")
+    elif (settings.deadline is not None and duration is not None
+          and settings.deadline + settings.hold > duration + 1e-9):
+        yield (f"[deadline] deadline + hold = {settings.deadline:g} + {settings.hold:g} s runs past the run "
+               f"(duration = {duration:g} s); allowed: deadline + hold <= {duration:g} s")
 
 
 class DeadlineController:
@@ -93,14 +109,15 @@ class DeadlineController:
     def __init__(self, context: PlannerContext, nmpc_settings: NMPCSettings | None = None):
         # the close-range NMPC is the paper's problem unless nmpc_settings is given
         s = context.settings if context.settings is not None else DeadlineSettings()
+        if s.accuracy is None:
+            raise ConfigError("[deadline] needs accuracy (m, the required sqrt(Pxx + Pyy)), and optionally "
+                              "deadline (s, when it must be reached) and hold (s, how long it must be kept); "
+                              "allowed: accuracy > 0")
+        problems = list(_check(s, context))
+        if problems:
+            raise ConfigError(problems[0])
         self.deadline = s.deadline
-        if s.deadline is None and s.accuracy is None:
-            # neither given: the estimate at the end of the run
-            if context.duration is None:
-                raise ConfigError("[deadline] needs deadline (s, the time T_f of the estimate) and/or accuracy "
-                                  "(m, the required sqrt(Pxx + Pyy)); neither is given and the run's "
-                                  "duration is unknown")
-            self.deadline = float(context.duration)
+        self.hold = float(s.hold) if s.deadline is not None else None
         self.settings = s
         self.Ts = context.Ts
         self._lower, self._upper = context.control_lower, context.control_upper
@@ -128,15 +145,16 @@ class DeadlineController:
 
     # ----------------------------------------------------------- helpers
     def _horizon_left(self, t: float) -> float:
-        return self.deadline - t if self.deadline is not None else self.settings.horizon
+        return self.deadline + self.hold - t if self.deadline is not None else self.settings.horizon
 
     def _guesses(self, uav_state, target_mean) -> list[np.ndarray]:
         L, n = self.settings.legs, uav_state.shape[0]
         los = np.arctan2(target_mean[2] - uav_state[:, 1], target_mean[0] - uav_state[:, 0])
         if self._plan is not None:
             return [self._plan[1].headings]
+        # the outermost UAVs at +-spread_deg, the others evenly between (one UAV: no fan)
         spread = math.radians(self.settings.spread_deg)
-        fan = spread * (np.arange(n) - (n - 1) / 2.0) / max((n - 1) / 2.0, 1.0)
+        fan = spread * (np.arange(n) - (n - 1) / 2.0) / ((n - 1) / 2.0) if n > 1 else np.zeros(1)
         return [np.tile(los + sign * fan, (L, 1)) for sign in (0.0, 1.0, -1.0)]
 
     def _leg_command(self, t: float, uav_state: np.ndarray) -> np.ndarray:
@@ -144,13 +162,16 @@ class DeadlineController:
         ends = np.cumsum(sol.durations)
         leg = min(int(np.searchsorted(ends, t - t_plan + 1e-9, side="right")), len(ends) - 1)
         err = wrap_angle(sol.headings[leg] - uav_state[:, 2])
-        u = np.stack([sol.speeds[leg], self.settings.heading_gain * err], axis=1)
+        yaw = self.settings.heading_gain * err
+        loiter = sol.speeds[leg] < self._lower[:, 0] - 1e-6        # a leg slower than flight: circle in place
+        yaw = np.where(loiter, self._upper[:, 1], yaw)
+        u = np.stack([sol.speeds[leg], yaw], axis=1)
         return np.clip(u, self._lower, self._upper)
 
     def _handover(self, t: float, uav_state, target_mean, target_information) -> str | None:
         s = self.settings
-        if self.deadline is not None and t >= self.deadline - 1e-9:
-            return "deadline passed"
+        if self.deadline is not None and t >= self.deadline + self.hold - 1e-9:
+            return "hold time passed"
         if s.accuracy is not None:
             P = spd_inverse(np.asarray(target_information, dtype=float))
             if math.sqrt(max(P[0, 0] + P[2, 2], 0.0)) <= s.accuracy:
@@ -179,8 +200,12 @@ class DeadlineController:
         if t >= self._next_solve - 1e-9 or self._plan is None:
             P = spd_inverse(np.asarray(target_information, dtype=float))
             s = self.settings
-            sol = self.long_range.solve(x[:, :2], m, P, T_h, s.accuracy, self.deadline is not None,
-                                        self._guesses(x, m))
+            if self.deadline is not None:
+                weights = hold_weights(s.parts, T_h, self.deadline - t, self.hold)
+                sol = self.long_range.solve(x[:, :2], m, P, T_h, s.accuracy, False, self._guesses(x, m),
+                                            part_weights=weights, min_speed=np.zeros(x.shape[0]))
+            else:
+                sol = self.long_range.solve(x[:, :2], m, P, T_h, s.accuracy, False, self._guesses(x, m))
             fresh = np.all(np.isfinite(sol.headings)) and np.all(np.isfinite(sol.speeds))
             if fresh:
                 self._plan = (t, sol)
@@ -198,7 +223,8 @@ class DeadlineController:
         return self._leg_command(t, x), ControlStats(status="long range: leg flown", extra=extra)
 
     def describe(self) -> dict[str, Any]:
-        return {"name": self.name, "deadline": {**self.settings.to_table(), "deadline": self.deadline},
+        return {"name": self.name, "deadline": {**self.settings.to_table(), "deadline": self.deadline,
+                                                "hold": self.hold},
                 "nmpc": self.nmpc.describe()}
 
 

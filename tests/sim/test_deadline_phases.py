@@ -10,6 +10,8 @@ from uavtrack.ocp.deadline import LongRangeSolution
 from uavtrack.sim.closed_loop.runner import build_controller
 
 DEADLINE = 600.0          # s
+HOLD = 300.0              # s, the default hold time
+ACCURACY = 2.0            # m
 
 
 def _controller(two_uavs, **deadline):
@@ -33,12 +35,13 @@ class Solves:
         self.calls: list[dict] = []
         real = controller.long_range.solve
 
-        def solve(uav_pos, target_mean, target_cov, horizon, accuracy, terminal, guesses):
+        def solve(uav_pos, target_mean, target_cov, horizon, accuracy, terminal, guesses, **options):
             self.calls.append({"horizon": horizon, "accuracy": accuracy, "terminal": terminal,
-                               "guesses": [np.array(g) for g in guesses], "cov": np.array(target_cov)})
+                               "guesses": [np.array(g) for g in guesses], "cov": np.array(target_cov),
+                               **options})
             if answer is not None:
                 return answer(len(self.calls) - 1, horizon)
-            return real(uav_pos, target_mean, target_cov, horizon, accuracy, terminal, guesses)
+            return real(uav_pos, target_mean, target_cov, horizon, accuracy, terminal, guesses, **options)
 
         controller.long_range.solve = solve
 
@@ -50,8 +53,8 @@ def _solution(headings, speeds, durations, ok=True):
                              success=ok, status="stub", iterations=1, solve_time=0.0)
 
 
-def test_every_long_range_solve_plans_over_the_time_left_to_the_deadline(two_uavs):
-    ctrl = _controller(two_uavs, deadline=DEADLINE, replan_interval=20.0)
+def test_every_long_range_solve_plans_over_the_time_left_to_the_end_of_the_hold(two_uavs):
+    ctrl = _controller(two_uavs, deadline=DEADLINE, accuracy=ACCURACY, replan_interval=20.0)
     spy = Solves(ctrl)
     x = two_uavs.initial_uav_state
     m, Y = _estimate()
@@ -60,13 +63,17 @@ def test_every_long_range_solve_plans_over_the_time_left_to_the_deadline(two_uav
         _, stats = ctrl.compute(t, x, m, Y)
         phases.append((stats.extra["phase"], stats.extra["horizon_left"]))
     # solves at 0, 20 (replan interval) and 45 (the first time past 20 + 20); 64.5 is before 65
-    assert [c["horizon"] for c in spy.calls] == [DEADLINE, DEADLINE - 20.0, DEADLINE - 45.0]
-    assert all(c["terminal"] and c["accuracy"] is None for c in spy.calls)
-    assert phases == [(0.0, DEADLINE - t) for t in (0.0, 10.0, 20.0, 45.0, 64.5)]
+    end = DEADLINE + HOLD
+    assert [c["horizon"] for c in spy.calls] == [end, end - 20.0, end - 45.0]
+    assert all(not c["terminal"] and c["accuracy"] == ACCURACY for c in spy.calls)
+    assert phases == [(0.0, end - t) for t in (0.0, 10.0, 20.0, 45.0, 64.5)]
+    # parts weigh 0.1 before the deadline and 10 in the hold; at t = 45 s: 3 parts of 285 s, T at 555 s
+    np.testing.assert_allclose(spy.calls[2]["part_weights"], [0.1, 0.1 + (10.0 - 0.1) * 15.0 / 285.0, 10.0])
+    np.testing.assert_array_equal(spy.calls[2]["min_speed"], [0.0, 0.0])     # legs may stand for circling
     # the covariance handed to the planner is the estimate's
     np.testing.assert_allclose(spy.calls[0]["cov"], np.linalg.inv(Y), rtol=1e-12)
     # legs of the plan span 1 and 2 of the 3 parts of the time left
-    np.testing.assert_allclose(ctrl._plan[1].durations, np.array([1.0, 2.0]) * (DEADLINE - 45.0) / 3)
+    np.testing.assert_allclose(ctrl._plan[1].durations, np.array([1.0, 2.0]) * (end - 45.0) / 3)
 
 
 def test_with_an_accuracy_only_the_horizon_recedes(two_uavs):
@@ -77,13 +84,13 @@ def test_with_an_accuracy_only_the_horizon_recedes(two_uavs):
         ctrl.compute(t, two_uavs.initial_uav_state, m, Y)
     assert ctrl.deadline is None
     assert [c["horizon"] for c in spy.calls] == [900.0, 900.0, 900.0]
-    assert all(not c["terminal"] and c["accuracy"] == 2.0 for c in spy.calls)
+    assert all(not c["terminal"] and c["accuracy"] == 2.0 and "part_weights" not in c for c in spy.calls)
 
 
 def test_the_first_solve_fans_the_guesses_out_about_the_line_of_sight_and_later_ones_start_from_the_plan(five_uavs):
     """Three starts: the line of sight of every UAV, and the team fanned out across +-spread_deg
     (the outermost UAVs at +-spread_deg, the others evenly between) to either side."""
-    ctrl = _controller(five_uavs, deadline=DEADLINE, spread_deg=30.0, replan_interval=5.0)
+    ctrl = _controller(five_uavs, deadline=DEADLINE, accuracy=ACCURACY, spread_deg=30.0, replan_interval=5.0)
     spy = Solves(ctrl)
     x = five_uavs.initial_uav_state
     m, Y = _estimate()
@@ -100,6 +107,34 @@ def test_the_first_solve_fans_the_guesses_out_about_the_line_of_sight_and_later_
     np.testing.assert_array_equal(second, planned)
 
 
+def test_two_uavs_fan_out_by_the_full_spread_to_either_side(two_uavs):
+    """With two UAVs the fanned starts put them at +-spread_deg from their lines of sight, as the
+    setting and docs/deadline.md say (not +-spread_deg / 2)."""
+    ctrl = _controller(two_uavs, deadline=DEADLINE, accuracy=ACCURACY, spread_deg=40.0)
+    spy = Solves(ctrl)
+    x = two_uavs.initial_uav_state
+    m, Y = _estimate()
+    ctrl.compute(0.0, x, m, Y)
+    los = np.arctan2(m[2] - x[:, 1], m[0] - x[:, 0])
+    _, plus, minus = spy.calls[0]["guesses"]
+    np.testing.assert_allclose(plus[0] - los, np.radians([-40.0, 40.0]), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(minus[0] - los, np.radians([40.0, -40.0]), rtol=0, atol=1e-12)
+
+
+def test_a_leg_slower_than_flight_circles_in_place(two_uavs):
+    """A leg whose net speed is below the slowest speed command (a hold leg) is flown as a circle:
+    the slowest speed and the yaw-rate bound."""
+    plan = _solution(headings=[[0.5, 0.5]], speeds=[[0.0, 105.0]], durations=[60.0])
+    ctrl = _controller(two_uavs, deadline=DEADLINE, accuracy=ACCURACY, replan_interval=1000.0)
+    Solves(ctrl, answer=lambda k, horizon: plan)
+    m, Y = _estimate()
+    x = two_uavs.initial_uav_state.copy()
+    u, _ = ctrl.compute(0.0, x, m, Y)
+    lo, hi = two_uavs.control_lower, two_uavs.control_upper
+    np.testing.assert_allclose(u[0], [lo[0, 0], hi[0, 1]])
+    np.testing.assert_allclose(u[1], [105.0, min(hi[1, 1], 0.5)])
+
+
 def test_the_leg_flown_is_the_plans_leg_at_the_time_since_it_was_made(two_uavs):
     """A stub plan of two legs (20 s, then 40 s): speed command the leg's speed, yaw-rate command
     heading_gain * wrap(heading - psi) clipped to the bounds, the leg chosen by the time since the
@@ -109,7 +144,7 @@ def test_the_leg_flown_is_the_plans_leg_at_the_time_since_it_was_made(two_uavs):
                      durations=[20.0, 40.0])
     failed = _solution(headings=[[np.nan, 0.0], [0.0, 0.0]], speeds=[[95.0, 95.0], [95.0, 95.0]],
                        durations=[20.0, 40.0], ok=False)
-    ctrl = _controller(two_uavs, deadline=DEADLINE, heading_gain=0.5, replan_interval=1000.0)
+    ctrl = _controller(two_uavs, deadline=DEADLINE, accuracy=ACCURACY, heading_gain=0.5, replan_interval=1000.0)
     Solves(ctrl, answer=lambda k, horizon: plan if k == 0 else failed)
     m, Y = _estimate()
     x = two_uavs.initial_uav_state.copy()
@@ -139,7 +174,7 @@ def test_the_leg_flown_is_the_plans_leg_at_the_time_since_it_was_made(two_uavs):
 def test_a_first_solve_without_a_finite_plan_flies_the_cruise_commands(two_uavs):
     failed = _solution(headings=[[np.nan, 0.0], [0.0, 0.0]], speeds=[[95.0, 95.0], [95.0, 95.0]],
                        durations=[20.0, 40.0], ok=False)
-    ctrl = _controller(two_uavs, deadline=DEADLINE)
+    ctrl = _controller(two_uavs, deadline=DEADLINE, accuracy=ACCURACY)
     Solves(ctrl, answer=lambda k, horizon: failed)
     m, Y = _estimate()
     u, stats = ctrl.compute(0.0, two_uavs.initial_uav_state, m, Y)
@@ -148,8 +183,8 @@ def test_a_first_solve_without_a_finite_plan_flies_the_cruise_commands(two_uavs)
 
 
 @pytest.mark.parametrize("t, sigma, far, reason", [
-    (DEADLINE - 1e-10, 10.0, True, "deadline passed"),
-    (DEADLINE + 5.0, 10.0, True, "deadline passed"),
+    (DEADLINE + HOLD - 1e-10, 10.0, True, "hold time passed"),
+    (DEADLINE + HOLD + 5.0, 10.0, True, "hold time passed"),
     (100.0, np.sqrt(2.0), True, "accuracy reached"),       # sqrt(2 + 2) = 2 m: exactly the accuracy
     (100.0, 10.0, False, "within handover range"),
 ])
@@ -166,7 +201,8 @@ def test_each_reason_hands_the_team_over_to_the_nmpc(two_uavs, t, sigma, far, re
 
 
 @pytest.mark.parametrize("t, sigma, positions, handover_range", [
-    (DEADLINE - 1e-6, 10.0, None, 5000.0),                      # just before the deadline
+    (DEADLINE + HOLD - 1e-6, 10.0, None, 5000.0),               # just before the end of the hold
+    (DEADLINE + 1.0, 10.0, None, 5000.0),                       # past the deadline, inside the hold
     (100.0, np.sqrt(2.0) * (1 + 1e-9), None, 5000.0),           # just short of the accuracy
     (100.0, 10.0, [[-4000.0, -3000.1], [1000.0, 0.0]], 5000.0),  # one UAV just outside 5 km
     (100.0, 10.0, [[0.0, 0.0], [0.0, 0.0]], 0.0),               # range rule switched off
@@ -198,7 +234,7 @@ def test_once_handed_over_the_nmpc_keeps_flying_and_reset_returns_to_the_long_ra
 
 
 def test_the_long_range_plan_starts_from_the_current_accuracy_fills_the_horizon_and_keeps_the_speed_bounds(two_uavs):
-    ctrl = _controller(two_uavs, deadline=DEADLINE)
+    ctrl = _controller(two_uavs, deadline=DEADLINE, accuracy=ACCURACY)
     planner = ctrl.long_range
     x = two_uavs.initial_uav_state
     m, Y = _estimate(10.0, 20.0)
