@@ -45,8 +45,18 @@ from ..core.errors import ConfigError
 from ..estimation.geometry import wrap_angle
 from .uav_model import NX, UAVParams, euler_step
 
-__all__ = ["geometry_resultant", "equivalent_separation_deg", "time_to_separation", "MinTimeResult",
+__all__ = ["SAMPLED_PEAK_DEG", "reach_threshold_deg", "geometry_resultant", "equivalent_separation_deg", "time_to_separation", "MinTimeResult",
            "MinTimeGeometry", "constant_velocity_track", "fly_headings", "heading_search"]
+
+
+SAMPLED_PEAK_DEG = 0.01
+"""deg: phi never exceeds 90 deg and touches it only at an instant between samples, so a goal of
+``g`` deg counts as reached at ``phi >= min(g, 90 - SAMPLED_PEAK_DEG)``."""
+
+
+def reach_threshold_deg(goal_deg: float) -> float:
+    """The separation (deg) at which a goal of ``goal_deg`` counts as reached (see :data:`SAMPLED_PEAK_DEG`)."""
+    return min(float(goal_deg), 90.0 - SAMPLED_PEAK_DEG)
 
 
 def geometry_resultant(uav_xy, target_xy, anchors_rad=()) -> np.ndarray:
@@ -72,9 +82,9 @@ def equivalent_separation_deg(uav_xy, target_xy, anchors_rad=()) -> np.ndarray:
 def time_to_separation(t: np.ndarray, uav_xy: np.ndarray, target_xy: np.ndarray, goal_deg: float,
                        anchors_rad=()) -> float | None:
     """The first time in ``t`` (K+1,) s at which :func:`equivalent_separation_deg` of ``uav_xy``
-    (K+1, n, 2) against ``target_xy`` (K+1, 2) is ``>= goal_deg``; None if never."""
+    (K+1, n, 2) against ``target_xy`` (K+1, 2) reaches ``goal_deg`` (:func:`reach_threshold_deg`); None if never."""
     phi = equivalent_separation_deg(uav_xy, target_xy, anchors_rad)
-    hit = np.flatnonzero(phi >= goal_deg - 1e-9)
+    hit = np.flatnonzero(phi >= reach_threshold_deg(goal_deg) - 1e-9)
     return float(np.asarray(t)[hit[0]]) if hit.size else None
 
 
@@ -117,20 +127,21 @@ def fly_headings(x0: np.ndarray, headings: np.ndarray, params: tuple[UAVParams, 
 
 
 def heading_search(x0: np.ndarray, target_track: np.ndarray, params: tuple[UAVParams, ...], Ts: float,
-                   goal_deg: float, anchors_rad=(), grid: int = 24, rng_seed: int = 0
-                   ) -> tuple[int | None, np.ndarray]:
+                   goal_deg: float, anchors_rad=(), grid: int = 24, rng_seed: int = 0,
+                   start: np.ndarray | None = None) -> tuple[int | None, np.ndarray]:
     """The best manoeuvre of the family :func:`fly_headings` (one turn, then a straight leg per UAV).
 
     Headings are searched first on straight lines flown from t = 0 (random picks on a ``grid``-point
     circle, then coordinate refinement), then refined on the flown manoeuvre. Returns the first step
     at which the flown manoeuvre reaches the goal on ``target_track`` (K+1, 2) (None if it does not
-    within the track) and the headings (n,) rad.
+    within the track) and the headings (n,) rad. With ``start`` (n,) rad, only the refinement on
+    the flown manoeuvre runs, from those headings (a re-plan).
     """
     x0 = np.asarray(x0, dtype=float)
     n = x0.shape[0]
     K = target_track.shape[0] - 1
     vmax = np.array([p.control_upper[0] for p in params])
-    cos_goal = math.cos(math.radians(goal_deg))
+    cos_goal = math.cos(math.radians(reach_threshold_deg(goal_deg)))
     t = np.arange(K + 1) * Ts
 
     def first(R: np.ndarray) -> float:
@@ -166,6 +177,9 @@ def heading_search(x0: np.ndarray, target_track: np.ndarray, params: tuple[UAVPa
                 step /= 2.0
         return best_h, best_k
 
+    if start is not None:
+        h, k = refine(np.asarray(start, dtype=float), flown, math.radians(4.0), math.radians(0.02))
+        return (int(math.ceil(k)) if k <= K else None), wrap_angle(h)
     rng = np.random.default_rng(rng_seed)
     angles = np.linspace(-np.pi, np.pi, grid, endpoint=False)
     starts = [rng.choice(angles, size=n) for _ in range(64 * n)]
@@ -305,7 +319,7 @@ class MinTimeGeometry:
         x0 = np.asarray(x0, dtype=float).reshape(self.n, NX)
         track = np.asarray(target_track, dtype=float)
         M = track.shape[0] - 1 if max_steps is None else min(int(max_steps), track.shape[0] - 1)
-        c2 = math.cos(math.radians(goal)) ** 2
+        c2 = math.cos(math.radians(reach_threshold_deg(goal))) ** 2
         t0 = time.perf_counter()
         history: list[tuple[int, float, bool]] = []
         R0 = float(geometry_resultant(x0[:, :2], track[0], self.anchors))

@@ -116,7 +116,8 @@ _PROVIDERS: list[Callable[[], None]] = []
 
 # Built-in planner families, imported on first use.
 _BUILTIN: tuple[str, ...] = ("uavtrack.sim.planners.cruise", "uavtrack.sim.planners.lvfg",
-                             "uavtrack.sim.planners.nmpc", "uavtrack.sim.planners.deadline")
+                             "uavtrack.sim.planners.nmpc", "uavtrack.sim.planners.deadline",
+                             "uavtrack.sim.planners.geometry_first")
 _loaded = False
 
 
