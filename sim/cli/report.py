@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 
 from ...core.progress import plural
+from ..report.geometry_time import summary_lines as geometry_lines
 from ..report.time_to_accuracy import summary_lines
 
 
@@ -21,6 +22,8 @@ def add_parser(subparsers) -> None:
                    help="where to write the report (default: DIR/report; required with several DIRs)")
     p.add_argument("--format", default="png", metavar="FMT[,FMT]",
                    help="figure formats: png, pdf, svg, comma-separated (default: png)")
+    p.add_argument("--no-optimum", dest="optimum", action="store_false",
+                   help="skip the geometry's kinematic optimum (a minimum-time OCP per campaign, seconds to minutes)")
     add_dpi_option(p)
     p.set_defaults(func=run)
 
@@ -50,6 +53,8 @@ def _print_summary(s: dict) -> None:
         print(f"    solver          {plural(sv['failures'], 'failure')}, {plural(sv['fallbacks'], 'fallback')} "
               f"({plural(sv['runs_with_failures'], 'run')} with failures)")
         for line in summary_lines(c.get("accuracy", {"time_to_accuracy_s": {}, "position_sigma_at_s_m": {}})):
+            print(f"    {line}")
+        for line in geometry_lines(c.get("geometry_time_s", {}), c.get("deadline_criterion")):
             print(f"    {line}")
         _print_bounds(c)
 
@@ -84,10 +89,12 @@ def run(args: argparse.Namespace) -> int:
     formats, dpi = figure_options(args)
     try:
         if len(args.directories) == 1:
-            report, written = write_report(args.directories[0], args.out, formats=formats, dpi=dpi)
+            report, written = write_report(args.directories[0], args.out, formats=formats, dpi=dpi,
+                                           optimum=args.optimum)
             summaries = [report.summary]
         else:
-            summary, written = write_comparison(args.directories, args.out, formats=formats, dpi=dpi)
+            summary, written = write_comparison(args.directories, args.out, formats=formats, dpi=dpi,
+                                                optimum=args.optimum)
             summaries = summary["campaigns"]
     except CampaignError as err:
         raise UserError(str(err)) from None

@@ -63,6 +63,8 @@ from ..campaign.manifest import load_verified_run, manifest_tasks, read_manifest
 from .content import below_bound_note, nees_axis_limits, share_below_bound
 from .figures import band_figure
 from .time_to_accuracy import accuracy_statistics, run_row
+from .geometry_time import (deadline_criterion, deadline_row, deadline_statistics, geometry_optimum, geometry_row,
+                            geometry_statistics)
 from .style import DEFAULT_DPI, check_dpi, figure_bytes, parse_formats
 from ..results.io import strict_json, write_files
 from ..results.run_result import ResultsError
@@ -129,6 +131,7 @@ class _Accumulator:
     nees_position: list[np.ndarray] = field(default_factory=list)  # per run, (K+1,)
     statuses: list[np.ndarray] = field(default_factory=list)       # per run, (K+1, n) int8
     bound_note: str = ""
+    criterion: dict | None = None             # the scenario's [deadline] accuracy, deadline and hold
 
     def add_bounds(self, result, e2: np.ndarray) -> dict[str, Any]:
         """The PCRB and NEES pieces of one run; the runs.csv columns they give."""
@@ -183,6 +186,9 @@ class _Accumulator:
             row[f"final_los_angle_{i + 1}_{j + 1}_deg"] = float(angle)
         row.update(self.add_bounds(result, e2))
         row.update(run_row(result["t"], result["target_covariance"]))   # time to accuracy, sigma at 600 / 1500 s
+        row.update(geometry_row(result["t"], result["uav_state"], result["target_state"]))   # time to 89 / 90 deg
+        if self.criterion is not None:
+            row.update(deadline_row(result["t"], result["target_covariance"], self.criterion))
         self.rows.append(row)
         self.failures += fails
         self.fallbacks += int(np.sum(result["fallback"]))
@@ -222,17 +228,28 @@ class CampaignReport:
     anees: dict[str, Any] = field(default_factory=dict)               # controller -> NEESSummary of the state
 
 
-def aggregate_campaign(directory: str | Path) -> CampaignReport:
+def _scenario(manifest: dict[str, Any]) -> Scenario | None:
+    try:
+        return Scenario.from_dict(manifest["scenario"])
+    except (KeyError, ConfigError):
+        return None
+
+
+def aggregate_campaign(directory: str | Path, optimum: bool = True) -> CampaignReport:
     """Aggregate every complete run of the campaign in ``directory``, one run at a time.
 
     Runs listed in the manifest but missing or not verifying are counted as
-    missing (with the reason) and left out of the statistics.
+    missing (with the reason) and left out of the statistics. ``optimum``: also solve for the
+    geometry's kinematic optimum (:mod:`~uavtrack.sim.report.geometry_time`; seconds to minutes
+    for a 1500-s scenario).
     """
     d = Path(directory)
     manifest = read_manifest(d)
     steps = int(manifest["steps"])
     bounds, bound_note = _bound_model(manifest)
-    acc = {c: _Accumulator(bounds=bounds, bound_note=bound_note) for c in manifest["controllers"]}
+    scenario = _scenario(manifest)
+    criterion = deadline_criterion(scenario) if scenario is not None else None
+    acc = {c: _Accumulator(bounds=bounds, bound_note=bound_note, criterion=criterion) for c in manifest["controllers"]}
     for task in manifest_tasks(manifest):
         run_dir = d / task.relative_dir
         try:
@@ -244,6 +261,9 @@ def aggregate_campaign(directory: str | Path) -> CampaignReport:
         del result
 
     t = next((a.t for a in acc.values() if a.t is not None), None)
+    best = None
+    if optimum and scenario is not None and scenario.n_uavs >= 2 and any(a.seeds for a in acc.values()):
+        best = geometry_optimum(scenario, float(manifest["duration"]))
     rmse: dict[str, np.ndarray] = {}
     entropy: dict[str, np.ndarray] = {}
     per_controller: dict[str, Any] = {}
@@ -287,6 +307,8 @@ def aggregate_campaign(directory: str | Path) -> CampaignReport:
                 "solver": {"failures": a.failures, "fallbacks": a.fallbacks,
                            "runs_with_failures": a.runs_with_failures, "steps": n * steps},
                 "accuracy": accuracy_statistics(a.rows),
+                "geometry_time_s": geometry_statistics(a.rows, best),
+                **({"deadline_criterion": deadline_statistics(a.rows, criterion)} if criterion else {}),
                 "timing": {"controller_time_ms": _time_stats_ms(a.solve_time),
                            "solver_time_ms": _time_stats_ms(a.solver_time)},
             })
@@ -306,6 +328,7 @@ def aggregate_campaign(directory: str | Path) -> CampaignReport:
         "seeds": manifest["seeds"],
         "controllers": per_controller,
         "planner_comparison": _planner_comparison(acc),
+        "geometry_optimum_s": best,
     }
     return CampaignReport(summary=summary, t=t, position_rmse=rmse, entropy_mean=entropy,
                           missing={name: list(a.missing) for name, a in acc.items()},
@@ -573,7 +596,8 @@ def _write_files(dest: Path, summary: dict[str, Any], csv_text: str,
 
 
 def write_report(directory: str | Path, out: str | Path | None = None, *,
-                 formats: tuple[str, ...] | str = ("png",), dpi: int = DEFAULT_DPI) -> tuple[CampaignReport, list[Path]]:
+                 formats: tuple[str, ...] | str = ("png",), dpi: int = DEFAULT_DPI,
+                 optimum: bool = True) -> tuple[CampaignReport, list[Path]]:
     """Aggregate the campaign in ``directory`` and write its report files.
 
     ``out`` defaults to ``directory/report``; the files written there
@@ -582,10 +606,10 @@ def write_report(directory: str | Path, out: str | Path | None = None, *,
     PNG at ``dpi``)
     replace earlier reports atomically. Returns the report and the paths
     written. The matplotlib backend and settings of the caller are left
-    as they were.
+    as they were. ``optimum``: as in :func:`aggregate_campaign`.
     """
     formats, dpi = parse_formats(formats, "formats"), check_dpi(dpi, "dpi")
-    report = aggregate_campaign(directory)
+    report = aggregate_campaign(directory, optimum=optimum)
     dest = Path(out) if out is not None else Path(directory) / "report"
     written = _write_files(dest, report.summary, timeseries_csv(report), [(None, report)],
                            report.summary["scenario_name"], formats, dpi, with_campaign=False)
@@ -604,7 +628,7 @@ def campaign_labels(summaries: list[dict[str, Any]], directories: list[Path]) ->
 
 
 def write_comparison(directories: list[str | Path], out: str | Path, *, formats: tuple[str, ...] | str = ("png",),
-                     dpi: int = DEFAULT_DPI) -> tuple[dict[str, Any], list[Path]]:
+                     dpi: int = DEFAULT_DPI, optimum: bool = True) -> tuple[dict[str, Any], list[Path]]:
     """One report over several campaigns, e.g. 2 to 5 UAVs as in the paper's Figure 7.
 
     Writes to ``out`` a ``summary.json`` listing each campaign's summary
@@ -615,7 +639,7 @@ def write_comparison(directories: list[str | Path], out: str | Path, *, formats:
     """
     formats, dpi = parse_formats(formats, "formats"), check_dpi(dpi, "dpi")
     dirs = [Path(d) for d in directories]
-    reports = [aggregate_campaign(d) for d in dirs]
+    reports = [aggregate_campaign(d, optimum=optimum) for d in dirs]
     labels = campaign_labels([r.summary for r in reports], dirs)
     pairs: list[tuple[str | None, CampaignReport]] = list(zip(labels, reports))
     summary = {"report_schema_version": REPORT_SCHEMA_VERSION,

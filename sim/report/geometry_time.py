@@ -42,12 +42,25 @@ def geometry_row(t: np.ndarray, uav_state: np.ndarray, target_state: np.ndarray)
     return {geometry_key(g): time_to_separation(t, uav[:, :, :2], tp, g) for g in GEOMETRY_GOALS_DEG}
 
 
-def geometry_optimum(scenario) -> dict[str, Any]:
-    """The least time (s) to every goal from the scenario's start (None: not within the run)."""
+def geometry_optimum(scenario, duration: float | None = None) -> dict[str, Any]:
+    """The least time (s) to every goal from the scenario's start within ``duration`` s (default:
+    the scenario's; None: not within it). Solved once per process for the same start and limits."""
     if scenario.n_uavs < 2:
         return {"note": "one UAV: no geometry"}
+    steps = scenario.steps if duration is None else int(round(duration / scenario.Ts))
+    key = (scenario.initial_uav_state.tobytes(), np.asarray(scenario.target.initial_state, float).tobytes(),
+           repr([sorted(p.to_table().items()) for p in scenario.uav_params]), float(scenario.Ts), steps)
+    if key not in _OPTIMA:
+        _OPTIMA[key] = _solve_optimum(scenario, steps)
+    return dict(_OPTIMA[key])
+
+
+_OPTIMA: dict[tuple, dict[str, Any]] = {}
+
+
+def _solve_optimum(scenario, steps: int) -> dict[str, Any]:
     solver = MinTimeGeometry(scenario.uav_params, scenario.Ts)
-    track = constant_velocity_track(scenario.target.initial_state, scenario.Ts, scenario.steps)
+    track = constant_velocity_track(scenario.target.initial_state, scenario.Ts, steps)
     out: dict[str, Any] = {"definition": "least time of ocp.min_time.MinTimeGeometry (eq. 1-3) from the initial "
                                          "UAV states against the ship's noise-free constant-velocity track"}
     for g in GEOMETRY_GOALS_DEG:
