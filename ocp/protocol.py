@@ -14,6 +14,10 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 
+QP_CAP_STATUS = "QP iteration cap"
+"""How the status of a step whose QP stopped at its iteration cap begins (counted in ``meta["qp_cap_hits"]``)."""
+
+
 @dataclass
 class ControlStats:
     """What one call of a controller reports.

@@ -33,7 +33,7 @@ from .watch import PlantWatch, RunAborted, truncate_arrays
 from ..results.provenance import environment_info, invocation_info
 from ..results.run_result import RunResult
 from ..results.schema import allocate
-from ..results.summary import run_summary
+from ..results.summary import qp_cap_hits, run_summary
 from ..config.limits import seed_problem
 from ..config.model_scenario import ModelScenario
 from ..config.scenario import Scenario, load_any_scenario
@@ -281,6 +281,7 @@ def run_closed_loop(scenario: Scenario, controller: Controller, *, seed: int | N
         "measurement_counts": {s.name.lower(): int(np.sum(st == s.value)) for s in MeasurementStatus},
         "solver_failures": int(np.sum(~arr["solver_success"])),
         "fallbacks": int(np.sum(arr["fallback"])),
+        "qp_cap_hits": qp_cap_hits(arr["solver_status"]),
         "consistency": {"lost_at_s": None if lost.lost_at is None else lost.lost_at * Ts,
                         "on_divergence": scenario.filter.on_divergence},
         "loop_step": {"compiled": fast is not None, "numpy_filter_steps": fast.numpy_steps if fast is not None else 0},

@@ -19,13 +19,21 @@ VELOCITY_INDEX = tuple(TARGET_STATE_LABELS.index(k) for k in ("vx", "vy"))
 
 
 def time_stats_ms(seconds: np.ndarray | None) -> dict[str, float | None]:
-    """Median, p95, max and mean (ms) of per-step wall times (s); None entries if there are none."""
+    """Median, p95, p99, max and mean (ms) of per-step wall times (s); None entries if there are none."""
     x = np.asarray(seconds if seconds is not None else [], dtype=float) * 1e3
     x = x[np.isfinite(x)]
     if x.size == 0:
-        return {"median": None, "p95": None, "max": None, "mean": None}
-    return {"median": float(np.median(x)), "p95": float(np.percentile(x, 95)), "max": float(np.max(x)),
+        return {"median": None, "p95": None, "p99": None, "max": None, "mean": None}
+    return {"median": float(np.median(x)), "p95": float(np.percentile(x, 95)),
+            "p99": float(np.percentile(x, 99)), "max": float(np.max(x)),
             "mean": float(np.mean(x))}
+
+
+def qp_cap_hits(status: np.ndarray) -> int:
+    """How many steps' QP stopped at its iteration cap (status :data:`~uavtrack.ocp.protocol.QP_CAP_STATUS`)."""
+    from ...ocp.protocol import QP_CAP_STATUS
+
+    return int(np.sum(np.char.startswith(np.asarray(status).astype(str), QP_CAP_STATUS)))
 
 
 def run_summary(arrays: Mapping[str, np.ndarray], timing: bool = True) -> dict[str, Any]:
@@ -72,6 +80,7 @@ def run_summary(arrays: Mapping[str, np.ndarray], timing: bool = True) -> dict[s
         "final_los_angles_deg": {"pairs": [[int(a) + 1, int(b) + 1] for a, b in zip(i, j)],
                                  "angles": np.degrees(pairwise_los_angles(uav_xy, target_xy)).tolist()},
         "solver": {"failures": int(np.sum(~success)), "fallbacks": int(np.sum(arrays["fallback"])),
+                   "qp_cap_hits": qp_cap_hits(arrays["solver_status"]),
                    "iterations_median": float(np.median(iterations)),
                    "iterations_mean": float(np.mean(iterations)), "iterations_max": int(np.max(iterations)),
                    "status_counts": {str(k): int(v) for k, v in zip(statuses, counts)}},
@@ -125,7 +134,9 @@ def summary_lines(summary: Mapping[str, Any]) -> list[str]:
         a = summary["final_los_angles_deg"]
         lines.append("final LOS angles     " + ", ".join(f"{p}-{q} {v:.1f} deg" for (p, q), v in
                                                       zip(a["pairs"], a["angles"])))
-    lines.append(f"solver failures      {s['failures']}, fallbacks {s['fallbacks']}")
+    capped = s.get("qp_cap_hits", 0)
+    lines.append(f"solver failures      {s['failures']}, fallbacks {s['fallbacks']}"
+                 + (f" ({capped} at the QP iteration cap)" if capped else ""))
     lost = (summary.get("consistency") or {}).get("lost_at_s")
     if lost is not None:
         c = summary["consistency"]

@@ -36,6 +36,13 @@ Options (``[nmpc.options.rti]``):
     ``"gauss-newton"`` (Gauss-Newton curvature only, plus a small Levenberg-Marquardt term).
 ``entropy_curvature`` : add the Gauss-Newton curvature of -log det Y to the blocks (default false).
 ``iterations`` : SQP iterations per sample (default 1: the real-time iteration).
+``qp_iterations`` : the cap on the QP solver's own iterations per QP (default 100 for the active-set
+    solvers: qrqp ``max_iter``, daqp ``iter_limit``, qpoases ``nWSR``; osqp, proxqp and hpipm keep
+    their own limits unless it is set: ``max_iter``, ``max_iter``, ``iter_max``). It bounds
+    the cost of a step: a QP that reaches it fails with the status ``"QP iteration cap"``, the
+    controller flies its fallback and counts the step (``meta["qp_cap_hits"]``), and the next step's
+    QP starts from the active set the capped one had reached, so that a cold start spread over a
+    few steps converges as it would in one.
 ``line_search`` : backtracking on Phi (default true; false takes every full step).
 ``prepare`` : split every step into a preparation phase, run between two sample times at the
     predicted next instance (:meth:`NMPCController.prepare`), and a feedback phase that only
@@ -43,8 +50,8 @@ Options (``[nmpc.options.rti]``):
 ``codegen`` : evaluate compiled C code, built once per problem structure (default true).
 ``verbose`` : show the QP solver's output.
 
-A QP that fails, or a non-finite linearization, returns ``success = False``
-(the controller then flies its fallback and counts the step).
+A QP that fails or reaches ``qp_iterations``, or a non-finite linearization, returns ``success =
+False`` (the controller then flies its fallback and counts the step).
 """
 from __future__ import annotations
 
@@ -66,6 +73,7 @@ from .option_types import check_qp_option_types
 from .stage_model import NP_, SYM_INDEX
 from ....core.errors import ConfigError
 from ....core.settings import Settings
+from ...protocol import QP_CAP_STATUS
 from ...prediction import Normalization
 from ...problem import TrackingProblem
 
@@ -78,6 +86,29 @@ _BACKTRACKS = 4       # step sizes 1, 1/2, 1/4, 1/8, 1/16
 
 
 _JOINT_QP = ("qrqp", "osqp", "proxqp", "hpipm")      # one block-diagonal QP; the others: one QP per UAV
+_ACTIVE_SET = ("qrqp", "daqp", "qpoases")           # capped by default; the others keep their own limits
+QP_ITERATIONS = 100    # default cap on the QP solver's iterations (docs/nmpc.md, "Worst case")
+
+
+def _qp_cap(plugin: str, cap: int) -> dict:
+    """The QP solver's option that caps its iterations at ``cap``."""
+    return {"qrqp": {"max_iter": cap}, "daqp": {"daqp": {"iter_limit": cap}}, "qpoases": {"nWSR": cap},
+            "hpipm": {"hpipm": {"iter_max": cap}}, "osqp": {"osqp": {"max_iter": cap}},
+            "proxqp": {"proxqp": {"max_iter": cap}}}[plugin]
+
+
+def _merge(base: dict, extra: dict) -> dict:
+    """``base`` updated by ``extra``, nested tables merged key by key."""
+    out = dict(base)
+    for key, value in extra.items():
+        out[key] = _merge(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) else value
+    return out
+
+
+def _hit_cap(stats: Mapping[str, Any]) -> bool:
+    """Whether a failed QP stopped at its iteration cap (CasADi's unified status, or the solver's own)."""
+    return (stats.get("unified_return_status") == "SOLVER_RET_LIMITED"
+            or stats.get("return_status") in ("maximum iterations reached", -4))   # osqp, daqp
 
 
 def _qp_defaults(plugin: str, verbose: bool, blocks: int, m: int) -> dict:
@@ -108,6 +139,8 @@ class RTIOptions(Settings):
     entropy_curvature: bool = Field(False, description="add the convex -log det Y curvature of the lifted "
                                     "information (objective logdet or trace only)")
     iterations: int = Field(1, ge=1, le=1000, description="SQP iterations per sample (1 = real-time iteration)")
+    qp_iterations: int = Field(QP_ITERATIONS, ge=1, le=100000, description="cap on the QP solver's iterations per "
+                               "QP; a QP that reaches it fails and the controller flies its fallback")
     line_search: bool = Field(True, description="Armijo backtracking on the step (1, 1/2, ..., 1/16)")
     prepare: bool = Field(False, description="linearize around the shifted guess before the new estimate arrives")
     codegen: bool = Field(True, description="compile the QP data functions to C (cached per problem structure; "
@@ -172,6 +205,8 @@ class RTIBackend(Backend):
         self._build_buffers(fns)
         self._build_qps()
         self._instance_key: bytes | None = None
+        self._carry: np.ndarray | None = None     # multipliers of a QP stopped at the cap
+        self.qp_cap_hits = 0
         lo, hi = problem.control_lower, problem.control_upper
         self._lo, self._hi = lo, hi
         self._iterations = self.settings.iterations
@@ -233,7 +268,9 @@ class RTIBackend(Backend):
         nq = n * m if joint else m
         check_qp_option_types(plugin, o.qpsol_options, "[nmpc.options.rti] qpsol_options")
         opts = _qp_defaults(plugin, o.verbose, n if joint else 1, m)
-        opts.update(dict(o.qpsol_options))
+        if plugin in _ACTIVE_SET or "qp_iterations" in o.model_fields_set:
+            opts = _merge(opts, _qp_cap(plugin, o.qp_iterations))
+        opts = _merge(opts, dict(o.qpsol_options))
         opts["error_on_fail"] = True
         hsp = ca.diagcat(*[ca.Sparsity.dense(m, m)] * n) if joint else ca.Sparsity.dense(m, m)
         try:
@@ -323,7 +360,7 @@ class RTIBackend(Backend):
                     return self._failed(warm, f"Hessian: {err}", t0, it)
             error = self._solve_qps()
             if error is not None:
-                return self._failed(warm, f"QP failed: {error}", t0, it)
+                return self._failed(warm, error if error.startswith(QP_CAP_STATUS) else f"QP failed: {error}", t0, it)
             alpha, phi = self._step()
             if it < self._iterations and alpha * float(np.max(np.abs(self.du))) < 1e-12:
                 break
@@ -365,7 +402,7 @@ class RTIBackend(Backend):
         self._fill_instance(instance)
         error = self._solve_qps()
         if error is not None:
-            return self._failed_plan(f"QP failed: {error}", t0, 1)
+            return self._failed_plan(error if error.startswith(QP_CAP_STATUS) else f"QP failed: {error}", t0, 1)
         np.add(self.U, self.du, out=self.Utry)
         self.Utry.clip(-1.0, 1.0, out=self.Utry)
         self._obj()
@@ -383,8 +420,11 @@ class RTIBackend(Backend):
         self._instance_key = None
 
     def _set_multipliers(self, data) -> None:
+        carry, self._carry = self._carry, None
         if isinstance(data, np.ndarray) and data.shape == self.lam0.shape:
             self.lam0[:] = data
+        elif carry is not None:        # the step before stopped at the QP cap: go on from its active set
+            self.lam0[:] = self.shift_warm(carry)
         else:
             self.lam0.fill(0.0)
 
@@ -435,6 +475,10 @@ class RTIBackend(Backend):
             for call in self._qps:
                 call()
         except RuntimeError as err:
+            if _hit_cap(call.stats()):
+                self._carry = self.lam.copy()
+                self.qp_cap_hits += 1
+                return f"{QP_CAP_STATUS} ({self.settings.qp_iterations}) reached"
             return _first_line(err)
         if not np.isfinite(self.du).all():
             return "non-finite QP solution"
