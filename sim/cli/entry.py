@@ -56,6 +56,10 @@ def _can_supervise() -> bool:
 
 def run(argv: list[str] | None = None) -> int:
     """The ``uavtrack`` entry point: :func:`uavtrack.sim.cli.main.main` under the supervisor."""
+    if (sys.argv[1:] if argv is None else argv) == ["--version"]:   # answered at once: no fork, no numpy
+        from ..results.provenance import toolkit_version_text
+        print(toolkit_version_text())
+        return 0
     if not _can_supervise():
         from .main import main
         return main(argv)

@@ -21,8 +21,6 @@ from ...core.interrupts import Interrupted, deferred_interrupts, handle_interrup
 from ...core.progress import plural
 from ..results.io import ENVIRONMENT_ERRNOS, WriteError, probe_writable, write_error
 from .logs import add_logging_options, level_of, log_level_in, logging_to, parse_level
-from ..results.run_result import check_replaceable
-from ..results.summary import futile_run_problem, summary_lines
 
 # Modules providing further sub-commands via ``add_parser(subparsers)``.
 _COMMAND_MODULES: tuple[str, ...] = ("uavtrack.sim.cli.plot", "uavtrack.sim.cli.animate", "uavtrack.sim.cli.export",
@@ -48,6 +46,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from ..config.scenario import Scenario, load_any_scenario
 
     from ..closed_loop.watch import RunAborted
+    from ..results.summary import futile_run_problem, summary_lines
 
     scenario = load_any_scenario(resolve_scenario(args.scenario))
     if not isinstance(scenario, Scenario):
@@ -177,7 +176,7 @@ def check_duration(scenario, duration: float | None, option: str = "--duration")
 
 
 def _check_output(out: Path, force: bool) -> None:
-    from ..results.run_result import recover_interrupted_replace
+    from ..results.run_result import check_replaceable, recover_interrupted_replace
 
     recover_interrupted_replace(out)   # an old run an interrupted replace moved aside comes back first
     if out.exists() and not out.is_dir():
@@ -240,12 +239,8 @@ class _VersionAction(argparse.Action):
 
 def version_text() -> str:
     """``uavtrack 0.1.1.dev88+g47c655b38 (commit 47c655b38a2e..., Python 3.11.7)``."""
-    import platform
-
-    from ..results.provenance import toolkit_version
-    v = toolkit_version()
-    commit = f"commit {v['git_commit']}{' with local changes' if v['git_dirty'] else ''}, " if v["git_commit"] else ""
-    return f"uavtrack {v['version']} ({commit}Python {platform.python_version()})"
+    from ..results.provenance import toolkit_version_text
+    return toolkit_version_text()
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -105,6 +105,13 @@ def toolkit_version() -> dict[str, Any]:
     return {"version": _version.version, "git_commit": commit, "git_dirty": getattr(_version, "dirty", None)}
 
 
+def toolkit_version_text() -> str:
+    """``uavtrack 0.1.1.dev88+g47c655b38 (commit 47c655b38a2e..., Python 3.11.7)``: what ``--version`` prints."""
+    v = toolkit_version()
+    commit = f"commit {v['git_commit']}{' with local changes' if v['git_dirty'] else ''}, " if v["git_commit"] else ""
+    return f"uavtrack {v['version']} ({commit}Python {platform.python_version()})"
+
+
 def _installed_version() -> str:
     try:
         return metadata.version("uavtrack")

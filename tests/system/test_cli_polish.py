@@ -48,6 +48,17 @@ def test_version_prints_the_toolkit_version_and_commit(capsys):
     assert uavtrack.__version__ == v["version"]
 
 
+def test_version_from_the_program_loads_no_numerical_library():
+    """``uavtrack --version`` answers before the supervisor forks and before numpy, scipy or casadi load."""
+    import subprocess
+
+    code = ("import sys; from uavtrack.sim.cli.entry import run; status = run(['--version']); "
+            "print(status, sorted(m for m in ('numpy', 'scipy', 'casadi') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=60)
+    lines = out.stdout.strip().splitlines()
+    assert lines[0].startswith("uavtrack ") and lines[-1] == "0 []", out.stdout + out.stderr
+
+
 def test_every_command_has_a_description_in_its_help():
     parser = build_parser()
     assert parser.description
