@@ -22,6 +22,11 @@ Builders in several processes at once are safe: a build holds an exclusive ``flo
 ``NAME.lock``, writes to a private temporary file and renames it into place; a reader checks
 the record under a shared lock.
 
+:func:`cache_entries` lists what the cache holds, :func:`clear_cache` removes it (only libraries
+whose record says the cache wrote them, and their record and lock), and :func:`planning`
+tells what a build would compile without compiling it (``uavtrack cache info|warm|clear``,
+``uavtrack bench``).
+
 Every message goes to the logger ``uavtrack.codegen`` (shown on stderr without any logging
 setup). :class:`BufferedCall` evaluates a function on preallocated numpy arrays through CasADi's
 buffer interface: about 1 us of overhead per call instead of the 30-100 us of a regular call.
@@ -36,6 +41,8 @@ import os
 import shutil
 import subprocess
 import tempfile
+import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterable, Iterator, Mapping, Sequence
 
@@ -51,6 +58,7 @@ _PACKAGE_ROOT = Path(__file__).resolve().parents[1]
 _loaded: dict[Path, dict[str, ca.Function]] = {}
 _warned: set[str] = set()
 _warned_no_compiler = False
+_planned: list[tuple[str, str]] | None = None
 
 
 def codegen_default() -> bool:
@@ -178,6 +186,23 @@ def _flock(lib: Path, exclusive: bool) -> Iterator[None]:
         os.close(fd)
 
 
+class WouldCompile(Exception):
+    """Raised inside :func:`planning` where a library would be compiled; ``str(err)``: what."""
+
+
+@contextlib.contextmanager
+def planning() -> Iterator[list[tuple[str, str]]]:
+    """Inside, a library that is not cached is not compiled: its ``(tag, what)`` is added to the
+    yielded list and :class:`WouldCompile` stops the build that asked for it. Libraries already
+    cached load as usual."""
+    global _planned
+    outer, _planned = _planned, []
+    try:
+        yield _planned
+    finally:
+        _planned = outer
+
+
 class CacheUnusable(Exception):
     """The cache cannot hold this library; ``str(err)`` is why (one line)."""
 
@@ -201,6 +226,9 @@ def cached_library(tag: str, key: str, generate: Callable[[Path], Path], what: s
     if compiler is None:
         warn_no_compiler()
         return None
+    if _planned is not None:
+        _planned.append((tag, what or tag))
+        raise WouldCompile(what or tag)
     try:
         _make_cache_dir(lib.parent)
         with _flock(lib, exclusive=True):
@@ -213,9 +241,10 @@ def cached_library(tag: str, key: str, generate: Callable[[Path], Path], what: s
                 log.warning(f"uavtrack: the cached library {lib.name} {problem}; compiling {what or tag} again ...")
             else:
                 log.warning(f"uavtrack: compiling {what or tag} (once per machine and problem structure) ...")
+            t0 = time.perf_counter()
             with tempfile.TemporaryDirectory() as tmp:
                 source = generate(Path(tmp))
-                compile_source(source, lib, compiler, key)
+                compile_source(source, lib, compiler, key, tag=tag, what=what or tag, started=t0)
     except (OSError, CacheUnusable) as err:
         reason = err.strerror if isinstance(err, OSError) and err.strerror else str(err)
         _warn_once(str(lib.parent), f"uavtrack: the compiled-code cache {lib.parent} cannot be used ({reason}); "
@@ -234,8 +263,12 @@ def _make_cache_dir(directory: Path) -> None:
         raise CacheUnusable(f"{directory} is not a directory")
 
 
-def compile_source(source: Path, lib: Path, compiler: str, key: str) -> None:
+def compile_source(source: Path, lib: Path, compiler: str, key: str, tag: str = "", what: str = "",
+                   started: float | None = None) -> None:
     """Compile one generated C file into the shared library ``lib`` with its record (both atomically).
+
+    The record also keeps ``tag``, ``what`` (the log line's words) and the seconds the build took
+    (``build_s``, from ``started``, a :func:`time.perf_counter` reading, to the end of the compile).
 
     ConfigError if the compiler fails; OSError if the cache cannot be written.
     """
@@ -254,12 +287,94 @@ def compile_source(source: Path, lib: Path, compiler: str, key: str) -> None:
                     raise OSError(0, last)
             raise ConfigError(f"compiling {lib.name} failed: {(run.stderr.strip().splitlines() or ['?'])[-1]}")
         record = {"version": RECORD_VERSION, "key": key, "sha256": _digest(part), "casadi": getattr(ca, "__version__", "?")}
+        if tag:
+            record.update(tag=tag, what=what or tag)
+        if started is not None:
+            record["build_s"] = round(time.perf_counter() - started, 3)
         record_part.write_text(json.dumps(record, sort_keys=True) + "\n")
         os.replace(part, lib)
         os.replace(record_part, _record_path(lib))
     finally:
         part.unlink(missing_ok=True)
         record_part.unlink(missing_ok=True)
+
+
+# ------------------------------------------------------------- the whole cache
+@dataclass(frozen=True)
+class CacheEntry:
+    """One library in the cache: ``path`` (``NAME.so``), its record (None: there is none, or it is
+    unreadable), its size in bytes, and ``problem``: why it would not be loaded (None: sound)."""
+
+    path: Path
+    record: dict | None
+    size: int
+    problem: str | None
+
+    @property
+    def ours(self) -> bool:
+        """Whether the cache wrote this library: its record is the cache's, for the key in its
+        name, and its bytes are those the record holds the checksum of."""
+        return self.record is not None and self.problem is None
+
+    @property
+    def tag(self) -> str:
+        return (self.record or {}).get("tag") or self.path.stem.rsplit("_", 1)[0]
+
+
+def _record_of(lib: Path) -> dict | None:
+    try:
+        record = json.loads(_record_path(lib).read_text())
+    except (OSError, ValueError, UnicodeDecodeError):
+        return None
+    return record if isinstance(record, dict) and record.get("version") == RECORD_VERSION else None
+
+
+def cache_entries(directory: Path | None = None) -> list[CacheEntry]:
+    """The libraries (``*.so``) in the cache directory, by name; empty if there is none."""
+    directory = cache_dir() if directory is None else directory
+    if not directory.is_dir():
+        return []
+    out = []
+    for lib in sorted(directory.glob("*.so")):
+        record = _record_of(lib)
+        key = lib.stem.rsplit("_", 1)[-1]
+        problem = library_problem(lib, key)
+        size = lib.lstat().st_size if lib.exists() or lib.is_symlink() else 0
+        out.append(CacheEntry(lib, record, size, problem))
+    return out
+
+
+def clear_cache(directory: Path | None = None) -> tuple[list[Path], list[Path]]:
+    """Remove what the cache wrote: every sound library (see :attr:`CacheEntry.ours`), its record and
+    its lock file, each under the library's exclusive lock; then the directory if it is empty.
+
+    Returns ``(removed, kept)``: the files removed, and the files left because the cache cannot tell
+    it wrote them (a library without a sound record, a record or lock without its library, anything
+    else). Nothing outside the cache directory is touched and no link is followed.
+    """
+    directory = cache_dir() if directory is None else directory
+    removed: list[Path] = []
+    if not directory.is_dir() or directory.is_symlink():
+        return removed, []
+    for entry in cache_entries(directory):
+        if not entry.ours:
+            continue
+        lib = entry.path
+        with _flock(lib, exclusive=True):
+            if library_problem(lib, lib.stem.rsplit("_", 1)[-1]) is not None:   # changed meanwhile
+                continue
+            for path in (lib, _record_path(lib)):
+                path.unlink()
+                removed.append(path)
+        lock = lib.with_suffix(".lock")
+        if lock.is_file() and not lock.is_symlink() and lock.stat().st_size == 0:
+            lock.unlink()
+            removed.append(lock)
+    kept = sorted(p for p in directory.iterdir())
+    if not kept:
+        with contextlib.suppress(OSError):
+            directory.rmdir()
+    return removed, kept
 
 
 def _load(lib: Path, names: Sequence[str]) -> dict[str, ca.Function] | None:

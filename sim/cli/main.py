@@ -25,7 +25,7 @@ from .logs import add_logging_options, level_of, log_level_in, logging_to, parse
 # Modules providing further sub-commands via ``add_parser(subparsers)``.
 _COMMAND_MODULES: tuple[str, ...] = ("uavtrack.sim.cli.plot", "uavtrack.sim.cli.animate", "uavtrack.sim.cli.export",
                                     "uavtrack.sim.cli.rerun", "uavtrack.sim.cli.mc", "uavtrack.sim.cli.report",
-                                    "uavtrack.sim.cli.bench")
+                                    "uavtrack.sim.cli.bench", "uavtrack.sim.cli.cache")
 
 
 log = logging.getLogger("uavtrack.cli")

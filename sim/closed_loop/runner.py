@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -97,7 +97,8 @@ def make_filter(scenario: Scenario) -> ExtendedInformationFilter:
 @interruptible
 def run_closed_loop(scenario: Scenario, controller: Controller, *, seed: int | None = None,
                     duration: float | None = None, progress: bool | None = None,
-                    extra_meta: dict[str, Any] | None = None, compiled_step: bool = True) -> RunResult:
+                    extra_meta: dict[str, Any] | None = None, compiled_step: bool = True,
+                    disturb: Callable[[int, Plant], None] | None = None) -> RunResult:
     """Fly ``controller`` on ``scenario`` for ``duration`` s (default: the scenario's).
 
     ``progress``: show a progress bar (None: only if stderr is a terminal and
@@ -107,6 +108,9 @@ def run_closed_loop(scenario: Scenario, controller: Controller, *, seed: int | N
     ``compiled_step``: evaluate the plant and the filter as compiled functions, one call each per
     step, where the scenario allows it (:mod:`~uavtrack.sim.closed_loop.compiled_step`: planar runs
     with the sensors of eq. (6)); False: the numpy plant and filter. The two agree to round-off.
+
+    ``disturb(k, plant)``: called after the plant has moved in step k, before it measures; it may
+    change ``plant.target_state`` (``uavtrack bench --events`` turns the target with it).
 
     SIGINT and SIGTERM stop the run (:class:`~uavtrack.core.interrupts.Interrupted`, nothing is
     returned), also when the controller swallowed the signal. A non-finite or absurd plant or
@@ -205,6 +209,8 @@ def run_closed_loop(scenario: Scenario, controller: Controller, *, seed: int | N
                 arr["climb_cmd"][k], arr["climb"][k] = climb_cmd, plant.last_climb
             else:
                 arr["control"][k] = plant.step(u_cmd)
+            if disturb is not None:
+                disturb(k, plant)
             if not watch.plant_ok(plant.uav_state, plant.target_state):
                 aborted = (k, watch.plant_problem(k + 1, plant.uav_state, plant.target_state))
                 break
