@@ -3,9 +3,14 @@
 For every team size and every backend or setting it measures
 
 * **time per step**: the example scenario flown for ``--steps`` sample times from
-  t = 0 (warm started, as in a real run); the wall time of each whole controller
-  call (Python included): median and 95th percentile, and the process CPU time of
-  the run per step;
+  t = 0 (warm started, as in a real run, the first step cold); the wall time of each
+  whole controller call (Python included): median, 95th and 99th percentile and
+  maximum of every run, and over all repeats pooled (the worst case, cold start
+  included), the CPU time of each call, and the process CPU time of the run per step;
+* **events** (``--events``): the same runs with a dropout of every sensor, an outlier,
+  a target manoeuvre (its velocity turned 90 deg at once) and the cold start; the
+  time of the step at each event and the longest of the steps just after it, against
+  the run's median;
 * **optimality** (``--optimality``): the stored planning instances of
   ``benchmarks/instances/<scenario>.npz`` (``benchmarks/make_instances.py``) solved
   once each, from the reference plan of the previous sample shifted one stage
@@ -23,7 +28,9 @@ A setting is a controller name with options, ``name:key=value:key=value``
 ``ipopt:iterations=3``, ``fatrop:fatrop.tol=1e-4``, ``gradient:epsilon=0.01``.
 Runs of different settings are interleaved and repeated (``--repeat``) so that a
 shared, noisy machine affects all of them alike; timings are medians over the
-repeats. ``--figure PNG`` draws the front (ms per step against optimality, one
+repeats. Before it starts, the bench says what it will compile (libraries the
+compiled-code cache does not hold yet) and roughly how long that takes; its
+defaults (``rti``, 2 and 5 UAVs) compile in seconds. ``--figure PNG`` draws the front (ms per step against optimality, one
 marker per setting, one panel per team size); ``--figure-from JSON`` redraws it
 from a saved result.
 """
@@ -46,7 +53,12 @@ from ...core.budget import SizeEstimate, Work
 from ..results.io import atomic_write_json, probe_writable
 
 _SCENARIOS = {2: "two_uavs.toml", 3: "three_uavs.toml", 4: "four_uavs.toml", 5: "five_uavs.toml",
-              10: "ten_uavs.toml", 20: "twenty_uavs.toml"}
+              10: "ten_uavs.toml", 20: "twenty_uavs.toml", 50: "fifty_uavs.toml", 100: "hundred_uavs.toml"}
+DEFAULT_BACKENDS, DEFAULT_UAVS, DEFAULT_STEPS = "rti", "2,5", 3000
+# --events: where in the run each event falls (fractions of --steps) and how many steps after it count
+EVENTS = {"dropout": (0.20, 0.25), "outlier": 0.40, "manoeuvre": 0.60}
+EVENT_WINDOW = 10
+MANOEUVRE_TURN_DEG = 90.0
 QUALITY_LIMITS = {"entropy_nats": 0.02, "los_deg": 2.0, "rmse_rel": 0.05}
 REFERENCE = "ipopt"
 _ROOT = Path(__file__).resolve().parents[2]
@@ -105,8 +117,34 @@ def _check_settings(settings: list[str], uavs: list[int]) -> None:
 
 
 # ------------------------------------------------------------------ timing
-def time_setting(scenario, setting: str, steps: int, seed: int) -> dict[str, float]:
-    """One closed-loop run of ``steps`` sample times from t = 0: the per-step figures."""
+def step_statistics(seconds) -> dict[str, float]:
+    """The worst-case figures of a series of per-step times (s, in step order, the cold start first).
+
+    ``median_ms``, ``p95_ms``, ``p99_ms`` (linear interpolation between order statistics), ``max_ms``,
+    ``first_ms`` (the first step: the cold start), ``p99_over_median`` and ``max_over_median``, and
+    ``steps``; NaN figures for an empty series.
+    """
+    x = np.asarray(seconds, dtype=float).ravel() * 1e3
+    x = x[np.isfinite(x)]
+    if x.size == 0:
+        nan = float("nan")
+        return {"median_ms": nan, "p95_ms": nan, "p99_ms": nan, "max_ms": nan, "first_ms": nan,
+                "p99_over_median": nan, "max_over_median": nan, "steps": 0}
+    med = float(np.median(x))
+    p99, mx = float(np.percentile(x, 99)), float(np.max(x))
+    return {"median_ms": med, "p95_ms": float(np.percentile(x, 95)), "p99_ms": p99, "max_ms": mx,
+            "first_ms": float(x[0]), "p99_over_median": p99 / med if med > 0 else float("nan"),
+            "max_over_median": mx / med if med > 0 else float("nan"), "steps": int(x.size)}
+
+
+def time_setting(scenario, setting: str, steps: int, seed: int, series: dict | None = None,
+                 disturb=None) -> dict[str, float]:
+    """One closed-loop run of ``steps`` sample times from t = 0: the per-step figures.
+
+    series : if given, the run's per-step wall and CPU times of the controller call (s) are
+        appended to its lists ``"wall"`` and ``"cpu"``, and the run itself stored as ``"result"``.
+    disturb : passed to :func:`~uavtrack.sim.closed_loop.runner.run_closed_loop`.
+    """
     from ..closed_loop.runner import run_closed_loop
     from ..closed_loop.runner import build_controller
 
@@ -116,15 +154,24 @@ def time_setting(scenario, setting: str, steps: int, seed: int) -> dict[str, flo
     build = time.perf_counter() - t0
     call_cpu = _count_call_cpu(ctrl)
     c0, t0 = time.process_time(), time.perf_counter()
-    res = run_closed_loop(sc, ctrl, seed=seed, duration=steps * sc.Ts, progress=False)
+    res = run_closed_loop(sc, ctrl, seed=seed, duration=steps * sc.Ts, progress=False, disturb=disturb)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     st = res["solve_time"]
+    whole = step_statistics(st)
+    if series is not None:
+        series.setdefault("wall", []).append(np.asarray(st, dtype=float))
+        series.setdefault("cpu", []).append(np.asarray(call_cpu, dtype=float))
+        series["result"] = res
     return {
         "build_s": build, "run_wall_s": wall, "run_cpu_s": cpu,
         "step_median_ms": 1e3 * float(np.median(st)), "step_p95_ms": 1e3 * float(np.percentile(st, 95)),
+        "step_p99_ms": whole["p99_ms"], "step_max_ms": whole["max_ms"], "step_first_ms": whole["first_ms"],
         "step_cpu_median_ms": 1e3 * float(np.median(call_cpu)) if call_cpu else float("nan"),
         "step_cpu_p95_ms": 1e3 * float(np.percentile(call_cpu, 95)) if call_cpu else float("nan"),
+        "step_cpu_p99_ms": 1e3 * float(np.percentile(call_cpu, 99)) if call_cpu else float("nan"),
+        "step_cpu_max_ms": 1e3 * float(np.max(call_cpu)) if call_cpu else float("nan"),
         "cpu_per_step_ms": 1e3 * cpu / steps,
+        "fallbacks": int(res.meta["fallbacks"]), "qp_cap_hits": int(res.meta.get("qp_cap_hits", 0)),
         "iterations_median": float(np.median(res["solver_iterations"])),
         "iterations_p95": float(np.percentile(res["solver_iterations"], 95)),
         "failures": int(np.sum(~res["solver_success"])),
@@ -155,6 +202,74 @@ def _count_call_cpu(ctrl) -> list[float]:
     except AttributeError:          # a controller that does not take attributes: wall time only
         return []
     return times
+
+
+# ------------------------------------------------------------------ events
+def event_steps(steps: int) -> dict[str, int]:
+    """The step of each event of an ``--events`` run of ``steps`` steps (:data:`EVENTS`): the cold start
+    (0), the first step after the dropout of every sensor, the outlier's step and the manoeuvre's."""
+    lo, hi = (max(1, int(round(f * steps))) for f in EVENTS["dropout"])
+    return {"cold start": 0, "dropout ends": max(hi, lo + 1), "outlier": int(round(EVENTS["outlier"] * steps)),
+            "manoeuvre": int(round(EVENTS["manoeuvre"] * steps))}
+
+
+def events_scenario(scenario, steps: int):
+    """``scenario`` with the faults of an ``--events`` run: every sensor lost from the dropout's start
+    to its end, one range reading of UAV 1 off by 50 sigma (gated by the filter)."""
+    from ..config.scenario import Scenario
+
+    at = event_steps(steps)
+    Ts = scenario.Ts
+    raw = scenario.to_dict()
+    raw["fault"] = list(raw.get("fault", [])) + [
+        {"kind": "dropout", "uavs": "all", "start": max(1, int(round(EVENTS["dropout"][0] * steps))) * Ts,
+         "end": at["dropout ends"] * Ts},
+        {"kind": "outlier", "uav": 1, "time": at["outlier"] * Ts, "range_offset_sigma": 50.0,
+         "bearing_offset_sigma": 0.0}]
+    return Scenario.from_dict(raw, source=scenario.source)
+
+
+def manoeuvre(step: int, turn_deg: float = MANOEUVRE_TURN_DEG):
+    """A ``disturb`` hook that turns the target's velocity by ``turn_deg`` (counter-clockwise) after
+    the plant's move in ``step``: the controller sees it through the estimate from the next steps on."""
+    from ...estimation.target_model import TARGET_STATE_LABELS
+
+    c, s_ = math.cos(math.radians(turn_deg)), math.sin(math.radians(turn_deg))
+    iv = [TARGET_STATE_LABELS.index("vx"), TARGET_STATE_LABELS.index("vy")]
+
+    def disturb(k: int, plant) -> None:
+        if k == step:
+            x = np.array(plant.target_state, dtype=float)
+            vx, vy = x[iv]
+            x[iv] = (c * vx - s_ * vy, s_ * vx + c * vy)
+            plant.target_state = x
+    return disturb
+
+
+def time_events(scenario, setting: str, steps: int, seed: int) -> dict[str, Any]:
+    """One ``--events`` run: per event, the wall time of the step at it and the longest of the
+    :data:`EVENT_WINDOW` steps from it (ms), against the run's median, and the QP iterations there."""
+    if steps < 5 * EVENT_WINDOW:
+        raise ConfigError(f"--events needs --steps >= {5 * EVENT_WINDOW}, got {steps}")
+    at = event_steps(steps)
+    series: dict[str, Any] = {}
+    rec = time_setting(events_scenario(scenario, steps), setting, steps, seed, series=series,
+                       disturb=manoeuvre(at["manoeuvre"]))
+    wall, cpu = series["wall"][0], series["cpu"][0]
+    res = series["result"]
+    out: dict[str, Any] = {"run": rec, "whole_run": step_statistics(wall),
+                           "whole_run_cpu": step_statistics(cpu) if len(cpu) else None, "events": {}}
+    for name, k in at.items():
+        ev: dict[str, Any] = {"step": k, "fallbacks_in_window": int(np.sum(res["fallback"][k:k + EVENT_WINDOW])),
+                              "status": str(res["solver_status"][k])}
+        for label, x in (("", wall), ("cpu_", cpu)):
+            if not len(x):
+                continue
+            med, window = float(np.median(x)), x[k:k + EVENT_WINDOW]
+            ev.update({f"{label}step_ms": 1e3 * float(x[k]), f"{label}window_max_ms": 1e3 * float(np.max(window)),
+                       f"{label}window_max_over_median": float(np.max(window)) / med if med > 0 else float("nan")})
+        out["events"][name] = ev
+    return out
 
 
 # ------------------------------------------------------------------ optimality
@@ -302,29 +417,49 @@ def check_bench_size(settings: int, uavs: list[int], steps: int, repeat: int, qu
 def run_bench(backends: list[str], uavs: list[int], steps: int, repeat: int, examples: Path,
               seed: int = 0, codegen: bool = False, echo=print, optimality_dir: Path | None = None,
               quality_uavs: list[int] | None = None, quality_seeds: int = 0, quality_duration: float = 1500.0,
-              quality_cache: Path | None = None) -> dict:
-    """Timing (interleaved, repeated), optional optimality and closed-loop quality; JSON-ready."""
+              quality_cache: Path | None = None, events: bool = False) -> dict:
+    """Timing (interleaved, repeated), optional events, optimality and closed-loop quality; JSON-ready."""
     from ..config.scenario import load_scenario
 
     if codegen:
         backends = [_with_option(b, "codegen", True) for b in backends]
     _check_settings(backends, uavs + list(quality_uavs or []))
     check_bench_size(len(backends), uavs, steps, repeat, quality_seeds, quality_uavs, quality_duration)
+    if events and steps < 5 * EVENT_WINDOW:
+        raise ConfigError(f"--events needs --steps >= {5 * EVENT_WINDOW}, got {steps}")
     scenarios = {n: load_scenario(examples / _SCENARIOS[n]) for n in sorted(set(uavs) | set(quality_uavs or []))}
     raw: dict[str, list[dict]] = {}
+    series: dict[str, dict] = {}
     width = max(map(len, backends), default=0)
     for r in range(repeat):
         for n in uavs:
             for b in backends:
-                rec = time_setting(scenarios[n], b, steps, seed)
+                rec = time_setting(scenarios[n], b, steps, seed, series=series.setdefault(f"{b}/{n}", {}))
+                series[f"{b}/{n}"].pop("result", None)
                 raw.setdefault(f"{b}/{n}", []).append(rec)
-                echo(f"  [{r + 1}/{repeat}] {b:{width}s} {n:2d} UAVs: median {rec['step_median_ms']:7.2f} ms, "
-                     f"p95 {rec['step_p95_ms']:7.2f} ms, call cpu {rec['step_cpu_median_ms']:7.3f} ms, "
-                     f"loop cpu {rec['cpu_per_step_ms']:7.2f} ms/step, "
-                     f"{rec['iterations_median']:.0f} it, {rec['failures']} failures")
+                echo(f"  [{r + 1}/{repeat}] {b:{width}s} {n:3d} UAVs: median {rec['step_median_ms']:7.3f} ms, "
+                     f"p99 {rec['step_p99_ms']:7.3f} ms, max {rec['step_max_ms']:7.3f} ms (first "
+                     f"{rec['step_first_ms']:.3f}), call cpu {rec['step_cpu_median_ms']:7.3f} ms, "
+                     f"loop cpu {rec['cpu_per_step_ms']:7.3f} ms/step, "
+                     f"{rec['iterations_median']:.0f} it, {rec['failures']} failures, {rec['qp_cap_hits']} at the QP cap")
     summary = {key: {k: float(np.median([rc[k] for rc in recs])) for k in recs[0]} for key, recs in raw.items()}
+    pooled = {key: {"wall": step_statistics(np.concatenate(s_["wall"])),
+                    "cpu": step_statistics(np.concatenate(s_["cpu"])) if any(len(c) for c in s_["cpu"]) else None,
+                    "runs": len(s_["wall"]), "qp_cap_hits": int(sum(rc["qp_cap_hits"] for rc in raw[key])),
+                    "fallbacks": int(sum(rc["fallbacks"] for rc in raw[key]))}
+              for key, s_ in series.items()}
     result: dict[str, Any] = {"steps": steps, "repeat": repeat, "seed": seed, "backends": backends, "uavs": uavs,
-                              "median_over_repeats": summary, "runs": raw}
+                              "median_over_repeats": summary, "whole_runs": pooled, "runs": raw}
+    if events:
+        result["events"] = {}
+        for n in uavs:
+            for b in backends:
+                e = time_events(scenarios[n], b, steps, seed)
+                result["events"][f"{b}/{n}"] = e
+                worst = max(e["events"].values(), key=lambda v: v["window_max_over_median"])
+                echo(f"  events {b:{width}s} {n:3d} UAVs: median {e['whole_run']['median_ms']:.3f} ms; "
+                     + ", ".join(f"{name} {v['window_max_ms']:.3f} ms" for name, v in e["events"].items())
+                     + f" (worst {worst['window_max_over_median']:.1f} x median, wall time)")
     if optimality_dir is not None:
         result["optimality"] = {}
         for n in uavs:
@@ -345,6 +480,28 @@ def run_bench(backends: list[str], uavs: list[int], steps: int, repeat: int, exa
             result["quality"][str(n)] = q
     result["machine"] = _machine()
     return result
+
+
+def announce_compiles(backends: list[str], uavs: list[int], examples: Path, codegen: bool = False,
+                      echo=print) -> float:
+    """Say what the bench will compile (what the cache lacks) and roughly how long it takes; returns
+    the estimate (s). Nothing is compiled."""
+    from ..config.scenario import load_scenario
+    from .cache import announce, planned_builds
+
+    if codegen:
+        backends = [_with_option(b, "codegen", True) for b in backends]
+    builds: list[tuple[str, str]] = []
+    for n in uavs:
+        base = load_scenario(examples / _SCENARIOS[n])
+        for b in backends:
+            for item in planned_builds(setting_scenario(base, b)):
+                if item not in builds:
+                    builds.append(item)
+    if not builds:
+        echo("  nothing to compile: the compiled-code cache holds every library needed")
+        return 0.0
+    return announce(builds, echo)
 
 
 def _with_option(setting: str, key: str, value) -> str:
@@ -470,6 +627,31 @@ def _print_tables(result: dict) -> None:
         print(f"{b:{w}s} {n:>4s} {s['step_median_ms']:10.3f} {s['step_p95_ms']:9.3f} "
               f"{s.get('step_cpu_median_ms', float('nan')):9.3f} {s['cpu_per_step_ms']:9.3f} "
               f"{s['iterations_median']:5.0f} {s['failures']:5.0f} {s['objective_median']:11.4g} {s['run_wall_s']:7.2f}")
+    if result.get("whole_runs"):
+        print("\nworst case over whole runs (all repeats pooled, cold starts included), per controller call: "
+              "wall time, and CPU time (which leaves out waiting for a core on a shared machine)")
+        print(f"{'setting':{w}s} {'UAVs':>4s} {'clock':>5s} {'steps':>6s} {'median ms':>10s} {'p99 ms':>9s} "
+              f"{'max ms':>9s} {'p99/med':>8s} {'max/med':>8s} {'first ms':>9s} {'QP cap':>7s}")
+        for key, p in result["whole_runs"].items():
+            b, n = key.rsplit("/", 1)
+            for clock in ("wall", "cpu"):
+                v = p.get(clock)
+                if v:
+                    print(f"{b:{w}s} {n:>4s} {clock:>5s} {v['steps']:6d} {v['median_ms']:10.3f} {v['p99_ms']:9.3f} "
+                          f"{v['max_ms']:9.3f} {v['p99_over_median']:8.2f} {v['max_over_median']:8.2f} "
+                          f"{v['first_ms']:9.3f} {p['qp_cap_hits']:7d}")
+    if result.get("events"):
+        names = list(next(iter(result["events"].values()))["events"])
+        print(f"\nevents: longest controller call of the {EVENT_WINDOW} steps from each event, ms (x the run's median)")
+        print(f"{'setting':{w}s} {'UAVs':>4s} {'clock':>5s} {'median ms':>10s} " + " ".join(f"{nm:>19s}" for nm in names))
+        for key, e in result["events"].items():
+            b, n = key.rsplit("/", 1)
+            for clock, label, whole in (("wall", "", e["whole_run"]), ("cpu", "cpu_", e.get("whole_run_cpu"))):
+                if not whole:
+                    continue
+                cells = " ".join(f"{v[label + 'window_max_ms']:10.3f} ({v[label + 'window_max_over_median']:5.1f}x)"
+                                 for v in e["events"].values())
+                print(f"{b:{w}s} {n:>4s} {clock:>5s} {whole['median_ms']:10.3f} {cells}")
     if result.get("optimality"):
         print(f"\n{'setting':{w}s} {'UAVs':>4s} {'warm %':>10s} {'warm min %':>11s} {'cold %':>10s}")
         for key, o in result["optimality"].items():
@@ -528,9 +710,14 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         raise UserError(f"--examples {examples}: not a directory")
     check_bench_size(len(backends), uavs, args.steps, args.repeat, args.quality_seeds, quality_uavs,
                      args.quality_duration)
+    _check_settings(backends, uavs + quality_uavs)
+    if args.events and args.steps < 5 * EVENT_WINDOW:
+        raise UserError(f"--events needs --steps >= {5 * EVENT_WINDOW}, got {args.steps}")
     print(f"uavtrack bench: {args.steps} steps, {args.repeat} repeat(s), settings {', '.join(backends)}, "
-          f"UAVs {', '.join(map(str, uavs))}")
+          f"UAVs {', '.join(map(str, uavs))}{', with events' if args.events else ''}")
+    announce_compiles(backends, sorted(set(uavs) | set(quality_uavs)), examples, codegen=args.codegen)
     result = run_bench(backends, uavs, args.steps, args.repeat, examples, seed=args.seed, codegen=args.codegen,
+                       events=args.events,
                        optimality_dir=Path(args.instances) if args.optimality else None,
                        quality_uavs=quality_uavs, quality_seeds=args.quality_seeds,
                        quality_duration=args.quality_duration,
@@ -553,10 +740,16 @@ def add_parser(subparsers) -> None:
                                           "backend setting and report the per-step controller time, iterations "
                                           "and failures; optionally the optimality on stored instances and the "
                                           "optimality-runtime front.")
-    p.add_argument("--backends", default="ipopt,sqpmethod,fatrop,rti",
-                   help="comma-separated settings name[:key=value...] (default: ipopt,sqpmethod,fatrop,rti)")
-    p.add_argument("--uavs", default="2,3,4,5", help="comma-separated team sizes (2,3,4,5,10,20; default: 2,3,4,5)")
-    p.add_argument("--steps", type=int, default=200, help="closed-loop steps per timing run (default: 200)")
+    p.add_argument("--backends", default=DEFAULT_BACKENDS,
+                   help=f"comma-separated settings name[:key=value...] (default: {DEFAULT_BACKENDS}, which compiles "
+                        "in seconds; ipopt, sqpmethod and fatrop compile their NLP on first use, for minutes)")
+    p.add_argument("--uavs", default=DEFAULT_UAVS,
+                   help=f"comma-separated team sizes ({','.join(map(str, _SCENARIOS))}; default: {DEFAULT_UAVS})")
+    p.add_argument("--steps", type=int, default=DEFAULT_STEPS,
+                   help=f"closed-loop steps per timing run (default: {DEFAULT_STEPS})")
+    p.add_argument("--events", action="store_true",
+                   help="also time the steps after a sensor dropout, an outlier, a target manoeuvre and the cold "
+                        f"start (needs --steps >= {5 * EVENT_WINDOW})")
     p.add_argument("--repeat", type=int, default=1, help="interleaved repetitions; medians are reported")
     p.add_argument("--seed", type=int, default=0, help="scenario seed of the timing runs (default: 0)")
     p.add_argument("--examples", default=str(examples_dir()), help="directory with the example scenarios")

@@ -92,3 +92,14 @@ def test_warm_compiles_what_the_first_run_would_and_then_nothing(cache, capsys):
     assert [e.tag for e in cc.cache_entries()] == ["loop"]
     assert main(["cache", "warm", scenario, "--controller", "cruise"]) == 0
     assert "everything is compiled already" in capsys.readouterr().out
+
+
+def test_bench_says_what_it_will_compile_before_it_starts(cache):
+    from uavtrack.sim.cli.bench import announce_compiles
+
+    lines: list[str] = []
+    total = announce_compiles(["rti", "cruise"], [2], EXAMPLES, echo=lines.append)
+    assert lines[0] == "  to compile: the RTI functions of a 2-UAV problem (about 10 s)", lines
+    assert lines[1].startswith("  to compile: the plant and filter step of a 2-UAV run")
+    assert "in all" in lines[-1] and total == pytest.approx(build_estimate("rti") + build_estimate("loop"))
+    assert not any(cache.glob("*.so")) if cache.exists() else True
