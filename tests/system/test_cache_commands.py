@@ -8,6 +8,7 @@ import casadi as ca
 import pytest
 
 from uavtrack.core import compile_cache as cc
+from uavtrack.sim.closed_loop import compiled_step
 from uavtrack.sim.cli.cache import build_estimate, planned_builds
 from uavtrack.sim.cli.main import main
 from tests.conftest import EXAMPLES
@@ -18,6 +19,7 @@ def cache(tmp_path, monkeypatch):
     monkeypatch.setenv(cc.CACHE_ENV, str(tmp_path / "cache"))
     monkeypatch.setenv("UAVTRACK_CODEGEN", "1")         # the suite runs uncompiled by default
     monkeypatch.setattr(cc, "_loaded", {})
+    monkeypatch.setattr(compiled_step, "_built", {})     # the closed loop's per-process memo
     if cc.find_compiler() is None:
         pytest.skip("no C compiler")
     return tmp_path / "cache" / "codegen"
