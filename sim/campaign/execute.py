@@ -67,8 +67,18 @@ def execute_run(scenario_dict: dict[str, Any], controller: str, seed: int, durat
     from ..closed_loop.runner import build_controller
     from ..closed_loop.runner import run_closed_loop
     from ..closed_loop.watch import RunAborted
+    from ..config.model_scenario import is_model_scenario, model_scenario_from_dict
 
     t0 = time.perf_counter()
+    if is_model_scenario(scenario_dict):     # a team of the user's own models
+        from ..closed_loop.model_loop import build_model_controller, run_model_loop
+
+        models = model_scenario_from_dict(scenario_dict).replace(controller=controller, duration=float(duration))
+        result = run_model_loop(models, build_model_controller(models), seed=seed, duration=duration)
+        result.meta["campaign"] = {"config_hash": config_hash}
+        result.meta["campaign"]["wall_time_s"] = time.perf_counter() - t0
+        result.meta["campaign"]["worker"] = _worker_address()
+        return result.arrays, result.meta
     scenario = Scenario.from_dict(scenario_dict).replace(controller=controller, duration=float(duration))
     ctrl = build_controller(scenario)
     try:
@@ -383,7 +393,7 @@ def _execute(plan: CampaignPlan, out: Path, todo: list[RunTask], client: Any,
                 outcome.failed.append((task, _failure_text(fut)))
             else:
                 arrays, meta = fut.result()
-                result = RunResult(arrays=arrays, meta=meta)
+                result = result_class(meta)(arrays=arrays, meta=meta)
                 try:
                     with deferred_interrupts():   # saved and counted, or neither: the manifest stays if it is
                         result.save(out / task.relative_dir, force=True)
@@ -393,7 +403,7 @@ def _execute(plan: CampaignPlan, out: Path, todo: list[RunTask], client: Any,
                 except ResultsError as err:   # e.g. a foreign file in that run's directory
                     outcome.failed.append((task, str(err)))
                 else:
-                    futile = futile_run_problem(result.meta.get("summary") or {"steps": 0})
+                    futile = run_futility(result)
                     if result.aborted:
                         outcome.failed.append((task, f"aborted {result.aborted}"))
                     elif futile:                  # saved, but no planned command was flown
@@ -407,6 +417,25 @@ def _execute(plan: CampaignPlan, out: Path, todo: list[RunTask], client: Any,
         bar.close()
         for fut in futures:
             fut.release()
+
+
+def result_class(meta: dict[str, Any]) -> type[RunResult]:
+    """:class:`RunResult`, or :class:`~uavtrack.sim.results.model_result.ModelRunResult` for a run of
+    user models (``meta["run_kind"]``)."""
+    from ..results.model_result import MODEL_RUN_KIND, ModelRunResult
+
+    return ModelRunResult if meta.get("run_kind") == MODEL_RUN_KIND else RunResult
+
+
+def run_futility(result: RunResult) -> str | None:
+    """Why a finished run flew no planned command (every solve failed, or every command was a
+    fallback), or None; for runs of the paper's models and of user models alike."""
+    summary = result.meta.get("summary")
+    if summary is None:           # a run of user models keeps its record in its arrays
+        s = result.summary()
+        summary = {"steps": s["steps"], "solver": {"failures": s["solver_failures"], "fallbacks": s["fallbacks"],
+                                                   "status_counts": {}}}
+    return futile_run_problem(summary)
 
 
 def _failure_text(fut: Any) -> str:

@@ -50,11 +50,28 @@ class RunSummary:
     def of(cls, controller: str, seed: int, result: RunResult) -> "RunSummary":
         s = result.summary()
         wall = result.meta.get("campaign", {}).get("wall_time_s")
+        if "position_error_m" not in s:     # a run of user models: its summary's flat keys
+            return cls(controller=controller, seed=seed, steps=s["steps"], mean_position_error=s["mean_position_error_m"],
+                       final_position_error=s["final_position_error_m"], final_entropy=s["entropy_final"],
+                       solver_failures=s["solver_failures"], fallbacks=s["fallbacks"],
+                       wall_time=float(wall) if wall is not None else None)
         return cls(controller=controller, seed=seed, steps=s["steps"],
                    mean_position_error=s["position_error_m"]["mean"],
                    final_position_error=s["position_error_m"]["final"],
                    final_entropy=s["entropy_nats"]["final"], solver_failures=s["solver"]["failures"],
                    fallbacks=s["solver"]["fallbacks"], wall_time=float(wall) if wall is not None else None)
+
+
+def load_any_run(directory: Path) -> RunResult:
+    """A run directory as a :class:`RunResult`, or as a ``ModelRunResult`` if it holds a run of user models."""
+    from ..results.model_result import ModelRunResult
+
+    try:
+        return RunResult.load(directory)
+    except ResultsError as err:
+        if "ModelRunResult" not in str(err):
+            raise
+    return ModelRunResult.load(directory)
 
 
 def load_verified_run(directory: str | Path, task: RunTask, steps: int) -> RunResult:
@@ -64,7 +81,7 @@ def load_verified_run(directory: str | Path, task: RunTask, steps: int) -> RunRe
     another seed, configuration or duration.
     """
     d = Path(directory)
-    result = RunResult.load(d)
+    result = load_any_run(d)
     if result.aborted:
         raise ResultsError(f"{d}: was aborted ({result.aborted})")
     if "solve_time" not in result:

@@ -48,9 +48,11 @@ def _hashed_scenario(scenario_dict: dict[str, Any]) -> dict[str, Any]:
     return d
 
 
-def run_scenario_dict(scenario: Scenario, controller: str, duration: float) -> dict[str, Any]:
-    """The scenario dict one run of ``controller`` executes: controller and duration set."""
-    return scenario.replace(controller=controller, duration=float(duration)).to_dict("flown")
+def run_scenario_dict(scenario, controller: str, duration: float) -> dict[str, Any]:
+    """The scenario dict one run of ``controller`` executes: controller and duration set (a
+    :class:`Scenario` resolved as flown; a model scenario with every model written out)."""
+    flown = scenario.replace(controller=controller, duration=float(duration))
+    return flown.to_dict("flown") if isinstance(flown, Scenario) else flown.to_dict()
 
 
 def config_hash_of_dict(run_scenario: dict[str, Any]) -> str:
@@ -92,11 +94,12 @@ class RunTask:
 class CampaignPlan:
     """Scenario, controllers, seeds and duration of a campaign.
 
-    ``scenario`` is the user's scenario (its own controller and duration are
-    overridden per run); ``duration`` is the simulated time of every run (s).
+    ``scenario`` is the user's scenario, a :class:`Scenario` or a
+    :class:`~uavtrack.sim.config.model_scenario.ModelScenario` (its own controller and duration
+    are overridden per run); ``duration`` is the simulated time of every run (s).
     """
 
-    scenario: Scenario
+    scenario: Any
     controllers: tuple[str, ...]
     seeds: tuple[int, ...]
     duration: float
@@ -163,13 +166,14 @@ def scenario_hash(scenario_dict: dict[str, Any]) -> str:
     return hashlib.sha256(canonical_json(d).encode()).hexdigest()
 
 
-def plan_campaign(scenario: Scenario, runs: int, controllers: list[str] | tuple[str, ...] | None = None,
+def plan_campaign(scenario, runs: int, controllers: list[str] | tuple[str, ...] | None = None,
                   duration: float | None = None, first_seed: int | None = None) -> CampaignPlan:
     """Check the request and build the plan.
 
     Parameters
     ----------
-    scenario : the experiment; its seed is the default first seed.
+    scenario : the experiment (a :class:`Scenario` or a model scenario); its seed is the default
+        first seed.
     runs : seeded runs per controller (>= 1); seeds ``first_seed .. first_seed + runs - 1``.
     controllers : controller names (default: the scenario's); duplicates are dropped.
     duration : simulated time of every run in s (default: the scenario's).

@@ -40,7 +40,7 @@ def run(args: argparse.Namespace) -> int:
     from ...core.interrupts import Interrupted
     from .main import UserError, check_duration, check_out_option
     from ..config.examples import resolve_scenario
-    from ..config.scenario import load_scenario
+    from ..config.scenario import load_any_scenario
     from ...core.progress import plural
 
     if args.workers is not None and args.workers < 1:
@@ -54,7 +54,7 @@ def run(args: argparse.Namespace) -> int:
     check_out_option(args.out)
     if args.dashboard and args.scheduler:
         raise UserError("--dashboard: an existing scheduler serves its own dashboard; start it with one instead")
-    scenario = load_scenario(resolve_scenario(args.scenario))
+    scenario = load_any_scenario(resolve_scenario(args.scenario))
     check_duration(scenario, args.duration)
     plan = plan_campaign(scenario, args.runs, args.controllers, args.duration, args.first_seed)
     out = Path(args.out)
