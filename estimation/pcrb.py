@@ -203,6 +203,10 @@ def pcrb_recursion(measurement_info: np.ndarray, target_model: TargetModel,
     F, Q = target_model.F, target_model.Q
     J = np.empty_like(I)
     batch = I.shape[:-3]
+    if not batch and I.shape[0] > _CHUNK:
+        Jc = _compiled_recursion(I, F, Q, symmetrize(spd_inverse(P0) + I[0]))
+        if Jc is not None:
+            return Jc
     if not batch:     # one run: 4x4 LAPACK calls without the stacked-array machinery (same formulas)
         FT = np.ascontiguousarray(F.T)
         Jk = symmetrize(spd_inverse(P0) + I[0])
@@ -220,6 +224,80 @@ def pcrb_recursion(measurement_info: np.ndarray, target_model: TargetModel,
         Jk = symmetrize(_spd_inverse_batched(P_pred) + I[..., k, :, :])
         J[..., k, :, :] = Jk
     return J
+
+
+_CHUNK = 500    # steps per call of the compiled recursion
+_buffered: dict[int, tuple] = {}
+
+
+def _spd_inverse_sx(A):
+    """Inverse of a symmetric positive-definite 4x4 CasADi matrix through its Cholesky factor
+    (NaN where A is not positive definite): the same arithmetic as the LAPACK path's potrf/potrs."""
+    import casadi as ca
+
+    n = A.shape[0]
+    L = [[None] * n for _ in range(n)]
+    for j in range(n):
+        d = A[j, j] - sum((L[j][k] * L[j][k] for k in range(j)), ca.SX(0))
+        L[j][j] = ca.sqrt(d)
+        for i in range(j + 1, n):
+            L[i][j] = (A[i, j] - sum((L[i][k] * L[j][k] for k in range(j)), ca.SX(0))) / L[j][j]
+    Linv = [[ca.SX(0)] * n for _ in range(n)]                   # forward substitution: L Linv = I
+    for c in range(n):
+        for i in range(c, n):
+            rhs = (1.0 if i == c else 0.0) - sum((L[i][k] * Linv[k][c] for k in range(c, i)), ca.SX(0))
+            Linv[i][c] = rhs / L[i][i]
+    M = ca.SX(n, n)
+    for i in range(n):
+        for j in range(n):
+            M[i, j] = sum((Linv[k][i] * Linv[k][j] for k in range(max(i, j), n)), ca.SX(0))
+    return M
+
+
+def _recursion_functions(F: np.ndarray, Q: np.ndarray):
+    import casadi as ca
+
+    J, I = ca.SX.sym("J", 4, 4), ca.SX.sym("I", 4, 4)
+    Fm, Qm = ca.DM(F), ca.DM(Q)
+    P_pred = ca.mtimes([Fm, _spd_inverse_sx(J), Fm.T]) + Qm                      # eq. (7) at the truth
+    Jn = _spd_inverse_sx(0.5 * (P_pred + P_pred.T)) + I
+    Jn = 0.5 * (Jn + Jn.T)
+    step = ca.Function("pcrb_step", [J, I], [Jn])
+    return [step.mapaccum("pcrb_chunk", _CHUNK, [0], [0])]      # J carried; I: (4, 4 CHUNK), one block a step
+
+
+def _compiled_recursion(I: np.ndarray, F: np.ndarray, Q: np.ndarray, J0: np.ndarray) -> np.ndarray | None:
+    """The one-run recursion of :func:`pcrb_recursion` from ``J0`` in compiled chunks of :data:`_CHUNK`
+    steps (about 1 us per step instead of 100); None if it gives a non-finite matrix (a factorization
+    that failed), for the LAPACK path with its fallback to take over."""
+    from ..core.compile_cache import BufferedCall, cached_functions, codegen_default
+
+    fns, _ = cached_functions("pcrb", {"chunk": _CHUNK, "F": F.tolist(), "Q": Q.tolist()}, ["pcrb_chunk"],
+                              lambda: _recursion_functions(F, Q), compile=codegen_default(),
+                              what="the PCRB recursion", sources=("estimation/pcrb.py",))
+    call = _buffered.get(id(fns["pcrb_chunk"]))
+    if call is None:
+        f = fns["pcrb_chunk"]
+        bufs = [np.zeros((4, 4), order="F"), np.zeros((4, 4 * _CHUNK), order="F")]
+        call = _buffered[id(f)] = (BufferedCall(f, bufs, [np.zeros((4, 4 * _CHUNK), order="F")]), f)
+    call = call[0]
+    Jb, Ib = call.inputs
+    res = call.outputs[0]
+    K1 = I.shape[0]
+    out = np.empty_like(I)
+    out[0] = J0
+    Jb[:] = J0
+    Ib3 = Ib.reshape(4, 4, _CHUNK, order="F")              # Ib3[r, c, j] = I_j[r, c] (views of the buffers)
+    res3 = res.reshape(4, 4, _CHUNK, order="F")
+    for start in range(1, K1, _CHUNK):
+        m = min(_CHUNK, K1 - start)
+        Ib3[:, :, :m] = I[start:start + m].transpose(1, 2, 0)
+        if m < _CHUNK:
+            Ib3[:, :, m:] = 0.0
+        call()
+        out[start:start + m] = res3[:, :, :m].transpose(2, 0, 1)
+        Jb[:] = out[start + m - 1]
+    return out if np.isfinite(out).all() else None
 
 
 def position_sigma(information: np.ndarray) -> np.ndarray:

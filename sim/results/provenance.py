@@ -120,14 +120,20 @@ def _installed_version() -> str:
 
 
 def library_versions(names: tuple[str, ...] = LIBRARIES) -> dict[str, str | None]:
-    """Installed version of each distribution in ``names`` (None where one is not installed)."""
-    out: dict[str, str | None] = {}
+    """Installed version of each distribution in ``names`` (None where one is not installed); read
+    once per process (about 10 ms for the default list, which every run's meta holds)."""
+    return dict(_library_versions(tuple(names)))
+
+
+@functools.lru_cache(maxsize=8)
+def _library_versions(names: tuple[str, ...]) -> tuple[tuple[str, str | None], ...]:
+    out: list[tuple[str, str | None]] = []
     for name in names:
         try:
-            out[name] = metadata.version(name)
+            out.append((name, metadata.version(name)))
         except metadata.PackageNotFoundError:
-            out[name] = None
-    return out
+            out.append((name, None))
+    return tuple(out)
 
 
 @functools.lru_cache(maxsize=1)

@@ -264,3 +264,35 @@ def test_rmse_is_at_least_the_bound_within_sampling_error_fast():
 def test_rmse_is_at_least_the_bound_over_20_seeds_of_300_s():
     scenario, runs = cruise_campaign(20, 300.0)
     _assert_rmse_at_least_the_bound(scenario, runs, checkpoint_s=25.0)
+
+
+@pytest.mark.parametrize("codegen", ["0", "1"])
+def test_the_chunked_recursion_of_a_long_run_equals_the_lapack_one(monkeypatch, tmp_path, codegen):
+    """Runs longer than one chunk take the compiled recursion (VM or C); it agrees with the 4x4 LAPACK
+    loop to round-off, also for a length that is not a multiple of the chunk, and hands a factorization
+    that fails (a matrix that is not positive definite) to the LAPACK path and its fallback."""
+    import uavtrack.estimation.pcrb as P
+    from uavtrack.core import compile_cache as cc
+
+    monkeypatch.setenv("UAVTRACK_CODEGEN", codegen)
+    monkeypatch.setenv(cc.CACHE_ENV, str(tmp_path))
+    if codegen == "1" and cc.find_compiler() is None:
+        pytest.skip("no C compiler")
+    rng = np.random.default_rng(7)
+    model = TargetModel(Ts=0.5, q=0.01)
+    K1 = P._CHUNK * 2 + 137
+    A = rng.normal(size=(K1, 2, 4))
+    I = np.einsum("kai,kaj->kij", A, A) * np.where(rng.random(K1) < 0.2, 0.0, 1.0)[:, None, None]  # gaps
+    P0 = np.diag([100.0, 50.0, 100.0, 50.0])
+    got = P.pcrb_recursion(I, model, P0)
+    monkeypatch.setattr(P, "_CHUNK", 10 ** 9)                    # the LAPACK loop
+    want = P.pcrb_recursion(I, model, P0)
+    np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-12 * np.max(np.abs(want)))
+    assert not np.array_equal(got[1:], np.broadcast_to(got[1], got[1:].shape))
+    monkeypatch.undo()
+    monkeypatch.setenv("UAVTRACK_CODEGEN", codegen)
+    monkeypatch.setenv(cc.CACHE_ENV, str(tmp_path))
+    bad = I.copy()
+    bad[P._CHUNK + 5] = -1e6 * np.eye(4)                          # J loses positive definiteness there
+    assert P._compiled_recursion(bad, model.F, model.Q, P.symmetrize(P.spd_inverse(P0) + bad[0])) is None
+    assert np.isfinite(P.pcrb_recursion(bad, model, P0)).all()
