@@ -266,15 +266,24 @@ def _recursion_functions(F: np.ndarray, Q: np.ndarray):
     return [step.mapaccum("pcrb_chunk", _CHUNK, [0], [0])]      # J carried; I: (4, 4 CHUNK), one block a step
 
 
+def recursion_functions(F: np.ndarray, Q: np.ndarray) -> dict:
+    """The compiled chunk of the one-run recursion for the target model ``F, Q`` (eq. 5), from the
+    compiled-code cache (built on first use; uncompiled with ``UAVTRACK_CODEGEN=0``)."""
+    from ..core.compile_cache import cached_functions, codegen_default
+
+    fns, _ = cached_functions("pcrb", {"chunk": _CHUNK, "F": np.asarray(F).tolist(), "Q": np.asarray(Q).tolist()},
+                              ["pcrb_chunk"], lambda: _recursion_functions(F, Q), compile=codegen_default(),
+                              what="the PCRB recursion", sources=("estimation/pcrb.py",))
+    return fns
+
+
 def _compiled_recursion(I: np.ndarray, F: np.ndarray, Q: np.ndarray, J0: np.ndarray) -> np.ndarray | None:
     """The one-run recursion of :func:`pcrb_recursion` from ``J0`` in compiled chunks of :data:`_CHUNK`
     steps (about 1 us per step instead of 100); None if it gives a non-finite matrix (a factorization
     that failed), for the LAPACK path with its fallback to take over."""
-    from ..core.compile_cache import BufferedCall, cached_functions, codegen_default
+    from ..core.compile_cache import BufferedCall
 
-    fns, _ = cached_functions("pcrb", {"chunk": _CHUNK, "F": F.tolist(), "Q": Q.tolist()}, ["pcrb_chunk"],
-                              lambda: _recursion_functions(F, Q), compile=codegen_default(),
-                              what="the PCRB recursion", sources=("estimation/pcrb.py",))
+    fns = recursion_functions(F, Q)
     call = _buffered.get(id(fns["pcrb_chunk"]))
     if call is None:
         f = fns["pcrb_chunk"]

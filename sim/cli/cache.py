@@ -2,8 +2,8 @@
 
 * ``info``: the cache directory and every library in it: what it is, its size, when it was built,
   how long the build took, and whether it would load (``ok``) or why not;
-* ``warm [SCENARIO ...]``: build the controller and the closed loop's compiled step of each
-  scenario (default: ``two_uavs`` with its controller, ``rti``), so that the first run does not
+* ``warm [SCENARIO ...]``: build the controller, the closed loop's compiled step and the PCRB
+  recursion of each scenario (default: ``two_uavs`` with its controller, ``rti``), so that the first run does not
   wait for the compiler; it says first what it will compile and roughly how long that takes;
 * ``clear``: remove the libraries the cache wrote, with their records and lock files, and say what
   it left (files it cannot tell it wrote: they are never deleted).
@@ -21,7 +21,7 @@ import time
 # of each kind compiled with the cache's flags. Measured with `uavtrack cache warm` on a cold cache
 # of the 2-core development machine (docs/nmpc.md, "First use"); a cache that holds libraries of the
 # kind estimates from their recorded build times instead.
-_FIRST_BUILD_S = {"rti": 10.0, "loop": 3.0, "rollout": 5.0, "ipopt": 120.0, "fatrop": 120.0, "sqpmethod": 120.0}
+_FIRST_BUILD_S = {"rti": 10.0, "loop": 3.0, "pcrb": 2.0, "rollout": 5.0, "ipopt": 120.0, "fatrop": 120.0, "sqpmethod": 120.0}
 _UNKNOWN_BUILD_S = 60.0
 
 
@@ -40,12 +40,15 @@ def build_estimate(tag: str) -> float:
 def planned_builds(scenario) -> list[tuple[str, str]]:
     """``(tag, what)`` of every library flying ``scenario`` would compile (nothing is compiled)."""
     from ...core.compile_cache import WouldCompile, planning
+    from ...estimation.pcrb import recursion_functions
     from ..closed_loop import compiled_step
     from ..closed_loop.runner import build_controller
 
     found: list[tuple[str, str]] = []
+    planar = scenario.three_d is None
     for step in (lambda: build_controller(scenario),
-                 lambda: compiled_step.step_functions(scenario) if compiled_step.applies(scenario) else None):
+                 lambda: compiled_step.step_functions(scenario) if compiled_step.applies(scenario) else None,
+                 lambda: recursion_functions(scenario.target_model.F, scenario.target_model.Q) if planar else None):
         with planning() as planned:
             try:
                 step()
@@ -98,6 +101,7 @@ def _cmd_info(args: argparse.Namespace) -> int:
 
 
 def _cmd_warm(args: argparse.Namespace) -> int:
+    from ...estimation.pcrb import recursion_functions
     from ..closed_loop import compiled_step
     from ..closed_loop.runner import build_controller
     from ..config.examples import resolve_scenario
@@ -123,6 +127,8 @@ def _cmd_warm(args: argparse.Namespace) -> int:
         build_controller(sc)
         if compiled_step.applies(sc):
             compiled_step.step_functions(sc)
+        if sc.three_d is None:
+            recursion_functions(sc.target_model.F, sc.target_model.Q)
         print(f"  compiled in {time.perf_counter() - t0:.1f} s")
     return 0
 

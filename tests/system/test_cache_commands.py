@@ -8,6 +8,7 @@ import casadi as ca
 import pytest
 
 from uavtrack.core import compile_cache as cc
+from uavtrack.estimation import pcrb
 from uavtrack.sim.closed_loop import compiled_step
 from uavtrack.sim.cli.cache import build_estimate, planned_builds
 from uavtrack.sim.cli.main import main
@@ -20,6 +21,7 @@ def cache(tmp_path, monkeypatch):
     monkeypatch.setenv("UAVTRACK_CODEGEN", "1")         # the suite runs uncompiled by default
     monkeypatch.setattr(cc, "_loaded", {})
     monkeypatch.setattr(compiled_step, "_built", {})     # the closed loop's per-process memo
+    monkeypatch.setattr(pcrb, "_buffered", {})
     if cc.find_compiler() is None:
         pytest.skip("no C compiler")
     return tmp_path / "cache" / "codegen"
@@ -81,7 +83,7 @@ def test_clear_removes_what_the_cache_wrote_and_nothing_else(cache, tmp_path, ca
 
 def test_planning_names_what_a_run_compiles_and_compiles_nothing(cache, two_uavs):
     builds = planned_builds(two_uavs)
-    assert [tag for tag, _ in builds] == ["rti", "loop"], builds
+    assert [tag for tag, _ in builds] == ["rti", "loop", "pcrb"], builds
     assert "2-UAV" in builds[0][1]
     assert not cache.exists() or not any(cache.glob("*.so"))
 
@@ -90,8 +92,8 @@ def test_warm_compiles_what_the_first_run_would_and_then_nothing(cache, capsys):
     scenario = str(EXAMPLES / "two_uavs.toml")
     assert main(["cache", "warm", scenario, "--controller", "cruise"]) == 0
     out = capsys.readouterr().out
-    assert "1 library to compile" in out and "to compile: the plant and filter step of a 2-UAV run" in out
-    assert [e.tag for e in cc.cache_entries()] == ["loop"]
+    assert "2 libraries to compile" in out and "to compile: the plant and filter step of a 2-UAV run" in out
+    assert sorted(e.tag for e in cc.cache_entries()) == ["loop", "pcrb"]
     assert main(["cache", "warm", scenario, "--controller", "cruise"]) == 0
     assert "everything is compiled already" in capsys.readouterr().out
 
@@ -103,5 +105,7 @@ def test_bench_says_what_it_will_compile_before_it_starts(cache):
     total = announce_compiles(["rti", "cruise"], [2], EXAMPLES, echo=lines.append)
     assert lines[0] == "  to compile: the RTI functions of a 2-UAV problem (about 10 s)", lines
     assert lines[1].startswith("  to compile: the plant and filter step of a 2-UAV run")
-    assert "in all" in lines[-1] and total == pytest.approx(build_estimate("rti") + build_estimate("loop"))
+    assert lines[2] == "  to compile: the PCRB recursion (about 2 s)"
+    assert "in all" in lines[-1] and total == pytest.approx(build_estimate("rti") + build_estimate("loop")
+                                                            + build_estimate("pcrb"))
     assert not any(cache.glob("*.so")) if cache.exists() else True
