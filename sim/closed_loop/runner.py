@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -25,10 +25,11 @@ from ...estimation.eif import ExtendedInformationFilter, InformationEstimate
 from ...estimation.innovations import MeasurementStatus
 from ...ocp.protocol import ControlStats, Controller
 from .flight import FLIGHTS, PlanarFlight, flight_for
+from .plant import Plant
 from .watch import PlantWatch, RunAborted, truncate_arrays
 from ..results.provenance import environment_info, invocation_info
 from ..results.run_result import RunResult
-from ..results.summary import run_summary
+from ..results.summary import qp_cap_hits, run_summary
 from ..config.limits import seed_problem
 from ..config.model_scenario import ModelScenario
 from ..config.scenario import Scenario, load_any_scenario
@@ -90,7 +91,8 @@ def make_filter(scenario: Scenario) -> ExtendedInformationFilter:
 @interruptible
 def run_closed_loop(scenario: Scenario, controller: Controller, *, seed: int | None = None,
                     duration: float | None = None, progress: bool | None = None,
-                    extra_meta: dict[str, Any] | None = None, compiled_step: bool = True) -> RunResult:
+                    extra_meta: dict[str, Any] | None = None, compiled_step: bool = True,
+                    disturb: Callable[[int, Plant], None] | None = None) -> RunResult:
     """Fly ``controller`` on ``scenario`` for ``duration`` s (default: the scenario's).
 
     ``progress``: show a progress bar (None: only if stderr is a terminal and
@@ -100,6 +102,9 @@ def run_closed_loop(scenario: Scenario, controller: Controller, *, seed: int | N
     ``compiled_step``: evaluate the plant and the filter as compiled functions, one call each per
     step, where the scenario allows it (:mod:`~uavtrack.sim.closed_loop.compiled_step`: planar runs
     with the sensors of eq. (6)); False: the numpy plant and filter. The two agree to round-off.
+
+    ``disturb(k, plant)``: called after the plant has moved in step k, before it measures; it may
+    change ``plant.target_state`` (``uavtrack bench --events`` turns the target with it).
 
     SIGINT and SIGTERM stop the run (:class:`~uavtrack.core.interrupts.Interrupted`, nothing is
     returned), also when the controller swallowed the signal. A non-finite or absurd plant or
@@ -162,6 +167,8 @@ def run_closed_loop(scenario: Scenario, controller: Controller, *, seed: int | N
                                      objective=math.nan, extra=stats.extra)
                 command = flight.fallback_command()
             flight.apply(arr, k, command)
+            if disturb is not None:
+                disturb(k, plant)
             if not watch.plant_ok(plant.uav_state, plant.target_state):
                 aborted = (k, watch.plant_problem(k + 1, plant.uav_state, plant.target_state))
                 break
@@ -220,6 +227,7 @@ def run_closed_loop(scenario: Scenario, controller: Controller, *, seed: int | N
         "measurement_counts": {s.name.lower(): int(np.sum(st == s.value)) for s in MeasurementStatus},
         "solver_failures": int(np.sum(~arr["solver_success"])),
         "fallbacks": int(np.sum(arr["fallback"])),
+        "qp_cap_hits": qp_cap_hits(arr["solver_status"]),
         "consistency": {"lost_at_s": None if lost.lost_at is None else lost.lost_at * Ts,
                         "on_divergence": scenario.filter.on_divergence},
         "loop_step": flight.loop_step(),

@@ -105,6 +105,13 @@ def toolkit_version() -> dict[str, Any]:
     return {"version": _version.version, "git_commit": commit, "git_dirty": getattr(_version, "dirty", None)}
 
 
+def toolkit_version_text() -> str:
+    """``uavtrack 0.1.1.dev88+g47c655b38 (commit 47c655b38a2e..., Python 3.11.7)``: what ``--version`` prints."""
+    v = toolkit_version()
+    commit = f"commit {v['git_commit']}{' with local changes' if v['git_dirty'] else ''}, " if v["git_commit"] else ""
+    return f"uavtrack {v['version']} ({commit}Python {platform.python_version()})"
+
+
 def _installed_version() -> str:
     try:
         return metadata.version("uavtrack")
@@ -113,14 +120,20 @@ def _installed_version() -> str:
 
 
 def library_versions(names: tuple[str, ...] = LIBRARIES) -> dict[str, str | None]:
-    """Installed version of each distribution in ``names`` (None where one is not installed)."""
-    out: dict[str, str | None] = {}
+    """Installed version of each distribution in ``names`` (None where one is not installed); read
+    once per process (about 10 ms for the default list, which every run's meta holds)."""
+    return dict(_library_versions(tuple(names)))
+
+
+@functools.lru_cache(maxsize=8)
+def _library_versions(names: tuple[str, ...]) -> tuple[tuple[str, str | None], ...]:
+    out: list[tuple[str, str | None]] = []
     for name in names:
         try:
-            out[name] = metadata.version(name)
+            out.append((name, metadata.version(name)))
         except metadata.PackageNotFoundError:
-            out[name] = None
-    return out
+            out.append((name, None))
+    return tuple(out)
 
 
 @functools.lru_cache(maxsize=1)
