@@ -18,6 +18,7 @@ import numpy as np
 
 from ...core.budget import SizeEstimate, Work
 from ...core.errors import ConfigError, UavtrackError
+from ..config.model_scenario import ModelScenario
 from ..config.scenario import Scenario
 
 CAMPAIGN_FILE = "campaign.json"
@@ -166,7 +167,8 @@ def scenario_hash(scenario_dict: dict[str, Any]) -> str:
     return hashlib.sha256(canonical_json(d).encode()).hexdigest()
 
 
-def plan_campaign(scenario, runs: int, controllers: list[str] | tuple[str, ...] | None = None,
+def plan_campaign(scenario: Scenario | ModelScenario, runs: int,
+                  controllers: list[str] | tuple[str, ...] | None = None,
                   duration: float | None = None, first_seed: int | None = None) -> CampaignPlan:
     """Check the request and build the plan.
 

@@ -95,9 +95,9 @@ def test_mc_flies_user_models_on_two_workers_and_resumes(tmp_path, capsys):
     path = tmp_path / "models.toml"
     path.write_text(_TOML)
     out = tmp_path / "campaign"
-    assert main(["mc", str(path), "--runs", "1", "--controller", "lvfg", "--out", str(out)]) == 2
+    assert main(["mc", str(path), "--runs", "1", "--controller", "deadline", "--out", str(out)]) == 2
     err = capsys.readouterr().err
-    assert "lvfg" in err and "cannot fly a scenario of its own models" in err and not out.exists()
+    assert "deadline" in err and "cannot fly a scenario of its own models" in err and not out.exists()
     assert main(["mc", str(path), "--runs", "2", "--controller", "rti", "--controller", "cruise", "--workers", "2",
                  "--out", str(out)]) == 0
     assert "ran 4 in" in capsys.readouterr().out

@@ -117,8 +117,11 @@ def test_other_damage_to_the_results_file_is_one_clear_line(run_copy, damage):
         path.write_bytes(b"")
     elif damage == "last_bytes":
         path.write_bytes(bytes(data[:-10]))
-    elif damage == "flipped_byte":
-        data[len(data) // 2] ^= 0xFF
+    elif damage == "flipped_byte":    # inside the stored bytes of the largest array (a flip in a local
+        import zipfile                   # header's copy of a size is harmless: zip reads the central one)
+        info = max(zipfile.ZipFile(path).infolist(), key=lambda i: i.compress_size)
+        start = info.header_offset + 30 + len(info.filename.encode()) + len(info.extra)
+        data[start + info.compress_size // 2] ^= 0xFF
         path.write_bytes(bytes(data))
     else:
         path.unlink()
