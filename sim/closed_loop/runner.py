@@ -28,6 +28,7 @@ from ...estimation.pcrb import pcrb_along_run
 from ...ocp.protocol import ControlStats, Controller
 from .plant import Plant
 from . import compiled_step as _compiled
+from . import onboard as _onboard
 from . import three_d as _3d
 from .watch import PlantWatch, RunAborted, truncate_arrays
 from ..results.provenance import environment_info, invocation_info
@@ -140,6 +141,7 @@ def run_closed_loop(scenario: Scenario, controller: Controller, *, seed: int | N
     elif compiled_step and _compiled.applies(scenario):
         functions = _compiled.step_functions(scenario)
         plant, fast = _compiled.CompiledPlant(scenario, seed, functions), _compiled.CompiledFilter(eif, functions)
+        controller, fast = _onboard.attach(scenario, controller, plant, fast)
     else:
         plant = Plant(scenario, seed)
     plans_altitude = three_d and getattr(controller, "plans_altitude", False)
@@ -288,6 +290,7 @@ def run_closed_loop(scenario: Scenario, controller: Controller, *, seed: int | N
         "environment": environment_info(),
         "invocation": invocation_info(),
     }
+    _onboard.record(meta, fast)
     if extra_meta:
         meta.update(extra_meta)
     if aborted is not None:

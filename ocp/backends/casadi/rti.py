@@ -41,6 +41,8 @@ Options (``[nmpc.options.rti]``):
     predicted next instance (:meth:`NMPCController.prepare`), and a feedback phase that only
     solves the prepared QP when the estimate arrives (default false; ``iterations = 1`` only).
 ``codegen`` : evaluate compiled C code, built once per problem structure (default true).
+``onboard`` : in the closed loop, run the filter update and this iteration as one compiled call
+    per sample (:mod:`ocp.backends.casadi.onboard`; default false: the Python path).
 ``verbose`` : show the QP solver's output.
 
 A QP that fails, or a non-finite linearization, returns ``success = False``
@@ -112,6 +114,8 @@ class RTIOptions(Settings):
     prepare: bool = Field(False, description="linearize around the shifted guess before the new estimate arrives")
     codegen: bool = Field(True, description="compile the QP data functions to C (cached per problem structure; "
                           "unset: true unless UAVTRACK_CODEGEN=0)")
+    onboard: bool = Field(False, description="closed loop: filter update and iteration in one compiled call per "
+                          "sample (qrqp, projected Hessian, one iteration, no preparation)")
     verbose: bool = Field(False, description="print the QP solver's output")
 
 
