@@ -170,10 +170,10 @@ class OnboardStep:
         if not np.array_equal(self._uav.reshape(self._n, 5)[:, :2], uav_positions):
             return self._reference_filter(est, measurements, uav_positions)
         t0 = time.perf_counter()
-        failed = self._main() != 0
+        failed = _call(self._main)
         if failed:
             self.qp_failures += 1
-            failed = self._fallback() != 0
+            failed = _call(self._fallback)
         elapsed = time.perf_counter() - t0
         x, y, Y, P, entropy, status, ok, u, mem_next, stats = self._out
         if failed or ok[0] != 1.0:
@@ -212,6 +212,14 @@ class OnboardStep:
 
     def describe(self) -> dict:
         return self.controller.describe()
+
+
+def _call(f: BufferedCall) -> bool:
+    """Evaluate; True if the step failed (compiled code returns a status, the virtual machine raises)."""
+    try:
+        return f() != 0
+    except RuntimeError:
+        return True
 
 
 def _stats(stats: np.ndarray, elapsed: float) -> ControlStats:

@@ -74,6 +74,10 @@ def unsupported(backend) -> str | None:
     It covers the ``rti`` backend with its default numerics: qrqp, the projected Hessian, one
     iteration per sample, no preparation phase, no time limit.
     """
+    limit = getattr(getattr(backend, "problem", None), "settings", None)
+    if limit is not None and limit.time_limit > 0:       # the backend then solves in a stoppable process
+        return (f"the onboard step runs without a time limit; this scenario sets nmpc.time_limit = "
+                f"{limit.time_limit:g} (allowed: 0)")
     if not isinstance(backend, RTIBackend):
         return f"the onboard step is written for the rti controller; got {getattr(backend, 'name', backend)!r}"
     o = backend.settings
@@ -86,8 +90,6 @@ def unsupported(backend) -> str | None:
         wrong.append(f"iterations = {o.iterations} (allowed: 1)")
     if o.prepare:
         wrong.append("prepare = true (allowed: false)")
-    if backend.problem.settings.time_limit > 0:
-        wrong.append(f"nmpc.time_limit = {backend.problem.settings.time_limit:g} (allowed: 0)")
     if wrong:
         return "the onboard step covers rti with its default numerics; this scenario sets " + ", ".join(wrong)
     return None
@@ -167,7 +169,7 @@ def _qp_solver(backend, n: int, m: int) -> ca.Function:
     o = backend.settings
     opts = _qp_defaults("qrqp", False, n, m)
     opts.update(dict(o.qpsol_options))
-    opts["error_on_fail"] = False
+    opts["error_on_fail"] = True         # a failed QP stops the step (non-zero status; an error on the VM)
     hsp = ca.diagcat(*[ca.Sparsity.dense(m, m)] * n)
     return ca.conic("onboard_qp", "qrqp", {"h": hsp, "a": ca.Sparsity(0, n * m)}, opts)
 
