@@ -132,7 +132,7 @@ def filter_parameters(scenario_eif) -> np.ndarray:
     return eif_step_parameters(scenario_eif.model, scenario_eif.sensors, scenario_eif.gate_probability)
 
 
-def onboard_functions(backend, sensors, gated: bool) -> list[ca.Function]:
+def onboard_functions(backend, sensors, gated: bool, prefix: str = "") -> list[ca.Function]:
     """``onboard_step`` and ``onboard_fallback``: ``(x, P, z, uav, mem, par, predict) -> (x_post,
     y_post, Y_post, P_post, entropy, status, filter_ok, u, mem_next, stats)``.
 
@@ -148,7 +148,8 @@ def onboard_functions(backend, sensors, gated: bool) -> list[ca.Function]:
     u_omega (rad/s)]`` per UAV, ``mem_next`` and ``stats`` (module docstring).
 
     ``backend``: a built :class:`RTIBackend` (its problem, options and normalization); ``sensors``
-    the filter's :class:`SensorModel` list; ``gated`` whether the filter's gate is on.
+    the filter's :class:`SensorModel` list; ``gated`` whether the filter's gate is on; ``prefix``
+    starts both functions' names (the symbols of their generated C).
     """
     why = unsupported(backend)
     if why:
@@ -160,8 +161,8 @@ def onboard_functions(backend, sensors, gated: bool) -> list[ca.Function]:
     eif = eif_step_function(sensors, gated, name="onboard_eif")
     n, N, m, nu = cm.n, cm.N, cm.m, cm.nu
     qp = _qp_solver(backend, n, m)
-    return [_step(cm, eif, qp, backend, sensors, with_qp=True, name="onboard_step"),
-            _step(cm, eif, qp, backend, sensors, with_qp=False, name="onboard_fallback")]
+    return [_step(cm, eif, qp, backend, sensors, with_qp=True, name=f"{prefix}onboard_step"),
+            _step(cm, eif, qp, backend, sensors, with_qp=False, name=f"{prefix}onboard_fallback")]
 
 
 def _qp_solver(backend, n: int, m: int) -> ca.Function:
