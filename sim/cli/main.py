@@ -27,7 +27,7 @@ from ..results.summary import futile_run_problem, summary_lines
 # Modules providing further sub-commands via ``add_parser(subparsers)``.
 _COMMAND_MODULES: tuple[str, ...] = ("uavtrack.sim.cli.plot", "uavtrack.sim.cli.animate", "uavtrack.sim.cli.export",
                                     "uavtrack.sim.cli.rerun", "uavtrack.sim.cli.mc", "uavtrack.sim.cli.report",
-                                    "uavtrack.sim.cli.bench")
+                                    "uavtrack.sim.cli.bench", "uavtrack.sim.cli.export_controller")
 
 
 log = logging.getLogger("uavtrack.cli")

@@ -41,21 +41,22 @@ FILES = ("uavtrack_onboard.c", "uavtrack_onboard.h", "uavtrack_controller.h", "u
          "replay.csv", "Makefile")
 
 
-def export_problem(scenario, controller) -> str | None:
-    """Why ``controller`` flying ``scenario`` cannot be exported as C, or None."""
+def export_problem(scenario, name: str, controller=None) -> str | None:
+    """Why the controller ``name`` flying ``scenario`` cannot be exported as C, or None; with the built
+    ``controller``, its options are checked too."""
     from ..config.scenario import Scenario
 
     if not isinstance(scenario, Scenario):
-        return ("a scenario of user-written models (vehicle, target and sensors plug-ins) cannot be exported: "
-                "only the planar models of the paper are written as C")
+        return ("a scenario of pluggable models ([vehicle], [target] or [sensor] model tables) cannot be "
+                "exported: only the paper's planar models, eq. (1)-(6), are written as C")
     if scenario.three_d is not None:
         return "a 3-D scenario cannot be exported: only planar runs are written as C"
     if not _compiled.applies(scenario):
         return "its sensors are not all the range/bearing sensors of eq. (6); a plug-in sensor has no C version"
-    if getattr(controller, "name", None) != "rti":
-        return (f"its controller {getattr(controller, 'name', '?')!r} cannot be generated as C; only rti can "
+    if name != "rti":
+        return (f"its controller {name!r} cannot be generated as C; only rti can "
                 "(set [controller] name = \"rti\" or pass --controller rti)")
-    return _onboard.unsupported(scenario, controller)
+    return None if controller is None else _onboard.unsupported(scenario, controller)
 
 
 def export_controller(scenario, controller, out: Path, *, steps: int = 200, seed: int | None = None) -> list[Path]:
@@ -65,7 +66,7 @@ def export_controller(scenario, controller, out: Path, *, steps: int = 200, seed
     ``seed``, default the scenario's). ConfigError, with nothing written, if the scenario or its
     controller cannot be exported, ``out`` exists, or there is no C compiler. Returns the files written.
     """
-    why = export_problem(scenario, controller)
+    why = export_problem(scenario, getattr(controller, "name", "?"), controller)
     if why:
         raise ConfigError(f"{scenario.name}: {why}")
     out = Path(out)
@@ -384,7 +385,7 @@ MAIN_C = r"""/* main.c: replay a recorded run through the exported controller (g
  *     ./replay replay.csv [out.csv [repeats]]
  *
  * Steps the controller through every sample time of replay.csv, writes its commands, estimate,
- * entropy and outcome per step to out.csv (if given), and prints on stderr the largest
+ * entropy, outcome and line-search step size per step to out.csv (if given), and prints on stderr the largest
  * difference from the recorded commands and estimates (relative to max(1, |recorded|)) and the
  * median and largest time per step over `repeats` replays (default 1). Exit status 0 if every
  * difference is at most 1e-9, 1 if not, 2 on a bad file.
@@ -473,7 +474,7 @@ int main(int argc, char **argv) {
         for (i = 0; i < 2 * N; ++i) fprintf(out, ",u%d", i);
         for (i = 0; i < 4; ++i) fprintf(out, ",mean%d", i);
         for (i = 0; i < 16; ++i) fprintf(out, ",cov%d", i);
-        fprintf(out, ",entropy,outcome\n");
+        fprintf(out, ",entropy,outcome,step_size\n");
     }
     times = malloc((size_t)(steps * repeats) * sizeof *times);
     if (!times) { fprintf(stderr, "out of memory\n"); return 2; }
@@ -499,7 +500,7 @@ int main(int argc, char **argv) {
                 for (i = 0; i < 2 * N; ++i) fprintf(out, ",%.17g", u[i]);
                 for (i = 0; i < 4; ++i) fprintf(out, ",%.17g", mean[i]);
                 for (i = 0; i < 16; ++i) fprintf(out, ",%.17g", cov[i]);
-                fprintf(out, ",%.17g,%d\n", uavtrack_get_entropy(&c), outcome);
+                fprintf(out, ",%.17g,%d,%.17g\n", uavtrack_get_entropy(&c), outcome, c.outcome_stats[3]);
             }
         }
     }
