@@ -67,8 +67,19 @@ def fly_both(scenario: Scenario, **kw):
     return on, ref
 
 
+def two_with_faults() -> dict:
+    """Two range-bearing UAVs close to the target, random dropouts, a sensor dropout and an
+    outlier; around t = 58 s one step finds no decrease (the guess is kept)."""
+    raw = close_range_raw(2, duration=100.0)
+    raw["fleet"]["dropout_probability"] = 0.1
+    raw["fault"] = [{"kind": "dropout", "uavs": [1], "start": 20.0, "end": 40.0},
+                    {"kind": "outlier", "uav": 1, "time": 50.0, "range_offset_sigma": 80.0,
+                     "bearing_offset_sigma": 40.0}]
+    return raw
+
+
 @pytest.mark.parametrize("raw, options", [
-    pytest.param(close_range_raw(2, duration=60.0), {}, id="two_range_bearing"),
+    pytest.param(two_with_faults(), {}, id="two_range_bearing_dropouts_outlier"),
     pytest.param(mixed_raw(duration=60.0), {}, id="three_kinds_dropouts_outlier_gated"),
     pytest.param(mixed_raw(duration=50.0, gating=False), {"line_search": False}, id="no_gate_no_line_search"),
 ])
@@ -79,6 +90,8 @@ def test_a_run_with_the_onboard_step_is_the_python_run_to_round_off(raw, options
     st = ref["measurement_status"]
     if "fault" in raw:
         assert (st == MeasurementStatus.MISSING).any() and (st == MeasurementStatus.USED).any()
+    if len(raw["uav"]) == 2:      # one step keeps the guess (no trial step decreased Phi)
+        assert (ref["stat_step_size"] == 0).any()
     steps = on.meta["loop_step"]
     assert steps["onboard_steps"] == on.meta["steps"] - 1       # every sample but the first
     assert "onboard_steps" not in ref.meta["loop_step"]

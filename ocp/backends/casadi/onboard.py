@@ -187,6 +187,21 @@ def _shift_lam(lam, n: int, N: int):
     return ca.vertcat(*[ca.vertcat(lam[i * m + 2:(i + 1) * m], lam[(i + 1) * m - 2:(i + 1) * m]) for i in range(n)])
 
 
+def _physical_plan(cm: CondensedModel, problem, U):
+    """The physical plan (plan order) of the scaled commands U (UAV by UAV), as the condensed
+    model's ``objective`` computes it: ``c + h clip(U, -1, 1)`` clipped to the bounds of eq. (2)."""
+    n, N = cm.n, cm.N
+    lo, hi = problem.control_lower, problem.control_upper
+    out = []
+    for k in range(N):
+        for i in range(n):
+            for c in (0, 1):
+                e = U[i * cm.m + 2 * k + c]
+                v = cm.u_centre[i][c] + cm.u_half[i][c] * ca.fmin(ca.fmax(e, -1), 1)
+                out.append(ca.fmin(ca.fmax(v, float(lo[i, c])), float(hi[i, c])))
+    return ca.vertcat(*out)
+
+
 def _select(cond, a, b):
     return ca.if_else(cond, a, b)
 
@@ -251,12 +266,10 @@ def _step(cm: CondensedModel, eif: ca.Function, qp: ca.Function, backend, sensor
     line_search = backend.settings.line_search
     alphas = [0.5 ** j for j in range(_BACKTRACKS + 1)] if line_search else [1.0]
     trials = [ca.fmin(ca.fmax(U + (du if a == 1.0 else a * du), -1), 1) for a in alphas]
-    if line_search:
-        trials.append(U)                          # no decrease found: keep the guess
     phis, plans = cm.objective.map(len(trials))(r, ca.horzcat(*trials), c_used[:2])
     slope = ca.fmin(ca.dot(g, du), 0)
-    if line_search:
-        alpha, phi, plan = ca.MX(0.0), phis[-1], plans[:, -1]
+    if line_search:      # no decrease found: keep the guess (Phi there is the linearization's)
+        alpha, phi, plan = ca.MX(0.0), phi0, _physical_plan(cm, problem, U)
         for j in reversed(range(len(alphas))):
             passes = phis[j] <= phi0 + (_ARMIJO * alphas[j]) * slope    # the tolerance term is 0 here
             alpha = _select(passes, alphas[j], alpha)
