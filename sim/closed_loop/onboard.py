@@ -118,7 +118,11 @@ class OnboardStep:
         self._x, self._P, self._z, self._uav, self._mem = v(4), v(16), v(2 * n), v(5 * n), v(lay.size)
         self._predict = np.ones(1)
         par = _graph.filter_parameters(filter_.eif)
-        self._out = [v(4), v(4), v(16), v(16), v(1), v(n), v(1), v(2 * n), v(lay.size), v(_graph.N_STATS)]
+        sizes = [4, 4, 16, 16, 1, n, 1, 2 * n, lay.size, _graph.N_STATS]
+        self._block = v(sum(sizes))          # every output, side by side: one copy per step keeps them
+        ends = np.cumsum(sizes)
+        self._slices = [slice(e - k, e) for e, k in zip(ends, sizes)]
+        self._out = [self._block[sl] for sl in self._slices]
         ins = [self._x, self._P, self._z, self._uav, self._mem, par, self._predict]
         self._main = BufferedCall(f["onboard_step"], ins, self._out)
         self._fallback = BufferedCall(f["onboard_fallback"], ins, self._out)
@@ -167,7 +171,7 @@ class OnboardStep:
         self._z[:] = np.asarray(measurements, dtype=float).ravel()
         uav = self._plant.uav_state
         self._uav[:] = uav.ravel()
-        if not np.array_equal(self._uav.reshape(self._n, 5)[:, :2], uav_positions):
+        if uav[:, :2].tobytes() != np.asarray(uav_positions, dtype=float).tobytes():
             return self._reference_filter(est, measurements, uav_positions)
         t0 = time.perf_counter()
         failed = _call(self._main)
@@ -175,12 +179,14 @@ class OnboardStep:
             self.qp_failures += 1
             failed = _call(self._fallback)
         elapsed = time.perf_counter() - t0
-        x, y, Y, P, entropy, status, ok, u, mem_next, stats = self._out
-        if failed or ok[0] != 1.0:
+        if failed or self._out[6][0] != 1.0:
             return self._reference_filter(est, measurements, uav_positions)
-        self._mem[:] = mem_next
-        post = InformationEstimate.with_covariance(y.copy(), Y.reshape(4, 4).copy(), x.copy(), P.reshape(4, 4).copy())
-        self._pending = (self._uav.copy(), post, u.reshape(self._n, 2).copy(), _stats(stats, elapsed))
+        self._mem[:] = self._out[8]
+        snap = self._block.copy()
+        x, y, Y, P, entropy, status, _, u, _, stats = (snap[sl] for sl in self._slices)
+        post = InformationEstimate.with_covariance(y, Y.reshape(4, 4), x, P.reshape(4, 4))
+        key = (uav.tobytes(), x.tobytes(), post.Y.tobytes())
+        self._pending = (key, u.reshape(self._n, 2), _stats(stats, elapsed))
         return post, status.astype(np.int8), float(entropy[0])
 
     def _reference_filter(self, est, measurements, uav_positions):
@@ -195,9 +201,9 @@ class OnboardStep:
         """The command the last filter step planned, if these are its inputs; else the Python path."""
         pending, self._pending = self._pending, None
         if pending is not None:
-            uav, post, u, stats = pending
-            if (np.array_equal(uav, np.asarray(uav_state, dtype=float).ravel())
-                    and np.array_equal(post.x, target_mean) and np.array_equal(post.Y, target_information)):
+            key, u, stats = pending
+            if key == (np.asarray(uav_state, dtype=float).tobytes(), np.asarray(target_mean, dtype=float).tobytes(),
+                       np.asarray(target_information, dtype=float).tobytes()):
                 self.compiled_steps += 1
                 return u, stats
         if self._mem_current:
