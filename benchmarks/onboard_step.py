@@ -115,7 +115,7 @@ def _quality(n: int, seeds: int) -> dict:
         a, _ = _fly(scenario, seed=seed)
         b, _ = _fly(on, seed=seed)
         sa, sb = a.meta["summary"], b.meta["summary"]
-        dh.append(abs(sa["entropy_final"] - sb["entropy_final"]))
+        dh.append(abs(sa["entropy_nats"]["final"] - sb["entropy_nats"]["final"]))
         dlos.append(float(np.max(np.abs(np.subtract(sa["final_los_angles_deg"]["angles"],
                                                     sb["final_los_angles_deg"]["angles"])))))
         dcmd.append(float(np.max(np.abs(a["control_cmd"] - b["control_cmd"]))))
@@ -131,14 +131,17 @@ def main() -> int:
     ap.add_argument("--c", action="store_true", help="also time the exported C library's step")
     ap.add_argument("--c-repeat", type=int, default=20, help="replays of the C library's 200 steps")
     ap.add_argument("--quality", type=int, default=0, metavar="SEEDS", help="paired whole runs per team size")
+    ap.add_argument("--no-timing", action="store_true", help="skip the timing runs (only --c and --quality)")
     ap.add_argument("--json", metavar="FILE", help="also write the results as JSON")
     args = ap.parse_args()
     out = {"timing": [], "c": [], "quality": []}
     for n in (int(v) for v in args.uavs.split(",")):
-        t = _timing(n, args.seconds, args.repeat)
-        out["timing"].append(t)
-        print(f"{n:3d} UAVs: per sample, filter + controller from Python: python path {t['python_path_us']:.1f} us, "
-              f"onboard {t['onboard_from_python_us']:.1f} us (the compiled call {t['onboard_call_us']:.1f} us)")
+        if not args.no_timing:
+            t = _timing(n, args.seconds, args.repeat)
+            out["timing"].append(t)
+            print(f"{n:3d} UAVs: per sample, filter + controller from Python: python path "
+                  f"{t['python_path_us']:.1f} us, onboard {t['onboard_from_python_us']:.1f} us (the compiled call "
+                  f"{t['onboard_call_us']:.1f} us)")
         if args.c:
             c = _c_step(n, args.c_repeat)
             out["c"].append(c)
