@@ -183,11 +183,12 @@ class OnboardStep:
             return self._reference_filter(est, measurements, uav_positions)
         self._mem[:] = self._out[8]
         snap = self._block.copy()
-        x, y, Y, P, entropy, status, _, u, _, stats = (snap[sl] for sl in self._slices)
-        post = InformationEstimate.with_covariance(y, Y.reshape(4, 4), x, P.reshape(4, 4))
-        key = (uav.tobytes(), x.tobytes(), post.Y.tobytes())
-        self._pending = (key, u.reshape(self._n, 2), _stats(stats, elapsed))
-        return post, status.astype(np.int8), float(entropy[0])
+        sl = self._slices
+        x, Y = snap[sl[0]], snap[sl[2]].reshape(4, 4)
+        post = InformationEstimate.with_covariance(snap[sl[1]], Y, x, snap[sl[3]].reshape(4, 4))
+        key = (uav.tobytes(), x.tobytes(), Y.tobytes())
+        self._pending = (key, snap[sl[7]].reshape(self._n, 2), _stats(snap[sl[9]], elapsed))
+        return post, snap[sl[5]].astype(np.int8), float(snap[sl[4]][0])
 
     def _reference_filter(self, est, measurements, uav_positions):
         """The compiled (or numpy) filter alone; the next controller call runs the Python path."""
@@ -231,6 +232,9 @@ def _call(f: BufferedCall) -> bool:
 def _stats(stats: np.ndarray, elapsed: float) -> ControlStats:
     """The :class:`ControlStats` the Python path reports for the outcome in ``stats``."""
     code, uav, objective, step, J_hold, sigma, violation, iterations = stats.tolist()
+    if code == 0.0:
+        return ControlStats(elapsed, int(iterations), "rti", True, False, objective,
+                            {"step_size": step, "J_hold": J_hold, "sigma": sigma, "bound_violation": violation})
     code = int(code)
     status = _graph.OUTCOMES[code].format(uav=int(uav) + 1, violation=violation)
     extra: dict[str, float] = {}
