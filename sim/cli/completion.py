@@ -81,6 +81,7 @@ COMPLETERS: dict[tuple[str, str], Completer] = {
     ("export", "format"): choices("csv", "netcdf"),
     ("bench", "backends"): comma_list(backend_names),
     ("bench", "uavs"): comma_list(lambda: ("2", "3", "4", "5", "10", "20")),
+    ("export-controller", "scenario"): scenarios,
 }
 """(command, argument dest) -> its completer."""
 

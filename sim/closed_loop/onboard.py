@@ -65,8 +65,11 @@ def structure(scenario, backend) -> dict:
 
 def onboard_functions(scenario, backend, compile: bool | None = None) -> dict[str, ca.Function]:
     """``onboard_step`` and ``onboard_fallback`` for ``scenario`` flown by ``backend``: compiled and
-    cached (:mod:`uavtrack.core.compile_cache`) unless ``UAVTRACK_CODEGEN=0``; built once per process."""
-    compile = codegen_default() if compile is None else compile
+    cached (:mod:`uavtrack.core.compile_cache`) as the backend's own functions are (its ``codegen``
+    option, else unless ``UAVTRACK_CODEGEN=0``); built once per process."""
+    if compile is None:
+        o = backend.settings
+        compile = o.codegen if "codegen" in o.model_fields_set else codegen_default()
     shape = structure(scenario, backend)
     key = repr(shape) + repr(compile)
     hit = _built.get(key)
