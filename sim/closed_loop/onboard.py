@@ -116,7 +116,7 @@ class OnboardStep:
         f = onboard_functions(scenario, backend) if functions is None else functions
         n, N = scenario.n_uavs, backend.problem.horizon
         self._n, self._N = n, N
-        self._lay = lay = _graph.MemoryLayout(backend.model.nu)
+        self._lay = lay = _graph.memory_layout(backend)
         v = np.zeros
         self._x, self._P, self._z, self._uav, self._mem = v(4), v(16), v(2 * n), v(5 * n), v(lay.size)
         self._predict = np.ones(1)

@@ -37,6 +37,7 @@ the SQP iterations (0 or 1).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import casadi as ca
 import numpy as np
@@ -45,7 +46,7 @@ from ....core.errors import ConfigError
 from ....estimation.eif_graph import eif_step_function, eif_step_parameters
 from ....estimation.sensors import SensorModel
 from .condensed import CondensedModel
-from .rti import _ARMIJO, _BACKTRACKS, RTIBackend, _qp_defaults
+from .rti import _ARMIJO, _BACKTRACKS, RTIBackend, RTIOptions, _qp_defaults
 
 OUTCOMES = {
     0: "rti",
@@ -80,7 +81,7 @@ def unsupported(backend) -> str | None:
                 f"{limit.time_limit:g} (allowed: 0)")
     if not isinstance(backend, RTIBackend):
         return f"the onboard step is written for the rti controller; got {getattr(backend, 'name', backend)!r}"
-    o = backend.settings
+    o = cast(RTIOptions, backend.settings)
     wrong = []
     if o.qpsol != "qrqp":
         wrong.append(f"qpsol = {o.qpsol!r} (allowed: 'qrqp')")
@@ -167,7 +168,7 @@ def onboard_functions(backend, sensors, gated: bool, prefix: str = "") -> list[c
 
 def _qp_solver(backend, n: int, m: int) -> ca.Function:
     """The QP of the Python path (:meth:`RTIBackend._build_qps`: the same plugin and options)."""
-    o = backend.settings
+    o = cast(RTIOptions, backend.settings)
     opts = _qp_defaults("qrqp", False, n, m)
     opts.update(dict(o.qpsol_options))
     opts["error_on_fail"] = True         # a failed QP stops the step (non-zero status; an error on the VM)
