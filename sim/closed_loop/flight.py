@@ -14,6 +14,8 @@ team; a flight object holds what depends on the team's vehicle model:
 """
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from ...core.errors import ConfigError
@@ -21,6 +23,7 @@ from ...estimation.eif import ExtendedInformationFilter, InformationEstimate
 from ...estimation.metrics import gaussian_entropy_from_information
 from ...estimation.pcrb import PCRB, pcrb_along_run
 from . import compiled_step as _compiled
+from . import onboard as _onboard
 from . import three_d as _3d
 from .plant import Plant
 from ..results.schema import allocate
@@ -38,7 +41,7 @@ class PlanarFlight:
         self.n = scenario.n_uavs
         self.eif = ExtendedInformationFilter(scenario.target_model, self.filter_sensors(scenario),
                                              gate_probability=scenario.gate_probability)
-        self.fast: _compiled.CompiledFilter | None = None
+        self.fast: Any = None       # the compiled filter step (or the onboard step), if any
         self.cruise = np.array([u.params.cruise_control for u in scenario.uavs])
         self.plant = self._plant(scenario, seed, compiled_step)
 
@@ -53,6 +56,15 @@ class PlanarFlight:
             self.fast = _compiled.CompiledFilter(self.eif, functions)
             return _compiled.CompiledPlant(scenario, seed, functions)
         return Plant(scenario, seed)
+
+    def attach(self, controller):
+        """The controller the loop calls: the onboard step (filter and rti in one compiled call,
+        :mod:`~uavtrack.sim.closed_loop.onboard`) if the controller asks for it and the plant and
+        filter are compiled, which then also stands for the filter; else ``controller``."""
+        if self.fast is None:
+            return controller
+        controller, self.fast = _onboard.attach(self.scenario, controller, self.plant, self.fast)
+        return controller
 
     # ------------------------------------------------------------------ arrays
     def allocate(self, steps: int) -> dict[str, np.ndarray]:

@@ -26,6 +26,7 @@ from ...estimation.innovations import MeasurementStatus
 from ...ocp.protocol import ControlStats, Controller
 from .flight import FLIGHTS, PlanarFlight, flight_for
 from .plant import Plant
+from . import onboard as _onboard
 from .watch import PlantWatch, RunAborted, truncate_arrays
 from ..results.provenance import environment_info, invocation_info
 from ..results.run_result import RunResult
@@ -129,6 +130,7 @@ def run_closed_loop(scenario: Scenario, controller: Controller, *, seed: int | N
     Ts = scenario.Ts
     lower, upper = scenario.control_lower, scenario.control_upper
     flight = flight_for(scenario, seed, compiled_step)
+    controller = flight.attach(controller)       # the onboard step, if the controller asks for it
     watch = PlantWatch(scenario)
     aborted: tuple[int, str] | None = None   # (steps flown, why) if the watch stopped the run
 
@@ -235,6 +237,7 @@ def run_closed_loop(scenario: Scenario, controller: Controller, *, seed: int | N
         "environment": environment_info(),
         "invocation": invocation_info(),
     }
+    _onboard.record(meta, flight.fast)
     if extra_meta:
         meta.update(extra_meta)
     if aborted is not None:
