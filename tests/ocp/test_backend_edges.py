@@ -282,3 +282,15 @@ def test_the_lbfgsb_reference_keeps_the_best_start_and_needs_one(problem):
     assert np.all(plan2 >= problem.control_lower - 1e-12) and np.all(plan2 <= problem.control_upper + 1e-12)
     with pytest.raises(ValueError, match="no start gave a finite objective"):
         lbfgsb_reference(problem, inst, [])
+
+
+def test_a_solver_process_whose_child_is_gone_starts_a_new_one_for_the_next_solve(problem):
+    proc = worker.SolverProcess(Echo(problem))
+    try:
+        first = proc._proc.pid
+        proc._kill()                                  # no child and no pipe left
+        inst = _instance(problem)
+        sol = proc.solve(inst, WarmStart(problem.hold_plan(inst.uav_state)))
+        assert sol.success and proc._proc is not None and proc._proc.pid != first
+    finally:
+        proc.close()

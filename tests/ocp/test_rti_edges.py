@@ -176,3 +176,34 @@ def test_the_gauss_newton_curvature_of_the_trace_objective_is_positive_semidefin
     phi = lambda plan: pr.normalized_objective(problem, inst.uav_state, plan, inst.target_mean,  # noqa: E731
                                                inst.target_information, norm)
     assert phi(sol.plan) <= phi(guess) + 1e-7 * (1 + abs(phi(guess)))
+
+
+def test_the_probe_rollouts_run_once_per_instance(problem, scenario):
+    backend = RTIBackend(problem, {"codegen": False})
+    calls = []
+    probes = backend._probes
+
+    def counted():
+        calls.append(1)
+        return probes()
+    backend._probes = counted
+    inst = _instance(scenario, 11)
+    first = backend.probe_objectives(inst)
+    again = backend.probe_objectives(PlanningInstance(inst.uav_state.copy(), inst.target_mean.copy(),
+                                                      inst.target_information.copy()))
+    assert len(calls) == 1 and np.array_equal(first, again)
+    backend.probe_objectives(_instance(scenario, 12))
+    assert len(calls) == 2
+
+
+def test_a_prepared_step_with_the_clipped_hessian_is_the_full_step(problem, scenario):
+    """The preparation modifies the Hessian as the full step does (here: clipped, no curvature term),
+    so the feedback step from the same instance gives the full step's plan."""
+    inst = _instance(scenario, 13)
+    warm = WarmStart(problem.hold_plan(inst.uav_state))
+    prepared = RTIBackend(problem, {"codegen": False, "hessian": "clipped", "prepare": True, "line_search": False})
+    full = RTIBackend(problem, {"codegen": False, "hessian": "clipped", "line_search": False})
+    prepared.prepare(inst, warm)
+    sol_p, sol_f = prepared.solve(inst, warm), full.solve(inst, warm)
+    assert sol_p.status == "rti (prepared)" and sol_f.status == "rti"
+    np.testing.assert_allclose(sol_p.plan, sol_f.plan, atol=1e-9 * problem.control_range.max())
