@@ -13,8 +13,8 @@ import json
 import sys
 from pathlib import Path
 
-BRANCH_FLOOR = 83.5
-"""% of branches taken by the default suite, below which CI fails: set half a point under the 84.0 %
+BRANCH_FLOOR = 85.5
+"""% of branches taken by the default suite, below which CI fails: set half a point under the 86.0 %
 measured when it was set (docs/testing.md). Raise it when tests raise the coverage."""
 LISTED_BELOW = 90.0
 """Modules whose branch coverage is below this are listed."""
