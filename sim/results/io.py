@@ -13,6 +13,7 @@ import io
 import json
 import math
 import os
+import struct
 import tempfile
 import zipfile
 from pathlib import Path
@@ -216,6 +217,32 @@ def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> Path:
     return atomic_write_bytes(path, npz_bytes(arrays))
 
 
+_LOCAL_HEADER = struct.Struct("<4s5H3L2H")     # a zip member's local header (30 bytes)
+
+
+def _check_local_header(path: Path, zf: zipfile.ZipFile, info: zipfile.ZipInfo) -> None:
+    """The member's local header agrees with the central directory on its CRC and sizes.
+
+    ``zipfile`` reads a member with the directory's sizes and checks the CRC of the data only,
+    so damage to a local header's CRC or size fields would otherwise pass unnoticed. Sizes that a
+    data descriptor or ZIP64 carries instead are not compared."""
+    fp = zf.fp
+    assert fp is not None
+    fp.seek(info.header_offset)
+    raw = fp.read(_LOCAL_HEADER.size)
+    if len(raw) != _LOCAL_HEADER.size:
+        raise StorageError(f"{path}: cannot be read (truncated or corrupt: member {info.filename!r} has no header)")
+    sig, _, flags, _, _, _, crc, csize, usize, _, _ = _LOCAL_HEADER.unpack(raw)
+    if sig != b"PK\x03\x04":
+        raise StorageError(f"{path}: cannot be read (truncated or corrupt: bad header of member {info.filename!r})")
+    if flags & 0x08:                       # sizes and CRC in a data descriptor after the data
+        return
+    if (crc != info.CRC or (csize != 0xFFFFFFFF and csize != info.compress_size)
+            or (usize != 0xFFFFFFFF and usize != info.file_size)):
+        raise StorageError(f"{path}: cannot be read (truncated or corrupt: the header of member {info.filename!r} "
+                           "disagrees with the zip directory)")
+
+
 def read_npz(path: Path) -> dict[str, np.ndarray]:
     """Every array of an .npz file (no pickles; headers capped); StorageError naming the file if it is damaged."""
     path = Path(path)
@@ -226,6 +253,7 @@ def read_npz(path: Path) -> dict[str, np.ndarray]:
                 name = info.filename
                 if not name.endswith(".npy"):
                     raise StorageError(f"{path}: member {name!r} is not an array")
+                _check_local_header(path, zf, info)
                 with zf.open(info) as fh:
                     version = np.lib.format.read_magic(fh)
                     read_header = (np.lib.format.read_array_header_1_0 if version == (1, 0)

@@ -127,6 +127,26 @@ def test_other_damage_to_the_results_file_is_one_clear_line(run_copy, damage):
     assert RESULTS_FILE in msg
 
 
+def test_damage_to_a_members_local_header_sizes_or_crc_is_one_clear_line(run_copy):
+    """zipfile reads a member with the central directory's sizes and checks only the data's CRC:
+    a byte flipped in a local header's CRC, compressed or uncompressed size must not pass."""
+    import zipfile
+
+    path = run_copy / RESULTS_FILE
+    clean = path.read_bytes()
+    with zipfile.ZipFile(path) as zf:
+        offsets = [i.header_offset for i in zf.infolist()]
+    for offset in (offsets[0], offsets[len(offsets) // 2], offsets[-1]):
+        for field in (14, 18, 22):                  # CRC-32, compressed size, uncompressed size
+            data = bytearray(clean)
+            data[offset + field] ^= 0x01
+            path.write_bytes(bytes(data))
+            msg = load_error(run_copy)
+            assert RESULTS_FILE in msg and "disagrees with the zip directory" in msg, (offset, field, msg)
+    path.write_bytes(clean)
+    assert RunResult.load(run_copy) is not None
+
+
 def test_a_missing_results_file_is_named(run_copy):
     (run_copy / RESULTS_FILE).unlink()
     assert "results.npz: file is missing" in load_error(run_copy)
