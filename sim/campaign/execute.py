@@ -74,11 +74,10 @@ def execute_run(scenario_dict: dict[str, Any], controller: str, seed: int, durat
         from ..closed_loop.model_loop import build_model_controller, run_model_loop
 
         models = model_scenario_from_dict(scenario_dict).replace(controller=controller, duration=float(duration))
-        result = run_model_loop(models, build_model_controller(models), seed=seed, duration=duration)
-        result.meta["campaign"] = {"config_hash": config_hash}
-        result.meta["campaign"]["wall_time_s"] = time.perf_counter() - t0
-        result.meta["campaign"]["worker"] = _worker_address()
-        return result.arrays, result.meta
+        flown = run_model_loop(models, build_model_controller(models), seed=seed, duration=duration)
+        flown.meta["campaign"] = {"config_hash": config_hash, "wall_time_s": time.perf_counter() - t0,
+                                  "worker": _worker_address()}
+        return flown.arrays, flown.meta
     scenario = Scenario.from_dict(scenario_dict).replace(controller=controller, duration=float(duration))
     ctrl = build_controller(scenario)
     try:

@@ -48,7 +48,7 @@ def _hashed_scenario(scenario_dict: dict[str, Any]) -> dict[str, Any]:
     return d
 
 
-def run_scenario_dict(scenario, controller: str, duration: float) -> dict[str, Any]:
+def run_scenario_dict(scenario: Any, controller: str, duration: float) -> dict[str, Any]:
     """The scenario dict one run of ``controller`` executes: controller and duration set (a
     :class:`Scenario` resolved as flown; a model scenario with every model written out)."""
     flown = scenario.replace(controller=controller, duration=float(duration))
@@ -166,7 +166,7 @@ def scenario_hash(scenario_dict: dict[str, Any]) -> str:
     return hashlib.sha256(canonical_json(d).encode()).hexdigest()
 
 
-def plan_campaign(scenario, runs: int, controllers: list[str] | tuple[str, ...] | None = None,
+def plan_campaign(scenario: Any, runs: int, controllers: list[str] | tuple[str, ...] | None = None,
                   duration: float | None = None, first_seed: int | None = None) -> CampaignPlan:
     """Check the request and build the plan.
 

@@ -56,7 +56,7 @@ _SCENARIOS = {2: "two_uavs.toml", 3: "three_uavs.toml", 4: "four_uavs.toml", 5: 
               10: "ten_uavs.toml", 20: "twenty_uavs.toml", 50: "fifty_uavs.toml", 100: "hundred_uavs.toml"}
 DEFAULT_BACKENDS, DEFAULT_UAVS, DEFAULT_STEPS = "rti", "2,5", 3000
 # --events: where in the run each event falls (fractions of --steps) and how many steps after it count
-EVENTS = {"dropout": (0.20, 0.25), "outlier": 0.40, "manoeuvre": 0.60}
+EVENTS: dict[str, Any] = {"dropout": (0.20, 0.25), "outlier": 0.40, "manoeuvre": 0.60}
 EVENT_WINDOW = 10
 MANOEUVRE_TURN_DEG = 90.0
 QUALITY_LIMITS = {"entropy_nats": 0.02, "los_deg": 2.0, "rmse_rel": 0.05}
