@@ -49,7 +49,7 @@ def _hashed_scenario(scenario_dict: dict[str, Any]) -> dict[str, Any]:
     return d
 
 
-def run_scenario_dict(scenario, controller: str, duration: float) -> dict[str, Any]:
+def run_scenario_dict(scenario: Any, controller: str, duration: float) -> dict[str, Any]:
     """The scenario dict one run of ``controller`` executes: controller and duration set (a
     :class:`Scenario` resolved as flown; a model scenario with every model written out)."""
     flown = scenario.replace(controller=controller, duration=float(duration))
