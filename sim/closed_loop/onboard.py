@@ -11,9 +11,11 @@ already computed. :class:`OnboardStep` is both faces: the loop's filter (``step`
 The Python path stays the reference, and takes over for a sample whenever the compiled step
 cannot stand for it: the first sample of a run (no filter step before it), a filter step the
 compiled filter hands to the numpy filter (then the Python controller plans from its result),
-and a controller call whose inputs are not those of the compiled step. The controller's memory
-(plan, multipliers, age) moves between the two paths, so either continues where the other
-stopped. ``tests/sim/test_onboard_step.py`` checks the two against each other.
+a sample whose QP fails in the compiled step (at the iteration cap ``qp_iterations`` or
+otherwise: the Python path solves it again, reports its status and keeps a capped QP's
+multipliers for the next QP), and a controller call whose inputs are not those of the compiled
+step. The controller's memory (plan, multipliers, age, a capped QP's multipliers) moves between
+the two paths, so either continues where the other stopped. ``tests/sim/test_onboard_step.py`` checks the two against each other.
 """
 from __future__ import annotations
 
@@ -59,6 +61,7 @@ def structure(scenario, backend) -> dict:
     """Everything that shapes the onboard step's code."""
     o = backend.settings
     return {"problem": problem_structure(backend.problem), "line_search": o.line_search,
+            "qp_iterations": o.qp_iterations,
             "qpsol_options": {k: repr(v) for k, v in sorted(o.qpsol_options.items())},
             "sensors": [plain_settings(s) for s in scenario.sensors], "gated": scenario.gate_probability is not None}
 
@@ -128,13 +131,12 @@ class OnboardStep:
         self._out = [self._block[sl] for sl in self._slices]
         ins = [self._x, self._P, self._z, self._uav, self._mem, par, self._predict]
         self._main = BufferedCall(f["onboard_step"], ins, self._out)
-        self._fallback = BufferedCall(f["onboard_fallback"], ins, self._out)
         self._pending: tuple | None = None
         self._mem_current = False      # True: the controller's memory is in self._mem, not in the controller
         self.compiled_steps = 0
         """Samples whose command came from the compiled step."""
         self.qp_failures = 0
-        """Samples whose QP failed in the compiled step (their fallback comes from ``onboard_fallback``)."""
+        """Samples whose QP failed in the compiled step (the Python path then takes the sample over)."""
 
     # ------------------------------------------------------------- memory
     def _memory_from_controller(self) -> None:
@@ -148,6 +150,10 @@ class OnboardStep:
             mem[lay.lam] = data
             mem[lay.has_lam] = 1.0
         mem[lay.age] = c._age
+        carry = c.backend._carry
+        if carry is not None:
+            mem[lay.carry] = carry
+            mem[lay.has_carry] = 1.0
 
     def _memory_to_controller(self) -> None:
         c, lay, mem = self.controller, self._lay, self._mem
@@ -155,6 +161,7 @@ class OnboardStep:
         c._warm_data = mem[lay.lam].copy() if mem[lay.has_lam] > 0.5 else None
         c._age = int(mem[lay.age])
         c._last = None
+        c.backend._carry = mem[lay.carry].copy() if mem[lay.has_carry] > 0.5 else None
 
     # ------------------------------------------------------- filter face
     @property
@@ -177,12 +184,13 @@ class OnboardStep:
         if uav[:, :2].tobytes() != np.asarray(uav_positions, dtype=float).tobytes():
             return self._reference_filter(est, measurements, uav_positions)
         t0 = time.perf_counter()
-        failed = _call(self._main)
-        if failed:
+        if _call(self._main):
+            # the QP failed (at the iteration cap or otherwise): the Python path solves this sample
+            # again, for its status and, at the cap, the multipliers the next QP starts from
             self.qp_failures += 1
-            failed = _call(self._fallback)
+            return self._reference_filter(est, measurements, uav_positions)
         elapsed = time.perf_counter() - t0
-        if failed or self._out[6][0] != 1.0:
+        if self._out[6][0] != 1.0:
             return self._reference_filter(est, measurements, uav_positions)
         self._mem[:] = self._out[8]
         snap = self._block.copy()
@@ -234,15 +242,16 @@ def _call(f: BufferedCall) -> bool:
 
 def _stats(stats: np.ndarray, elapsed: float) -> ControlStats:
     """The :class:`ControlStats` the Python path reports for the outcome in ``stats``."""
-    code, uav, objective, step, J_hold, sigma, violation, iterations = stats.tolist()
+    code, uav, objective, step, J_hold, sigma, violation, iterations, qp_violation = stats.tolist()
     if code == 0.0:
         return ControlStats(elapsed, int(iterations), "rti", True, False, objective,
-                            {"step_size": step, "J_hold": J_hold, "sigma": sigma, "bound_violation": violation})
+                            {"step_size": step, "J_hold": J_hold, "sigma": sigma, "qp_bound_violation": qp_violation,
+                             "bound_violation": violation})
     code = int(code)
-    status = _graph.OUTCOMES[code].format(uav=int(uav) + 1, violation=violation)
+    status = _graph.OUTCOMES[code].format(uav=int(uav) + 1, violation=violation, qp_violation=qp_violation)[:120]
     extra: dict[str, float] = {}
     if code in (0, 5, 6):
-        extra.update(step_size=step, J_hold=J_hold, sigma=sigma)
+        extra.update(step_size=step, J_hold=J_hold, sigma=sigma, qp_bound_violation=qp_violation)
     if code in (0, 6):
         extra["bound_violation"] = violation
     return ControlStats(solve_time=elapsed, iterations=int(iterations), status=status, success=code == 0,

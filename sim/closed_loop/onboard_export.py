@@ -178,7 +178,7 @@ def _header(scenario, backend, sizes: dict) -> str:
         describe=_describe(scenario, backend), n=n, horizon=backend.problem.horizon, mem=lay.size,
         npar=len(_graph.filter_parameters(_filter(scenario))), stats=_graph.N_STATS,
         sz_arg=sizes["sz_arg"], sz_res=sizes["sz_res"], sz_iw=max(sizes["sz_iw"], 1), sz_w=max(sizes["sz_w"], 1),
-        Ts=repr(float(scenario.Ts)))
+        Ts=repr(float(scenario.Ts)), box_tol=f"{_graph.QP_BOX_TOL:g}")
 
 
 def _filter(scenario):
@@ -243,8 +243,11 @@ $describe
 #define UAVTRACK_NONFINITE_QP_SOLUTION 4
 #define UAVTRACK_NONFINITE_PLAN 5
 #define UAVTRACK_BOUNDS_VIOLATED 6
-#define UAVTRACK_QP_FAILED 7            /* qrqp returned an error */
-/* Outcomes 1-7 fly the fallback: the previous plan shifted one stage, or cruise before any plan. */
+#define UAVTRACK_QP_FAILED 7            /* qrqp returned an error or stopped at its iteration cap */
+#define UAVTRACK_QP_OUTSIDE_BOUNDS 8    /* qrqp's step lies more than $box_tol outside the QP's own bounds */
+/* Outcomes 1-8 fly the fallback: the previous plan shifted one stage, or cruise before any plan.
+   After a QP stopped at its cap the next QP starts from zero multipliers (the Python loop starts it
+   from the capped QP's multipliers). */
 #define UAVTRACK_MEASUREMENTS_DISCARDED 16  /* added to the outcome: the measurement update failed, only
                                                the time update was applied */
 #define UAVTRACK_FAILED (-1)            /* even the time update failed: estimate and plan unchanged,
@@ -258,7 +261,8 @@ typedef struct {
     double predict;                               /* 0 before the first step, then 1 */
     double u[2 * $n];
     double outcome_stats[$stats];                 /* outcome, UAV over the target, Phi, step size,
-                                                     J_hold, sigma, bound violation, iterations */
+                                                     J_hold, sigma, bound violation, iterations,
+                                                     excess of the QP step over its bounds */
     double status[$n];
     /* work space of the generated functions */
     double o_mean[4], o_y[4], o_Y[16], o_P[16], o_entropy, o_status[$n], o_ok, o_u[2 * $n], o_memory[$mem],

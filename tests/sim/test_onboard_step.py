@@ -110,6 +110,43 @@ def test_the_onboard_step_flies_the_fallbacks_of_the_python_path():
     assert ref["fallback"].sum() >= 10 and on.meta["loop_step"]["onboard_qp_failures"] >= 10
 
 
+OUTSIDE = "QP failed: the QP solver 'qrqp' "      # a QP step outside its bounds (a status's first 32 characters)
+
+
+def _failed_qps(result) -> int:
+    """Samples after the first whose QP solver failed in the Python path (cap or error)."""
+    return sum(str(t).startswith(("QP failed", "QP iteration cap")) and str(t) != OUTSIDE
+               for t in result["solver_status"][1:])
+
+
+@pytest.mark.parametrize("cap", [2, 4])
+def test_the_qp_iteration_cap_and_the_multipliers_it_leaves_agree(cap):
+    """qrqp capped at ``cap`` iterations: capped QPs fail with the Python path's status and are
+    counted, and the QP after a capped one starts from its multipliers in the compiled step too
+    (were they dropped, more compiled QPs would stop at the cap than the Python path's)."""
+    on, ref = fly_both(onboard(close_range_raw(2, duration=30.0), qp_iterations=cap))
+    assert_runs_agree(on, ref)
+    status = [str(t) for t in ref["solver_status"]]
+    capped = [k for k, t in enumerate(status) if t == f"QP iteration cap ({cap}) reached"]
+    assert len(capped) >= 4 and on.meta["qp_cap_hits"] == ref.meta["qp_cap_hits"] == len(capped)
+    assert any(status[k + 1] == "rti" for k in capped if k + 1 < len(status))   # a solve after a capped QP
+    assert on.meta["loop_step"]["onboard_qp_failures"] == _failed_qps(ref)
+
+
+def test_a_qp_step_outside_its_bounds_fails_in_both_paths():
+    """qrqp returns without an error but with a step outside its QP's bounds: the compiled step
+    finds the excess as the Python path does, flies the same fallback and reports the same
+    ``qp_bound_violation`` (the 2-UAV close-range run with faults has such a step)."""
+    on, ref = fly_both(onboard(two_with_faults()))
+    outside = [k for k, t in enumerate(ref["solver_status"]) if str(t) == OUTSIDE]
+    assert len(outside) >= 3 and outside == [k for k, t in enumerate(on["solver_status"]) if str(t) == OUTSIDE]
+    assert on.meta["loop_step"]["onboard_qp_failures"] == _failed_qps(ref) == 0    # found inside the graph
+    solved = ~ref["fallback"]
+    assert np.isfinite(on["stat_qp_bound_violation"][solved]).all()
+    assert (on["stat_qp_bound_violation"][solved] <= 1e-6).all()
+    close(on["stat_qp_bound_violation"], ref["stat_qp_bound_violation"], "qp_bound_violation")
+
+
 def test_non_finite_measurements_and_stage_span_two_agree(monkeypatch):
     raw = close_range_raw(2, duration=40.0)
     raw["nmpc"] = {"stage_span": 2, "horizon": 5}
@@ -158,13 +195,16 @@ class _Plant:
 
 def _random_memory(rng, controller, lower, upper):
     N, n = controller.problem.horizon, controller.problem.n_uavs
-    kind = rng.integers(3)
+    kind = rng.integers(4)
     controller.reset()
+    controller.backend._carry = None
     if kind >= 1:
         controller._plan = lower + (upper - lower) * rng.uniform(0, 1, (N, n, 2))
         controller._age = int(rng.integers(0, controller.problem.stage_span))
     if kind == 2:
         controller._warm_data = rng.uniform(-1e-3, 1e-3, 2 * N * n)
+    if kind == 3:                  # the multipliers of a QP stopped at its iteration cap
+        controller.backend._carry = rng.uniform(-1e-3, 1e-3, 2 * N * n)
 
 
 @pytest.mark.parametrize("raw", [pytest.param(close_range_raw(2), id="two"),
@@ -181,6 +221,7 @@ def test_one_onboard_step_equals_the_python_step_on_random_instances(raw):
     lower, upper = scenario.control_lower, scenario.control_upper
     n = scenario.n_uavs
     outcomes = set()
+    carried = 0
     for case in range(40):
         target = np.array([3000.0, 8.0, 2500.0, 5.0]) + rng.normal(0, [300, 3, 300, 3])
         A = rng.normal(size=(4, 4))
@@ -203,6 +244,7 @@ def test_one_onboard_step_equals_the_python_step_on_random_instances(raw):
         est = InformationEstimate.from_moments(target, P)
         for ctl in (ref_ctl, on_ctl):
             _random_memory(np.random.default_rng(case), ctl, lower, upper)
+        carried += ref_ctl.backend._carry is not None
         post_ref, st_ref, h_ref = ref_filter.step(est, z, pos)
         u_ref, s_ref = ref_ctl.compute(0.0, uav, post_ref.mean, post_ref.Y.copy())
         step._mem_current = False
@@ -226,10 +268,15 @@ def test_one_onboard_step_equals_the_python_step_on_random_instances(raw):
         assert (on_ctl._warm_data is None) == (ref_ctl._warm_data is None)
         if ref_ctl._warm_data is not None:
             close(on_ctl._warm_data, ref_ctl._warm_data, "multipliers")
+        carry, carry_ref = on_ctl.backend._carry, ref_ctl.backend._carry
+        assert (carry is None) == (carry_ref is None)      # kept over the target, else taken by the QP
+        if carry_ref is not None:
+            close(carry, carry_ref, "carried multipliers")
         outcomes.add(s.status.split(";")[0][:5])
         outcomes.update(int(v) for v in st)
     assert {"rti", "UAV 1"} <= outcomes and {int(MeasurementStatus.GATED), int(MeasurementStatus.NON_FINITE),
                                               int(MeasurementStatus.MISSING)} <= outcomes
+    assert carried >= 3
 
 
 def test_onboard_refuses_what_it_cannot_write():

@@ -29,10 +29,20 @@ branch except qrqp's own iterations. When qrqp fails, the function returns a non
 (CasADi's generated code stops there); ``onboard_fallback``, the same step with the QP
 replaced by the failure, gives the fallback of that case.
 
-Stats (output ``stats``, 8 numbers): the outcome code (:data:`OUTCOMES`), the index of the UAV
+The QP's step is checked against the QP's own bounds ``-1 - U <= du <= 1 - U`` as the Python
+path checks it (:meth:`RTIBackend._solve_qps`): an excess beyond ``QP_BOX_TOL`` is outcome 8
+(the fallback). qrqp has the Python path's iteration cap (``qp_iterations``); a QP that stops
+there fails as any other failed QP. Bound multipliers of a QP stopped at the cap (the Python
+path's carry, ``RTIBackend._carry``) are an input in ``mem`` and start the next QP, shifted one
+stage, when no multipliers of a solved QP are stored; the step itself never produces them (a failed
+QP stops it), the closed loop (:mod:`uavtrack.sim.closed_loop.onboard`) hands such a sample to the
+Python path.
+
+Stats (output ``stats``, 9 numbers): the outcome code (:data:`OUTCOMES`), the index of the UAV
 over the target (outcome 1), Phi of the plan flown (NaN on a fallback), the step size, J_hold,
-sigma, the bound violation of the plan (NaN where the Python path does not report them) and
-the SQP iterations (0 or 1).
+sigma, the bound violation of the plan (NaN where the Python path does not report them), the
+SQP iterations (0 or 1) and the QP step's largest excess over the QP's bounds (scaled commands;
+NaN where no step was checked).
 """
 from __future__ import annotations
 
@@ -46,7 +56,7 @@ from ....core.errors import ConfigError
 from ....estimation.eif_graph import eif_step_function, eif_step_parameters
 from ....estimation.sensors import SensorModel
 from .condensed import CondensedModel
-from .rti import _ARMIJO, _BACKTRACKS, RTIBackend, RTIOptions, _qp_defaults
+from .rti import _ARMIJO, _BACKTRACKS, QP_BOX_TOL, RTIBackend, RTIOptions, _merge, _qp_cap, _qp_defaults
 
 OUTCOMES = {
     0: "rti",
@@ -57,10 +67,12 @@ OUTCOMES = {
     5: "non-finite plan",
     6: "plan violates the bounds by {violation:.3g}",
     7: "QP failed: the QP solver qrqp returned an error",
+    8: ("QP failed: the QP solver 'qrqp' returned a step {qp_violation:.3g} outside its bounds "
+        f"(scaled commands, tolerance {QP_BOX_TOL:g})"),
 }
 """Outcome codes of one onboard step and the status text the Python path records for each."""
 
-N_STATS = 8
+N_STATS = 9
 BOUND_TOL = 1e-9          # as ocp.nmpc_controller.BOUND_TOL
 _BIG = float(np.finfo(float).max)
 
@@ -102,14 +114,15 @@ class MemoryLayout:
 
     ``plan`` (N n 2, plan order: the C-order ravel of an (N, n, 2) plan) the stored plan;
     ``lam`` (2 n N, UAV by UAV) its QP bound multipliers; then three flags: a plan is stored,
-    multipliers are stored, and the age of the plan (samples since it was made).
+    multipliers are stored, and the age of the plan (samples since it was made); then ``carry``
+    (2 n N) the multipliers of a QP stopped at its iteration cap and a flag: they are stored.
     """
 
     nu: int
 
     @property
     def size(self) -> int:
-        return 2 * self.nu + 3
+        return 3 * self.nu + 4
 
     @property
     def plan(self) -> slice:
@@ -122,6 +135,12 @@ class MemoryLayout:
     has_plan = property(lambda self: 2 * self.nu)
     has_lam = property(lambda self: 2 * self.nu + 1)
     age = property(lambda self: 2 * self.nu + 2)
+
+    @property
+    def carry(self) -> slice:
+        return slice(2 * self.nu + 3, 3 * self.nu + 3)
+
+    has_carry = property(lambda self: 3 * self.nu + 3)
 
 
 def memory_layout(backend) -> MemoryLayout:
@@ -169,8 +188,8 @@ def onboard_functions(backend, sensors, gated: bool, prefix: str = "") -> list[c
 def _qp_solver(backend, n: int, m: int) -> ca.Function:
     """The QP of the Python path (:meth:`RTIBackend._build_qps`: the same plugin and options)."""
     o = cast(RTIOptions, backend.settings)
-    opts = _qp_defaults("qrqp", False, n, m)
-    opts.update(dict(o.qpsol_options))
+    opts = _merge(_merge(_qp_defaults("qrqp", False, n, m), _qp_cap("qrqp", o.qp_iterations)),
+                  dict(o.qpsol_options))
     opts["error_on_fail"] = True         # a failed QP stops the step (non-zero status; an error on the VM)
     hsp = ca.diagcat(*[ca.Sparsity.dense(m, m)] * n)
     return ca.conic("onboard_qp", "qrqp", {"h": hsp, "a": ca.Sparsity(0, n * m)}, opts)
@@ -244,7 +263,9 @@ def _step(cm: CondensedModel, eif: ca.Function, qp: ca.Function, backend, sensor
     hold = ca.vertcat(*[ca.fmin(ca.fmax(uav[5 * i + 3 + c], lower[i, c]), upper[i, c])
                         for i in range(n) for c in (0, 1)])
     warm_plan = ca.fmin(ca.fmax(_select(has_plan, guess, ca.repmat(hold, N, 1)), lo_plan), hi_plan)
-    lam0 = _select(has_lam, _select(shifted, _shift_lam(lam_mem, n, N), lam_mem), ca.DM.zeros(nu))
+    carry_mem, has_carry = mem[lay.carry], mem[lay.has_carry] > 0.5
+    lam0 = _select(has_lam, _select(shifted, _shift_lam(lam_mem, n, N), lam_mem),
+                   _select(has_carry, _shift_lam(carry_mem, n, N), ca.DM.zeros(nu)))
 
     # 4. linearization and QP (normalization computed inside: c = 0)
     r = ca.vertcat(uav, x_post, Y_post)
@@ -256,12 +277,13 @@ def _step(cm: CondensedModel, eif: ca.Function, qp: ca.Function, backend, sensor
     eye = np.hstack([np.eye(m)] * n)
     if with_qp:
         Hq = ca.MX(hsp, ca.vec(_select(lin_ok, H, ca.DM(eye))))     # H's columns are the blocks' nonzeros
-        sol = qp(h=Hq, g=_select(lin_ok, g, ca.DM.zeros(nu)), lbx=_select(lin_ok, lbx, -ca.DM.ones(nu)),
-                 ubx=_select(lin_ok, ubx, ca.DM.ones(nu)), x0=ca.DM.zeros(nu), lam_x0=lam0)
+        lbq, ubq = _select(lin_ok, lbx, -ca.DM.ones(nu)), _select(lin_ok, ubx, ca.DM.ones(nu))
+        sol = qp(h=Hq, g=_select(lin_ok, g, ca.DM.zeros(nu)), lbx=lbq, ubx=ubq, x0=ca.DM.zeros(nu), lam_x0=lam0)
         du, lam = sol["x"], sol["lam_x"]
         du_ok = ca.mmin(_finite(du)) > 0.5
+        qp_excess = ca.fmax(ca.fmax(ca.mmax(du - ubq), ca.mmax(lbq - du)), 0)    # as RTIBackend._solve_qps
     else:
-        du, lam, du_ok = ca.DM.zeros(nu), ca.DM.zeros(nu), ca.MX(0)
+        du, lam, du_ok, qp_excess = ca.DM.zeros(nu), ca.DM.zeros(nu), ca.MX(0), ca.MX(np.nan)
 
     # 5. the line search as fixed trial steps: Phi at every trial point, the first that passes taken
     line_search = backend.settings.line_search
@@ -284,7 +306,7 @@ def _step(cm: CondensedModel, eif: ca.Function, qp: ca.Function, backend, sensor
     violation = ca.fmax(ca.mmax(ca.fmax(lo_plan - plan, plan - hi_plan)), 0)
     code = ca.MX(0)
     for bad, c in reversed([(over, 1), (ca.logic_not(lin_ok), lin_code), (ca.logic_not(du_ok), 4 if with_qp else 7),
-                            (ca.logic_not(plan_ok), 5), (violation > BOUND_TOL, 6)]):
+                            (qp_excess > QP_BOX_TOL, 8), (ca.logic_not(plan_ok), 5), (violation > BOUND_TOL, 6)]):
         code = _select(bad, c, code)
     success = code == 0
     cruise = np.tile(np.array([u.cruise_control for u in problem.uavs], dtype=float).ravel(), N)
@@ -294,14 +316,17 @@ def _step(cm: CondensedModel, eif: ca.Function, qp: ca.Function, backend, sensor
     span = float(problem.stage_span)
     plan_next = _select(ca.logic_or(success, has_plan), flown, plan_mem)
     age_next = _select(success, 0, _select(has_plan, ca.fmod(age, span), age))
+    keep_carry = ca.logic_and(over, has_carry)      # a solve takes the carry (RTIBackend._set_multipliers)
     mem_next = ca.vertcat(plan_next, _select(success, lam, ca.DM.zeros(nu)),
-                          ca.logic_or(success, has_plan), success, age_next)
+                          ca.logic_or(success, has_plan), success, age_next,
+                          _select(keep_carry, carry_mem, ca.DM.zeros(nu)), keep_carry)
     solved = code == 0
     after_solve = ca.logic_or(code == 0, ca.logic_or(code == 5, code == 6))
     nan = ca.DM(np.nan)
     stats = ca.vertcat(code, over_index, _select(solved, phi, nan), _select(after_solve, alpha, nan),
                        _select(after_solve, c_used[0], nan), _select(after_solve, 1 / c_used[1], nan),
-                       _select(ca.logic_or(code == 0, code == 6), violation, nan), _select(over, 0, 1))
+                       _select(ca.logic_or(code == 0, code == 6), violation, nan), _select(over, 0, 1),
+                       _select(ca.logic_or(after_solve, code == 8), qp_excess, nan))
     return ca.Function(name, [x, P, z, uav, mem, par, predict],
                        [x_post, y_post, Y_post, P_post, entropy, status, filter_ok, u, mem_next, stats],
                        ["x", "P", "z", "uav", "mem", "par", "predict"],
