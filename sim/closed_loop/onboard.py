@@ -15,11 +15,13 @@ a sample whose QP fails in the compiled step (at the iteration cap ``qp_iteratio
 otherwise: the Python path solves it again, reports its status and keeps a capped QP's
 multipliers for the next QP), and a controller call whose inputs are not those of the compiled
 step. The controller's memory (plan, multipliers, age, a capped QP's multipliers) moves between
-the two paths, so either continues where the other stopped. ``tests/sim/test_onboard_step.py`` checks the two against each other.
+the two paths, so either continues where the other stopped. ``tests/sim/test_onboard_step.py``
+checks the two against each other.
 """
 from __future__ import annotations
 
 import time
+from typing import cast
 
 import casadi as ca
 import numpy as np
@@ -28,6 +30,7 @@ from ...core.compile_cache import BufferedCall, cached_functions, codegen_defaul
 from ...estimation.eif import InformationEstimate
 from ...ocp.backends.casadi import onboard as _graph
 from ...ocp.backends.casadi.codegen import GRAPH_SOURCES, plain_settings, problem_structure
+from ...ocp.backends.casadi.rti import RTIBackend
 from ...ocp.nmpc_controller import NMPCController
 from ...ocp.protocol import ControlStats
 from .compiled_step import SOURCES as LOOP_SOURCES
@@ -150,7 +153,7 @@ class OnboardStep:
             mem[lay.lam] = data
             mem[lay.has_lam] = 1.0
         mem[lay.age] = c._age
-        carry = c.backend._carry
+        carry = cast(RTIBackend, c.backend)._carry      # a capped QP's multipliers (unsupported(): rti)
         if carry is not None:
             mem[lay.carry] = carry
             mem[lay.has_carry] = 1.0
@@ -161,7 +164,7 @@ class OnboardStep:
         c._warm_data = mem[lay.lam].copy() if mem[lay.has_lam] > 0.5 else None
         c._age = int(mem[lay.age])
         c._last = None
-        c.backend._carry = mem[lay.carry].copy() if mem[lay.has_carry] > 0.5 else None
+        cast(RTIBackend, c.backend)._carry = mem[lay.carry].copy() if mem[lay.has_carry] > 0.5 else None
 
     # ------------------------------------------------------- filter face
     @property
