@@ -106,7 +106,7 @@ QP_ITERATIONS = 100    # default cap on the QP solver's iterations (docs/nmpc.md
 
 def _qp_cap(plugin: str, cap: int) -> dict:
     """The QP solver's option that caps its iterations at ``cap``."""
-    options: dict[str, dict] = {
+    options: dict[str, dict[str, Any]] = {
         "qrqp": {"max_iter": cap}, "daqp": {"daqp": {"iter_limit": cap}}, "qpoases": {"nWSR": cap},
         "hpipm": {"hpipm": {"iter_max": cap}}, "osqp": {"osqp": {"max_iter": cap}},
         "proxqp": {"proxqp": {"max_iter": cap}}}
