@@ -197,7 +197,7 @@ def figures(numbers: dict, out: Path) -> list[Path]:
     plt.close(fig)
     written.append(p)
 
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4), layout="constrained")
     for q in READINGS:
         ns = [n for n in TEAMS if (numbers[q].get(str(n)) or {}).get("rti")]
         if not ns:

@@ -175,6 +175,9 @@ def main() -> int:
       "and the wall time of one controller step (two worker processes on a 2-core machine shared with other jobs: "
       "upper figures that say little about speed; `uavtrack bench` measures the cost of a step, docs/nmpc.md).\n")
     w(md[2] + "\n")
+    for q in ("1e-2", "1e-4"):
+        w(f"![RMSE against the PCRB, q = {q}](figures/reproduction/two_uavs_q{q}_pcrb.png)")
+        w(f"![Average NEES with its chi-square 95 % band, q = {q}](figures/reproduction/two_uavs_q{q}_nees.png)\n")
     pair = {q: two[q]["rti"].get("paired") or [] for q in two}
     lines = []
     for q in two:

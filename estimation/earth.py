@@ -58,6 +58,13 @@ def effective_radius(refraction_k: float = STANDARD_REFRACTION, earth: str = "cu
     return None if earth == "flat" else refraction_k * EARTH_RADIUS_M
 
 
+def sphere_radius(refraction_k: float = STANDARD_REFRACTION) -> float:
+    """``k R`` in m, the radius of the sphere whose horizon bounds what is seen (either Earth)."""
+    radius = effective_radius(refraction_k, "curved")
+    assert radius is not None
+    return radius
+
+
 def line_of_sight(rho2, h, radius: float | None):
     """``(s, a, b)``: slant range, forward run and drop of the line of sight (m), from the squared
     ground distance ``rho2`` (m^2) and the UAV height ``h`` (m); ``radius`` from :func:`effective_radius`."""

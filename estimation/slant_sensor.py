@@ -33,7 +33,7 @@ from pydantic import Field, model_validator
 from typing import Literal
 
 from ..core.settings import Settings, invalid
-from .earth import STANDARD_REFRACTION, effective_radius, gains_per_metre, line_of_sight
+from .earth import STANDARD_REFRACTION, effective_radius, gains_per_metre, line_of_sight, sphere_radius
 from .earth import elevation as elevation_angle
 from .geometry import wrap_angle
 from .horizon import beyond_horizon, horizon_distance, visibility_weight
@@ -118,7 +118,7 @@ class SlantSensor:
     @property
     def horizon_radius(self) -> float:
         """m, the radius of the sphere whose horizon bounds what is seen (``k R`` for either Earth)."""
-        return effective_radius(self.refraction_k, "curved")
+        return sphere_radius(self.refraction_k)
 
     # ------------------------------------------------------------------ layout
     @property

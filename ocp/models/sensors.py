@@ -17,7 +17,7 @@ from pydantic import Field, model_validator
 from typing import Literal
 
 from ...core.settings import invalid
-from ...estimation.earth import STANDARD_REFRACTION, effective_radius, elevation, slant_range
+from ...estimation.earth import STANDARD_REFRACTION, effective_radius, elevation, slant_range, sphere_radius
 from ...estimation.horizon import horizon_distance, visibility_weight
 from ...estimation.mathns import components, namespace
 from ...estimation.sensors import PLANNING_RANGE_FLOOR, RANGE_FLOOR
@@ -168,14 +168,14 @@ class SlantRadar(_GeometricSensor):
         if not self.horizon:
             return ok
         _, dx, dy, _, uh, _ = _geometry(np.asarray(p, dtype=float), np.asarray(pose, dtype=float))
-        return ok & (np.hypot(dx, dy) <= horizon_distance(uh, 0.0, effective_radius(self.refraction_k)))
+        return ok & (np.hypot(dx, dy) <= horizon_distance(uh, 0.0, sphere_radius(self.refraction_k)))
 
     def visibility(self, p, pose):
         if not self.horizon:
             return 1.0
         ns, dx, dy, rho2, uh, _ = _geometry(p, pose)
         return visibility_weight(ns.sqrt(ns.fmax(rho2, self.planning_floor() ** 2)), uh, 0.0, self.horizon_width,
-                                 effective_radius(self.refraction_k))
+                                 sphere_radius(self.refraction_k))
 
 
 class Camera(_GeometricSensor):
