@@ -144,7 +144,7 @@ def main() -> int:
     w("![RMSE and PCRB at 1500 s, and the final entropy, against the team size under both readings]"
       "(figures/reproduction/readings_team_size.png)\n")
     for q in ("1e-2", "1e-4"):
-        if len(teams_done[q]) == 4:
+        if all((FIG / f"teams_q{q}_{f}.png").exists() for f in ("position_rmse", "entropy")):
             w(f"![Position RMSE for 2-5 UAVs, q = {q}](figures/reproduction/teams_q{q}_position_rmse.png)")
             w(f"![Mean entropy for 2-5 UAVs, q = {q}](figures/reproduction/teams_q{q}_entropy.png)\n")
     trend = []
