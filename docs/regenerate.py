@@ -135,13 +135,14 @@ ENTRIES: list[Entry] = [
 
 
 # ----------------------------------------------------------------------------- machinery
-def git_commit(root: Path = ROOT) -> tuple[str, bool]:
-    """(short commit, whether tracked files differ from it)."""
+def git_commit(root: Path = ROOT, outputs: frozenset[str] = frozenset()) -> tuple[str, bool]:
+    """(short commit, whether tracked files other than ``outputs`` and the manifest differ from it)."""
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True,
                             text=True, check=True).stdout.strip()
-    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root, capture_output=True,
-                           text=True, check=True).stdout.strip() != ""
-    return commit, dirty
+    status = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root, capture_output=True,
+                            text=True, check=True).stdout.splitlines()
+    changed = {line[3:].strip() for line in status if line.strip()}
+    return commit, bool(changed - set(outputs) - {"docs/figures/manifest.json", "manifest.json"})
 
 
 def load_average() -> list[float]:
@@ -228,7 +229,7 @@ def main(argv=None, entries: list[Entry] | None = None, root: Path = ROOT, manif
     if unknown:
         ap.error(f"--only {unknown[0]}: no such entry; entries: {', '.join(names)}")
     manifest = read_manifest(manifest_path)
-    commit, dirty = git_commit(root)
+    commit, dirty = git_commit(root, frozenset(o for e in entries for o in e.outputs))
     if args.list:
         for e in entries:
             r = manifest["entries"].get(e.name)

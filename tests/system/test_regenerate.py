@@ -101,6 +101,11 @@ def test_an_entry_runs_once_per_commit_and_again_with_force(tmp_path):
     assert (root / "out.txt").read_text() == "1"
     REGEN.main(["--force"], entries=entries, root=root, manifest_path=manifest)
     assert (root / "out.txt").read_text() == "2"
+    # a changed tracked file that is no entry's output makes the tree dirty; a changed output does not
+    (root / "a.txt").write_text("changed\n")
+    REGEN.main(["--force"], entries=entries, root=root, manifest_path=manifest)
+    assert json.loads(manifest.read_text())["entries"]["toy"]["dirty_tree"] is True
+    subprocess.run(["git", "-C", str(root), "checkout", "-q", "a.txt"], check=True)
     m = json.loads(manifest.read_text())
     assert m["one_commit"] is True and m["commits"] == [commit]
 
