@@ -69,6 +69,8 @@ def cached_controller(name: str, n: int, fleet: str):
     key = (name, n, fleet)
     if key not in _CONTROLLERS:
         s = scenario_for(n, fleet)
+        if name == "deadline":       # the deadline mode needs its accuracy; 5 m by 5 s, kept to the end (10 s)
+            s = s.replace({"deadline.accuracy": 5.0, "deadline.deadline": 5.0, "deadline.hold": 5.0})
         try:
             _CONTROLLERS[key] = (s, build_controller(s, name))
         except ConfigError:          # a clear refusal of the configuration is allowed, not a bad command

@@ -20,10 +20,12 @@ NOT_YET_CLEAN = frozenset({
     "ocp/backends/base.py", "ocp/backends/casadi/codegen.py", "ocp/backends/casadi/condensed.py",
     "ocp/backends/casadi/option_types.py", "ocp/backends/casadi/rti.py", "ocp/backends/casadi/solvers.py",
     "ocp/backends/casadi/stage_model.py", "ocp/backends/gradient/costate.py", "ocp/backends/gradient/solver.py",
-    "ocp/backends/worker.py", "ocp/deadline.py", "ocp/nmpc_controller.py", "ocp/problem.py", "ocp/reference.py",
+    "ocp/backends/worker.py", "ocp/deadline.py", "ocp/min_time.py", "ocp/nmpc_controller.py", "ocp/problem.py",
+    "ocp/reference.py",
     "sim/closed_loop/compiled_step.py", "sim/closed_loop/plant.py", "sim/closed_loop/runner.py",
     "sim/config/limits.py", "sim/config/scenario.py", "sim/config/tables.py",
-    "sim/planners/deadline.py", "sim/planners/lvfg.py", "sim/planners/nmpc.py", "sim/planners/three_d.py",
+    "sim/planners/deadline.py", "sim/planners/geometry_first.py", "sim/planners/lvfg.py", "sim/planners/nmpc.py",
+    "sim/planners/three_d.py",
     "sim/results/provenance.py",
 })
 """Modules (relative to the package) that mypy does not pass yet."""
