@@ -37,6 +37,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -255,8 +256,8 @@ class MinTimeGeometry:
             cols = slice(2 * i, 2 * i + 2)
             # eq. (3), the plant's own step (uav_model.euler_step), at every sample
             g.extend(X[rows, k + 1] - euler_step(X[rows, k], U[cols, k], Ts, p.tau_v, p.tau_w) for k in range(K))
-        c2 = float(np.sum(np.cos(2 * self.anchors)))
-        s2 = float(np.sum(np.sin(2 * self.anchors)))
+        c2: Any = float(np.sum(np.cos(2 * self.anchors)))      # CasADi expressions from the first UAV on
+        s2: Any = float(np.sum(np.sin(2 * self.anchors)))
         for i in range(n):
             dx, dy = X[NX * i, K] - target[0], X[NX * i + 1, K] - target[1]
             r2 = dx * dx + dy * dy
@@ -265,8 +266,9 @@ class MinTimeGeometry:
         m = float(n + self.anchors.size)
         R2 = (c2 * c2 + s2 * s2) / (m * m)
         w = ca.veccat(X, U)
-        nlp = {"x": w, "p": ca.vertcat(x0, target), "f": R2, "g": ca.vertcat(*g)}
-        opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": self.max_iter,
+        nlp: dict[str, Any] = {"x": w, "p": ca.vertcat(x0, target), "f": R2, "g": ca.vertcat(*g)}
+        opts: dict[str, Any] = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+                                "ipopt.max_iter": self.max_iter,
                 "ipopt.tol": 1e-10, "ipopt.acceptable_tol": 1e-8}
         solver = ca.nlpsol(f"min_time_{K}", "ipopt", nlp, opts)
         lo = np.array([p.control_lower for p in self.params]).ravel()
@@ -328,7 +330,7 @@ class MinTimeGeometry:
                                  float(np.degrees(np.arccos(min(R0, 1.0)))), 0, 0.0, ())
         k_guess, headings = heading_search(x0, track[: M + 1], self.params, self.Ts, goal, self.anchors)
         X_lead, U_lead = fly_headings(x0, headings, self.params, self.Ts, M)
-        best: dict[str, object] = {}
+        best: dict[str, Any] = {}
         if k_guess is not None:                        # flyable, so an upper bound to start from
             best.update(K=k_guess, X=X_lead[: k_guess + 1], U=U_lead[:k_guess])
 

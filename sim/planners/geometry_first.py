@@ -69,7 +69,8 @@ class GeometryFirstController:
     def __init__(self, context: PlannerContext, nmpc_settings: NMPCSettings | None = None):
         if context.n_uavs < 2:
             raise ConfigError("controller 'geometry_first' needs at least 2 UAVs (one UAV has no geometry to open)")
-        self.settings = context.settings if context.settings is not None else GeometryFirstSettings()
+        self.settings: GeometryFirstSettings = (context.settings if isinstance(context.settings, GeometryFirstSettings)
+                                                else GeometryFirstSettings.model_validate({}))
         self.Ts = context.Ts
         self.params = context.uav_params
         self.duration = context.duration
@@ -143,7 +144,7 @@ def geometry_first_work(tables, n_uavs: int) -> list[Work]:
     return [nmpc_work(s.backend, tables.get("nmpc"), n_uavs)]
 
 
-make_geometry_first.size_estimate = geometry_first_work
+setattr(make_geometry_first, "size_estimate", geometry_first_work)
 register_section(SECTION, GeometryFirstSettings)
 register_controller(SECTION, make_geometry_first,
                     "open the lines of sight on the least-time manoeuvre, then the NMPC", section=SECTION)

@@ -106,9 +106,11 @@ QP_ITERATIONS = 100    # default cap on the QP solver's iterations (docs/nmpc.md
 
 def _qp_cap(plugin: str, cap: int) -> dict:
     """The QP solver's option that caps its iterations at ``cap``."""
-    return {"qrqp": {"max_iter": cap}, "daqp": {"daqp": {"iter_limit": cap}}, "qpoases": {"nWSR": cap},
-            "hpipm": {"hpipm": {"iter_max": cap}}, "osqp": {"osqp": {"max_iter": cap}},
-            "proxqp": {"proxqp": {"max_iter": cap}}}[plugin]
+    options: dict[str, dict[str, Any]] = {
+        "qrqp": {"max_iter": cap}, "daqp": {"daqp": {"iter_limit": cap}}, "qpoases": {"nWSR": cap},
+        "hpipm": {"hpipm": {"iter_max": cap}}, "osqp": {"osqp": {"max_iter": cap}},
+        "proxqp": {"proxqp": {"max_iter": cap}}}
+    return options[plugin]
 
 
 def _merge(base: dict, extra: dict) -> dict:
