@@ -237,17 +237,26 @@ def test_a_warm_start_with_non_finite_entries_is_refused_and_the_default_shift_d
 
 
 # --------------------------------------------------------------- describing
-def test_plain_settings_reads_dataclasses_pydantic_models_and_plain_objects():
+def test_plain_settings_reads_declared_fields_of_dataclasses_and_pydantic_models_only():
+    """The cache key takes declared fields (and the class name); an object with no declaration is
+    refused, so no attribute can enter or leave a key by accident."""
+    from uavtrack.ocp.uav_model import UAVParams
+
     @dataclass
     class D:
         a: float = 1.0
+        nested: UAVParams = UAVParams()
 
     class Plain:
         def __init__(self):
             self.b = 2
 
-    assert plain_settings(D())["a"] == 1.0
-    assert plain_settings(Plain()) == {"b": 2}
+    d = plain_settings(D())
+    assert d["model"] == "test_plain_settings_reads_declared_fields_of_dataclasses_and_pydantic_models_only.<locals>.D"
+    assert d["a"] == 1.0 and d["nested"]["model"] == "UAVParams" and d["nested"]["v0"] == UAVParams().v0
+    assert plain_settings(UAVParams())["w_max"] == UAVParams().w_max
+    with pytest.raises(TypeError, match="Plain: not a declared settings object"):
+        plain_settings(Plain())
 
 
 # ------------------------------------------------------- solver construction
