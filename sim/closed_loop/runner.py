@@ -44,7 +44,7 @@ def build_controller(scenario: Scenario, name: str | None = None) -> Controller:
     return make_controller(name, scenario.planner_context(name))
 
 
-def simulate(scenario: Scenario | str | Path, controller: str | Controller | None = None, *,
+def simulate(scenario: Scenario | ModelScenario | str | Path, controller: str | Controller | None = None, *,
              seed: int | None = None, duration: float | None = None,
              progress: bool | None = False) -> RunResult:
     """Fly a scenario once and return its results.
@@ -63,23 +63,23 @@ def simulate(scenario: Scenario | str | Path, controller: str | Controller | Non
     """
     if seed is not None and seed_problem(seed):    # before anything is built
         raise ConfigError(seed_problem(seed))
-    if not isinstance(scenario, (Scenario, ModelScenario)):
-        scenario = load_any_scenario(scenario)
-    if isinstance(scenario, ModelScenario):     # a scenario of the user's own models
+    loaded = scenario if isinstance(scenario, (Scenario, ModelScenario)) else load_any_scenario(scenario)
+    if isinstance(loaded, ModelScenario):     # a scenario of the user's own models
         from .model_loop import build_model_controller, run_model_loop
         if isinstance(controller, str):
-            scenario = scenario.replace(controller=controller)
-        if controller is None or isinstance(controller, str):
-            controller = build_model_controller(scenario)
-        return run_model_loop(scenario, controller, seed=seed, duration=duration, progress=bool(progress))
+            loaded = loaded.replace(controller=controller)
+        model_controller = build_model_controller(loaded) if controller is None or isinstance(controller, str) \
+            else controller
+        return run_model_loop(loaded, model_controller, seed=seed, duration=duration, progress=bool(progress))
+    paper: Scenario = loaded
     if controller is None or isinstance(controller, str):
         if controller is not None:
-            scenario = scenario.replace(controller=controller)
-        if duration is not None and math.isfinite(float(duration)) and round(float(duration) / scenario.Ts) >= 1:
+            paper = paper.replace(controller=controller)
+        if duration is not None and math.isfinite(float(duration)) and round(float(duration) / paper.Ts) >= 1:
             # the duration's own checks (e.g. a deadline or a fault past the end) before any build
-            scenario.replace(duration=round(float(duration) / scenario.Ts) * scenario.Ts)
-        controller = build_controller(scenario)
-    return run_closed_loop(scenario, controller, seed=seed, duration=duration, progress=progress)
+            paper.replace(duration=round(float(duration) / paper.Ts) * paper.Ts)
+        controller = build_controller(paper)
+    return run_closed_loop(paper, controller, seed=seed, duration=duration, progress=progress)
 
 
 def make_filter(scenario: Scenario) -> ExtendedInformationFilter:

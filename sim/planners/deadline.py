@@ -36,7 +36,7 @@ from ...core.settings import Settings
 from ...estimation.geometry import wrap_angle
 from ...estimation.linalg import spd_inverse
 from ...ocp.backends import backend_class, backends_supporting, make_backend
-from ...ocp.deadline import LongRangePlanner, hold_weights
+from ...ocp.deadline import LongRangePlanner, LongRangeSolution, hold_weights
 from ...ocp.nmpc_controller import NMPCController
 from ...ocp.problem import NMPCSettings, TrackingProblem
 from ...ocp.protocol import ControlStats
@@ -108,7 +108,7 @@ class DeadlineController:
 
     def __init__(self, context: PlannerContext, nmpc_settings: NMPCSettings | None = None):
         # the close-range NMPC is the paper's problem unless nmpc_settings is given
-        s = context.settings if context.settings is not None else DeadlineSettings()
+        s = context.settings if isinstance(context.settings, DeadlineSettings) else DeadlineSettings.model_validate({})
         if s.accuracy is None:
             raise ConfigError("[deadline] needs accuracy (m, the required sqrt(Pxx + Pyy)), and optionally "
                               "deadline (s, when it must be reached) and hold (s, how long it must be kept); "
@@ -116,8 +116,8 @@ class DeadlineController:
         problems = list(_check(s, context))
         if problems:
             raise ConfigError(problems[0])
-        self.deadline = s.deadline
-        self.hold = float(s.hold) if s.deadline is not None else None
+        self.deadline: float | None = s.deadline
+        self.hold: float = float(s.hold) if s.deadline is not None else 0.0    # s after the deadline
         self.settings = s
         self.Ts = context.Ts
         self._lower, self._upper = context.control_lower, context.control_upper
@@ -127,7 +127,8 @@ class DeadlineController:
         # the close-range problem first: a backend that cannot fly it is refused before the long-range NLP is built
         problem = TrackingProblem.build(context.Ts, context.uav_params, context.sensors, context.target_model,
                                         nmpc_settings or NMPCSettings())
-        if problem.settings.min_standoff > 0 and "min_standoff" not in backend_class(s.backend).supported_constraints:
+        standoff = problem.settings.min_standoff or 0.0
+        if standoff > 0 and "min_standoff" not in backend_class(s.backend).supported_constraints:
             raise ConfigError(f"[deadline] backend = {s.backend!r} cannot keep the close-range phase's standoff "
                               f"(min_standoff = {problem.settings.min_standoff:.1f} m; bearing-only sensors get one "
                               f"by default); allowed: {', '.join(backends_supporting('min_standoff'))}")
@@ -139,7 +140,7 @@ class DeadlineController:
 
     def reset(self) -> None:
         self.nmpc.reset()
-        self._plan = None          # (t of the plan, LongRangeSolution)
+        self._plan: tuple[float, LongRangeSolution] | None = None     # (t of the plan, its solution)
         self._next_solve = -math.inf
         self._close = False        # the NMPC flies from now on
 
@@ -158,6 +159,7 @@ class DeadlineController:
         return [np.tile(los + sign * fan, (L, 1)) for sign in (0.0, 1.0, -1.0)]
 
     def _leg_command(self, t: float, uav_state: np.ndarray) -> np.ndarray:
+        assert self._plan is not None             # compute() plans before the first leg command
         t_plan, sol = self._plan
         ends = np.cumsum(sol.durations)
         leg = min(int(np.searchsorted(ends, t - t_plan + 1e-9, side="right")), len(ends) - 1)
@@ -224,7 +226,7 @@ class DeadlineController:
 
     def describe(self) -> dict[str, Any]:
         return {"name": self.name, "deadline": {**self.settings.to_table(), "deadline": self.deadline,
-                                                "hold": self.hold},
+                                                "hold": self.hold if self.deadline is not None else None},
                 "nmpc": self.nmpc.describe()}
 
 
@@ -246,7 +248,7 @@ def deadline_work(tables, n_uavs: int) -> list[Work]:
     return [long_range, nmpc_work(s.backend, tables.get("nmpc"), n_uavs)]
 
 
-make_deadline.size_estimate = deadline_work
+setattr(make_deadline, "size_estimate", deadline_work)
 register_section(SECTION, DeadlineSettings, _check)
 register_controller(SECTION, make_deadline,
                     "plan for the accuracy at a deadline T_f, or the earliest time an accuracy is reached",

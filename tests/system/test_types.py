@@ -16,7 +16,7 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[2]
 
-NOT_YET_CLEAN = frozenset({"sim/closed_loop/runner.py", "sim/planners/deadline.py"})
+NOT_YET_CLEAN: frozenset[str] = frozenset()
 """Modules (relative to the package) that mypy does not pass yet."""
 
 
