@@ -144,7 +144,7 @@ def main() -> int:
     w("![RMSE and PCRB at 1500 s, and the final entropy, against the team size under both readings]"
       "(figures/reproduction/readings_team_size.png)\n")
     for q in ("1e-2", "1e-4"):
-        if len(teams_done[q]) == 4:
+        if all((FIG / f"teams_q{q}_{f}.png").exists() for f in ("position_rmse", "entropy")):
             w(f"![Position RMSE for 2-5 UAVs, q = {q}](figures/reproduction/teams_q{q}_position_rmse.png)")
             w(f"![Mean entropy for 2-5 UAVs, q = {q}](figures/reproduction/teams_q{q}_entropy.png)\n")
     trend = []
@@ -175,6 +175,9 @@ def main() -> int:
       "and the wall time of one controller step (two worker processes on a 2-core machine shared with other jobs: "
       "upper figures that say little about speed; `uavtrack bench` measures the cost of a step, docs/nmpc.md).\n")
     w(md[2] + "\n")
+    for q in ("1e-2", "1e-4"):
+        w(f"![RMSE against the PCRB, q = {q}](figures/reproduction/two_uavs_q{q}_pcrb.png)")
+        w(f"![Average NEES with its chi-square 95 % band, q = {q}](figures/reproduction/two_uavs_q{q}_nees.png)\n")
     pair = {q: two[q]["rti"].get("paired") or [] for q in two}
     lines = []
     for q in two:
