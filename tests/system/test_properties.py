@@ -422,7 +422,8 @@ def test_information_form_and_covariance_form_agree_on_random_sequences(case):
     eif = ExtendedInformationFilter(model, sensors, gate_probability=None)
     ei = InformationEstimate.from_moments(mean0, P0)
     m, P = mean0.copy(), P0.copy()
-    worst = 0.0
+    sd0 = np.sqrt(np.diag(P0))
+    worst = float(np.linalg.cond(P0 / np.outer(sd0, sd0)))    # the prior is inverted too: its conditioning counts
     for op in ops:
         if op == "predict":
             ei = eif.predict(ei)
