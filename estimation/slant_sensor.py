@@ -41,17 +41,10 @@ from .mathns import components, namespace
 from .sensors import RANGE_FLOOR, SensorModel
 
 
-class SlantSettings(Settings):
-    """The sensor part of the scenario's ``[three_d]`` table."""
+class EarthSettings(Settings):
+    """The geometry a sensor seen from altitude measures on: declared once, for the ``[three_d]``
+    table and the :class:`~uavtrack.ocp.models.sensors.SlantRadar` model alike."""
 
-    elevation: bool = Field(False, description="the sensor also measures the elevation of the line of sight")
-    sigma_elevation_deg: float | None = Field(
-        None, gt=0, lt=90, description="deg, standard deviation of the elevation noise (only with elevation = "
-                                       "true; default: the sensor's sigma_bearing_deg)")
-    target_height: float = Field(0.0, ge=0, description="m, height of the target's radar reflection, for the "
-                                                        "horizon only (the geometry puts the target at z = 0)")
-    horizon: bool = Field(True, description="no measurement beyond the radar horizon of the k R sphere "
-                                            "(about 4.12 (sqrt(h) + sqrt(target_height)) km for k = 4/3)")
     earth: Literal["curved", "flat"] = Field(
         "curved", description="geometry of slant range and elevation: a sphere of radius k R (curved) or a "
                               "plane (flat; the horizon stays the sphere's)")
@@ -65,6 +58,18 @@ class SlantSettings(Settings):
                           "must be a finite number > 0 (4/3 for the standard atmosphere, 1 for no refraction)")
         return self
 
+
+class SlantSettings(EarthSettings):
+    """The sensor part of the scenario's ``[three_d]`` table."""
+
+    elevation: bool = Field(False, description="the sensor also measures the elevation of the line of sight")
+    sigma_elevation_deg: float | None = Field(
+        None, gt=0, lt=90, description="deg, standard deviation of the elevation noise (only with elevation = "
+                                       "true; default: the sensor's sigma_bearing_deg)")
+    target_height: float = Field(0.0, ge=0, description="m, height of the target's radar reflection, for the "
+                                                        "horizon only (the geometry puts the target at z = 0)")
+    horizon: bool = Field(True, description="no measurement beyond the radar horizon of the k R sphere "
+                                            "(about 4.12 (sqrt(h) + sqrt(target_height)) km for k = 4/3)")
     @model_validator(mode="after")
     def _elevation_sigma_needs_elevation(self):
         if self.sigma_elevation_deg is not None and not self.elevation:

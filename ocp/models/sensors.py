@@ -14,13 +14,13 @@ from typing import ClassVar
 import numpy as np
 from pydantic import Field, model_validator
 
-from typing import Literal
 
 from ...core.settings import invalid
-from ...estimation.earth import STANDARD_REFRACTION, effective_radius, elevation, slant_range, sphere_radius
+from ...estimation.earth import effective_radius, elevation, slant_range, sphere_radius
 from ...estimation.horizon import horizon_distance, visibility_weight
 from ...estimation.mathns import components, namespace
 from ...estimation.sensors import PLANNING_RANGE_FLOOR, RANGE_FLOOR
+from ...estimation.slant_sensor import EarthSettings
 from .base import SensorModel
 
 
@@ -121,7 +121,7 @@ class Bearing(_GeometricSensor):
         return (math.radians(self.sigma_bearing_deg),)
 
 
-class SlantRadar(_GeometricSensor):
+class SlantRadar(_GeometricSensor, EarthSettings):
     """A radar seen from altitude: slant range (m), azimuth (rad) and, if asked, elevation (rad) on
     the curved Earth of radius k R (:mod:`uavtrack.estimation.earth`; ``earth = "flat"`` as an
     option), nothing beyond that sphere's radar horizon (:mod:`uavtrack.estimation.horizon`)."""
@@ -136,18 +136,6 @@ class SlantRadar(_GeometricSensor):
     sigma_elevation_deg: float = Field(0.3, gt=1e-6, lt=90, description="deg, standard deviation of the elevation noise")
     horizon: bool = Field(True, description="nothing beyond the radar horizon")
     horizon_width: float = Field(2000.0, gt=0, description="m, width of the planner's smooth horizon weight")
-    earth: Literal["curved", "flat"] = Field("curved", description="geometry of slant range and elevation: a "
-                                                                   "sphere of radius k R, or a plane")
-    refraction_k: float = Field(STANDARD_REFRACTION, description="refraction factor k > 0 (the sea is a sphere "
-                                                                 "of radius k x 6371 km)")
-
-    @model_validator(mode="after")
-    def _refraction_factor_is_positive(self):
-        if not (math.isfinite(self.refraction_k) and self.refraction_k > 0):
-            raise invalid("refraction_k", self.refraction_k,
-                          "must be a finite number > 0 (4/3 for the standard atmosphere, 1 for no refraction)")
-        return self
-
     def earth_radius(self) -> float | None:
         return effective_radius(self.refraction_k, self.earth)
 
